@@ -1,0 +1,37 @@
+# labkit: the two set-up commands are `make reproduce` and `make test` (see README.md).
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+SHARED := $(abspath ../shared/data)
+# The tests and notebooks read real sensor data from a data root; ../shared/data when present.
+ifeq ($(origin LABKIT_DATA), undefined)
+ifneq ($(wildcard $(SHARED)/README.md),)
+export LABKIT_DATA := $(SHARED)
+endif
+endif
+export MPLBACKEND := Agg
+export PYVISTA_OFF_SCREEN := true
+
+.PHONY: setup reproduce reproduce-quick test lint lab clean
+
+setup:
+	@bash scripts/setup.sh
+
+## the main job: execute every notebook on the simulated rig, figures into reports/
+reproduce: setup
+	$(PY) -m labkit reproduce
+
+reproduce-quick: setup
+	$(PY) -m labkit reproduce --quick
+
+## the test suite, ruff included
+test: setup lint
+	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
+
+lint: setup
+	$(PY) -m ruff check labkit tests experiments
+
+lab: setup
+	$(VENV)/bin/jupyter lab notebooks/
+
+clean:
+	rm -rf reports .pytest_cache .ruff_cache

@@ -1,0 +1,101 @@
+"""Command line: ``python -m labkit <command>``.
+
+Commands
+--------
+reproduce [--quick] [--only NAME]      execute every notebook into reports/
+run EXPERIMENT [--quick] [--out DIR] [--seed N] [--set key=value ...]
+datasets                                where each named dataset was found
+devices                                 list RealSense cameras and serial ports
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from labkit.errors import LabkitError
+
+
+def _cmd_reproduce(args: argparse.Namespace) -> int:
+    from labkit.reproduce import reproduce
+
+    results = reproduce(quick=args.quick, only=args.only, seed=args.seed)
+    failed = [r for r in results if r.status == "failed"]
+    print(f"{len(results) - len(failed)} of {len(results)} notebooks ran "
+          f"({sum(r.status == 'skipped' for r in results)} skipped); reports in reports/")
+    return 1 if failed else 0
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from labkit.experiment import parse_value, run_experiment
+
+    overrides = {}
+    for item in args.set:
+        if "=" not in item:
+            raise LabkitError(f"--set {item!r}: expected key=value")
+        key, value = item.split("=", 1)
+        overrides[key.strip()] = parse_value(value.strip())
+    out = Path(args.out or f"reports/runs/{args.experiment}")
+    metrics = run_experiment(args.experiment, out, quick=args.quick, seed=args.seed,
+                             overrides=overrides)
+    width = max(len(k) for k in metrics)
+    for key in sorted(metrics):
+        value = metrics[key]
+        print(f"{key:<{width}}  {value:.4g}" if isinstance(value, float) else f"{key:<{width}}  {value}")
+    print(f"wrote {out / 'metrics.json'}")
+    return 0
+
+
+def _cmd_datasets(args: argparse.Namespace) -> int:
+    from labkit import datasets
+
+    print("data roots: " + ", ".join(str(r) for r in datasets.data_roots()))
+    for name, spec in datasets.DATASETS.items():
+        folder = datasets.find(name)
+        where = str(folder) if folder else f"missing (download: {spec.source})"
+        print(f"{name:<18} {where}")
+    return 0
+
+
+def _cmd_devices(args: argparse.Namespace) -> int:
+    from labkit.devices.listing import print_devices
+
+    return print_devices()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m labkit", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+    r = sub.add_parser("reproduce", help="execute every notebook into reports/")
+    r.add_argument("--quick", action="store_true", help="QUICK mode (small frames, few stops)")
+    r.add_argument("--only", nargs="*", help="only notebooks whose name contains one of these")
+    r.add_argument("--seed", type=int, default=0)
+    r.set_defaults(func=_cmd_reproduce)
+    e = sub.add_parser("run", help="run one experiment and write metrics.json")
+    e.add_argument("experiment")
+    e.add_argument("--quick", action="store_true")
+    e.add_argument("--out", help="output folder (default reports/runs/EXPERIMENT)")
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a config value (TOML syntax), repeatable")
+    e.set_defaults(func=_cmd_run)
+    d = sub.add_parser("datasets", help="where each named dataset was found")
+    d.set_defaults(func=_cmd_datasets)
+    v = sub.add_parser("devices", help="list RealSense cameras and serial ports")
+    v.set_defaults(func=_cmd_devices)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except LabkitError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

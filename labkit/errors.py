@@ -1,0 +1,27 @@
+"""Exception types raised by labkit.
+
+Every error raised for bad user input is a :class:`LabkitError` (or a subclass) whose message
+names the offending file or parameter and says how to fix it.
+"""
+
+from __future__ import annotations
+
+
+class LabkitError(Exception):
+    """Base class of every error labkit raises on purpose."""
+
+
+class ConfigError(LabkitError, ValueError):
+    """A parameter or configuration value is wrong (names the parameter and the fix)."""
+
+
+class DataFormatError(LabkitError, ValueError):
+    """A file exists but its content is not what the reader expects (names the file)."""
+
+
+class DatasetNotFoundError(LabkitError, FileNotFoundError):
+    """A named dataset is in none of the data roots and cannot be downloaded."""
+
+
+class DeviceError(LabkitError, RuntimeError):
+    """A device (camera, servo, rover) failed or answered something unexpected."""

@@ -1,0 +1,90 @@
+"""Execute the numbered notebooks with papermill (``python -m labkit reproduce``).
+
+Each ``notebooks/NN_name.ipynb`` runs in the ``labkit`` Jupyter kernel (registered for the
+project's virtual environment by the set-up) with the parameters ``QUICK``, ``OUT_DIR`` and
+``SEED`` injected into its ``parameters`` cell. Executed copies go to
+``reports/notebooks/``, figures to ``reports/figures/NN_name/``. A notebook that stops on a
+:class:`~labkit.errors.DatasetNotFoundError` is reported as skipped with that message.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+
+from labkit.experiment import REPO_ROOT
+
+NOTEBOOK_DIR = REPO_ROOT / "notebooks"
+REPORTS_DIR = REPO_ROOT / "reports"
+KERNEL_NAME = "labkit"
+
+
+@dataclasses.dataclass
+class NotebookResult:
+    name: str
+    status: str  # "ok", "skipped" or "failed"
+    seconds: float
+    figures: int
+    message: str = ""
+
+    def summary(self) -> str:
+        head = f"{self.name}: {self.status} in {self.seconds:.1f} s, {self.figures} figure(s)"
+        return head + (f" - {self.message}" if self.message else "")
+
+
+def notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
+    return sorted(directory.glob("[0-9][0-9]_*.ipynb"))
+
+
+def kernel_name() -> str:
+    """The ``labkit`` kernel when registered, else the current environment's ``python3``."""
+    from jupyter_client.kernelspec import KernelSpecManager
+
+    specs = KernelSpecManager().find_kernel_specs()
+    return KERNEL_NAME if KERNEL_NAME in specs else "python3"
+
+
+def execute(path: Path, out_notebook: Path, out_dir: Path, *, quick: bool, seed: int = 0,
+            timeout_s: int = 1800) -> NotebookResult:
+    """Execute one notebook; failures are returned as results, skips recognised."""
+    import papermill as pm
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out_notebook.parent.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    status, message = "ok", ""
+    try:
+        pm.execute_notebook(
+            str(path), str(out_notebook),
+            parameters={"QUICK": bool(quick), "OUT_DIR": str(out_dir), "SEED": int(seed)},
+            kernel_name=kernel_name(), cwd=str(path.parent), progress_bar=False,
+            execution_timeout=timeout_s,
+        )
+    except pm.PapermillExecutionError as exc:
+        if exc.ename == "DatasetNotFoundError":
+            status, message = "skipped", exc.evalue
+        else:
+            status, message = "failed", f"{exc.ename}: {exc.evalue} (cell {exc.exec_count})"
+    figures = len(list(out_dir.rglob("*.png")))
+    return NotebookResult(path.stem, status, time.perf_counter() - t0, figures, message)
+
+
+def reproduce(*, quick: bool = False, only: list[str] | None = None, seed: int = 0,
+              reports: Path = REPORTS_DIR) -> list[NotebookResult]:
+    """Execute every notebook (or those whose name contains one of ``only``)."""
+    from tqdm import tqdm
+
+    paths = [p for p in notebooks() if not only or any(o in p.stem for o in only)]
+    results = []
+    bar = tqdm(paths, desc="notebooks", unit="nb")
+    for path in bar:
+        bar.set_postfix_str(path.stem)
+        res = execute(path, reports / "notebooks" / path.name, reports / "figures" / path.stem,
+                      quick=quick, seed=seed)
+        tqdm.write(res.summary())
+        results.append(res)
+    (reports / "summary.json").write_text(
+        json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n")
+    return results
