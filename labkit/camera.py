@@ -324,9 +324,8 @@ def pixel_rays(intrinsics: Intrinsics, stride: int = 1) -> np.ndarray:
 
         mtx, dist = intrinsics.to_opencv()
         pix = np.stack([uu.ravel(), vv.ravel()], axis=1).reshape(-1, 1, 2)
-        norm = cv2.undistortPointsIter(
-            pix, mtx, dist, None, None, (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
-        )
+        criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+        norm = cv2.undistortPoints(pix, mtx, dist, None, np.eye(3), np.eye(3), criteria)
         return norm.reshape(uu.shape + (2,))
     x = (uu - intrinsics.cx) / intrinsics.fx
     y = (vv - intrinsics.cy) / intrinsics.fy

@@ -1,0 +1,118 @@
+import math
+
+import numpy as np
+import pytest
+
+from labkit import camera as C
+from labkit.errors import ConfigError
+
+
+def test_opencv_round_trip_and_matrix():
+    K = np.array([[600.0, 0, 320.5], [0, 601.0, 240.25], [0, 0, 1]])
+    dist = [0.1, -0.05, 0.001, 0.002, 0.01]
+    intr = C.Intrinsics.from_opencv(K, dist, 640, 480)
+    mtx, d = intr.to_opencv()
+    np.testing.assert_array_equal(mtx, K)
+    np.testing.assert_array_equal(d.ravel(), dist)
+    assert intr.has_distortion
+
+
+def test_bad_intrinsics_raise_named_errors():
+    with pytest.raises(ConfigError, match="fy"):
+        C.Intrinsics(640, 480, 500, -500, 320, 240)
+    with pytest.raises(ConfigError, match="width"):
+        C.Intrinsics(0, 480, 500, 500, 320, 240)
+    with pytest.raises(ConfigError, match="dist"):
+        C.Intrinsics(640, 480, 500, 500, 320, 240, dist=(0.1, 0.2, 0.3))
+
+
+def test_scaling_keeps_rays():
+    intr = C.realsense_preset("D435i", "color", 640, 480)
+    half = intr.scaled(320, 240)
+    # the ray through a pixel's centre must be the same after resampling
+    x, y = (100.0 - intr.cx) / intr.fx, (200.0 - intr.cy) / intr.fy
+    u2, v2 = (100.0 + 0.5) / 2 - 0.5, (200.0 + 0.5) / 2 - 0.5
+    assert math.isclose((u2 - half.cx) / half.fx, x, rel_tol=1e-12)
+    assert math.isclose((v2 - half.cy) / half.fy, y, rel_tol=1e-12)
+    assert math.isclose(half.hfov_deg, intr.hfov_deg, rel_tol=1e-3)
+
+
+def test_presets_cover_models_and_resolutions():
+    for model in ("D415", "D435", "D435i"):
+        for stream in ("color", "depth"):
+            for w in (640, 848):
+                intr = C.realsense_preset(model, stream, w, 480)
+                assert intr.size == (w, 480)
+    d435 = C.realsense_preset("D435", "depth", 848, 480)
+    assert 80 < d435.hfov_deg < 95  # datasheet 87 deg
+    with pytest.raises(ConfigError, match="known"):
+        C.realsense_preset("D455")
+
+
+def test_backproject_project_round_trip(rng):
+    intr = C.Intrinsics(64, 48, 50.0, 52.0, 31.2, 24.7)
+    depth = rng.uniform(0.5, 3.0, (48, 64)).astype(np.float32)
+    depth[5, 7] = 0.0
+    pts, _, pix = C.backproject(depth, intr)
+    assert len(pts) == 64 * 48 - 1
+    uv, z = C.project(pts, intr)
+    np.testing.assert_allclose(uv, pix, atol=1e-9)
+    np.testing.assert_allclose(z, depth[pix[:, 1], pix[:, 0]], atol=1e-6)
+
+
+def test_backproject_with_distortion_inverts_projection(rng):
+    intr = C.Intrinsics(80, 60, 70.0, 70.0, 40.0, 30.0, dist=(0.12, -0.08, 0.001, -0.002, 0.0))
+    depth = np.full((60, 80), 2.0, np.float32)
+    pts, _, pix = C.backproject(depth, intr)
+    uv, _ = C.project(pts, intr)
+    np.testing.assert_allclose(uv, pix, atol=1e-4)
+
+
+def test_pointcloud_colours_and_world_transform():
+    intr = C.Intrinsics(4, 3, 2.0, 2.0, 1.5, 1.0)
+    depth = np.ones((3, 4), np.float32)
+    rgb = np.zeros((3, 4, 3), np.uint8)
+    rgb[..., 0] = 255
+    T = C.make_pose(C.rot_z(math.pi / 2), [1.0, 2.0, 3.0])
+    frame = C.Frame(rgb, depth, intr, T)
+    pcd = frame.to_pointcloud()
+    assert len(pcd.points) == 12
+    np.testing.assert_allclose(np.asarray(pcd.colors)[:, 0], 1.0)
+    cam_pts, _ = frame.points(world=False)
+    np.testing.assert_allclose(np.asarray(pcd.points), C.apply(T, cam_pts))
+
+
+def test_frame_validation():
+    intr = C.Intrinsics(4, 3, 2.0, 2.0, 1.5, 1.0)
+    with pytest.raises(ConfigError, match="NaN"):
+        C.Frame(None, np.full((3, 4), np.nan), intr)
+    with pytest.raises(ConfigError, match="scaled"):
+        C.Frame(None, np.ones((6, 8)), intr)
+    with pytest.raises(ConfigError, match="rotation"):
+        C.Frame(None, np.ones((3, 4)), intr, np.diag([1.0, 1.0, -1.0, 1.0]))
+
+
+def test_pose_helpers():
+    T = C.make_pose(C.rotation([1, 1, 0], 0.7), [0.3, -0.2, 1.0])
+    np.testing.assert_allclose(C.compose(T, C.invert(T)), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(C.rot_z(math.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    # yaw of a camera looking along +y in a z-up world
+    R = np.column_stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]])  # x right, y down(-z), z fwd(+y)
+    assert math.isclose(C.yaw_of(C.make_pose(R)), math.pi / 2, abs_tol=1e-12)
+    Ry = C.make_pose(C.rot_z(0.4) @ R)
+    assert math.isclose(C.yaw_of(Ry), math.pi / 2 + 0.4, abs_tol=1e-12)
+
+
+def test_left_handed_conversion_is_proper():
+    K = np.array([[481.2, 0, 319.5], [0, -480.0, 239.5], [0, 0, 1]])
+    T = C.make_pose(C.rotation([0.2, 1, 0.1], 0.5), [0.1, 0.2, -2.0])
+    intr, poses = C.left_handed_to_opencv(K, [T], 640, 480)
+    assert intr.fy == 480.0
+    assert np.linalg.det(poses[0][:3, :3]) == pytest.approx(1.0)
+    # the same pixel lands on the y-mirrored world point
+    z = 2.0
+    p_lh = np.array([(100 - 319.5) / 481.2 * z, (50 - 239.5) / -480.0 * z, z])
+    p_rh = np.array([(100 - 319.5) / 481.2 * z, (50 - 239.5) / 480.0 * z, z])
+    w_lh = C.apply(T, p_lh[None])[0]
+    w_rh = C.apply(poses[0], p_rh[None])[0]
+    np.testing.assert_allclose(w_rh, w_lh * [1, -1, 1], atol=1e-12)

@@ -1,0 +1,106 @@
+"""Real data from ../shared/data: conventions checked against what the sensors measured."""
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from labkit import camera as C
+from labkit import datasets, io
+from labkit.errors import DataFormatError, DatasetNotFoundError
+from tests.conftest import require_dataset
+
+
+def _mean_nn(a, b):
+    return float(np.asarray(a.compute_point_cloud_distance(b)).mean())
+
+
+def test_tum_depth_scale_convention():
+    folder = require_dataset("tum_rgbd")
+    depth = io.read_depth(folder / "fr3_long_office_depth.png", 5000)
+    median = float(np.median(depth[depth > 0]))
+    assert 2.41 <= median <= 2.42
+    with pytest.raises(DataFormatError, match=r"12\.\d+ m.*TUM"):
+        io.read_depth(folder / "fr3_long_office_depth.png", 1000)
+    raw = io.read_depth(folder / "fr3_long_office_depth.png", 1000, check_plausible=False)
+    assert np.median(raw[raw > 0]) == pytest.approx(5 * median, rel=1e-6)
+
+
+def test_tum_frames_load_with_their_intrinsics():
+    require_dataset("tum_rgbd")
+    f3 = datasets.tum_frame("fr3_long_office")
+    f2 = datasets.tum_frame("fr2_desk", 2)
+    assert f3.intrinsics.fx == 535.4 and f2.intrinsics.fx == 520.9
+    assert f3.rgb.shape == (480, 640, 3) and f2.depth.dtype == np.float32
+
+
+def test_redwood_trajectory_convention_is_camera_to_world():
+    require_dataset("redwood_synthetic")
+    frames = datasets.redwood_frames()
+    assert len(frames) == 5
+    clouds = [f.to_pointcloud(stride=2) for f in frames]
+    right = _mean_nn(clouds[4], clouds[0])
+    wrong = [C.Frame(f.rgb, f.depth, f.intrinsics, C.invert(f.T_world_cam)) for f in frames]
+    inverted = _mean_nn(wrong[4].to_pointcloud(stride=2), wrong[0].to_pointcloud(stride=2))
+    assert right < 0.01, right  # about 6 mm
+    assert inverted > 0.03, inverted
+
+
+def test_icl_nuim_is_right_handed_and_upright():
+    require_dataset("icl_nuim")
+    frames = datasets.icl_nuim_frames()
+    assert len(frames) == 5
+    for f in frames:
+        assert f.intrinsics.fy > 0
+        assert np.linalg.det(f.T_world_cam[:3, :3]) == pytest.approx(1.0, abs=1e-9)
+        # the image's "down" is the world's down (+y after the mirror) for every frame
+        assert f.T_world_cam[1, 1] > 0.9
+    # upright image: the top rows of frame 0 lie above its bottom rows in the world
+    pts, _, pix = C.backproject(frames[0].depth, frames[0].intrinsics)
+    world = C.apply(frames[0].T_world_cam, pts)
+    top, bottom = world[pix[:, 1] < 60, 1].mean(), world[pix[:, 1] > 420, 1].mean()
+    assert top < bottom - 0.3
+    # the poses agree: frames 3 and 4 overlap frame 0 to about 1.5 cm (median); and with
+    # the mirror applied to the points but not to the poses they do not
+    clouds = [f.to_pointcloud(stride=4) for f in frames]
+    for i in (3, 4):
+        d = np.asarray(clouds[i].compute_point_cloud_distance(clouds[0]))
+        assert np.median(d) < 0.03
+    F = np.diag([1.0, -1.0, 1.0, 1.0])
+    mirrored = []
+    for f in (frames[0], frames[4]):
+        pts, _, _ = C.backproject(f.depth, f.intrinsics, stride=4)
+        mirrored.append(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
+            C.apply(f.T_world_cam, pts * [1, -1, 1]))))
+    d = np.asarray(mirrored[1].compute_point_cloud_distance(mirrored[0]))
+    assert np.median(d) > 0.04  # about 5.7 cm against 1.3 cm
+
+
+def test_pcl_kinect_frames():
+    require_dataset("pcl_kinect")
+    frames = datasets.pcl_kinect_frames()
+    assert len(frames) == 3
+    assert frames[0].intrinsics.fx == 525.0
+    median = float(np.median(frames[0].depth[frames[0].depth > 0]))
+    assert 0.5 < median < 3.0
+
+
+def test_bunny_and_bag_paths():
+    require_dataset("stanford_bunny")
+    mesh = io.read_mesh(datasets.bunny_mesh_path())
+    assert len(mesh.vertices) == 35947
+    extent = mesh.get_axis_aligned_bounding_box().get_extent()
+    np.testing.assert_allclose(extent, [0.155, 0.153, 0.12], atol=0.005)
+    require_dataset("realsense_d435")
+    assert datasets.realsense_bag_path().stat().st_size > 0
+
+
+def test_missing_dataset_error_says_where_to_put_it(monkeypatch, tmp_path):
+    monkeypatch.setenv("LABKIT_DATA", str(tmp_path))
+    monkeypatch.setenv("LABKIT_OFFLINE", "1")
+    with pytest.raises(DatasetNotFoundError) as info:
+        datasets.redwood_frames()
+    msg = str(info.value)
+    assert str(tmp_path) in msg and "redwood_synthetic" in msg and "trajectory.log" in msg
+    assert "LABKIT_OFFLINE" in msg
+    with pytest.raises(DatasetNotFoundError, match="icl_nuim"):
+        datasets.icl_nuim_frames()

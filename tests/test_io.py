@@ -1,0 +1,145 @@
+import json
+
+import numpy as np
+import open3d as o3d
+import pytest
+
+from labkit import camera as C
+from labkit import io
+from labkit.errors import ConfigError, DataFormatError
+
+
+def test_depth_png_round_trip_millimetre(tmp_path, rng):
+    depth = rng.uniform(0.3, 5.0, (30, 40)).astype(np.float32)
+    depth[0, :5] = 0
+    p = io.write_depth_png(tmp_path / "d.png", depth, 1000)
+    back = io.read_depth(p, 1000)
+    assert back.dtype == np.float32
+    assert np.abs(back - depth).max() <= 0.0005 + 1e-6
+    assert np.all(back[0, :5] == 0)
+
+
+def test_depth_scale_required_and_named(tmp_path):
+    p = io.write_depth_png(tmp_path / "tum.png", np.full((4, 4), 2.4), 5000)
+    with pytest.raises(ConfigError, match="depth_scale=5000"):
+        io.read_depth(p)
+
+
+def test_implausible_depth_refused_unless_overridden(tmp_path):
+    p = io.write_depth_png(tmp_path / "tum.png", np.full((4, 4), 2.4), 5000)
+    with pytest.raises(DataFormatError, match="TUM"):
+        io.read_depth(p, 1000)
+    assert io.read_depth(p, 1000, check_plausible=False)[0, 0] == pytest.approx(12.0)
+
+
+def test_depth_overflow_is_an_error(tmp_path):
+    with pytest.raises(ConfigError, match="16 bits"):
+        io.write_depth_png(tmp_path / "x.png", np.full((2, 2), 14.0), 5000)
+
+
+def test_color_round_trip(tmp_path, rng):
+    rgb = rng.integers(0, 256, (20, 30, 3), dtype=np.uint8)
+    back = io.read_color(io.write_color(tmp_path / "c.png", rgb))
+    np.testing.assert_array_equal(back, rgb)
+
+
+def test_calibration_round_trip(tmp_path):
+    intr = C.Intrinsics(640, 480, 612.5, 611.25, 320.1, 239.9, (0.1, -0.2, 0.001, 0.0, 0.05))
+    p = io.save_calibration(tmp_path / "calibration.npz", intr, rms_px=np.float64(0.21))
+    assert io.load_calibration(p) == intr
+    assert io.load_calibration(p, 320, 240) == intr.scaled(320, 240)
+    # the study's own files hold only mtx and dist
+    mtx, dist = intr.to_opencv()
+    np.savez(tmp_path / "study.npz", mtx=mtx, dist=dist)
+    with pytest.raises(ConfigError, match="width"):
+        io.load_calibration(tmp_path / "study.npz")
+    assert io.load_calibration(tmp_path / "study.npz", 640, 480) == intr
+    np.savez(tmp_path / "bad.npz", K=mtx)
+    with pytest.raises(DataFormatError, match="bad.npz.*mtx"):
+        io.load_calibration(tmp_path / "bad.npz")
+
+
+def test_stl_written_in_millimetres(tmp_path):
+    mesh = o3d.geometry.TriangleMesh.create_box(0.1, 0.2, 0.05)  # metres
+    io.write_mesh(tmp_path / "box.stl", mesh)
+    back = io.read_mesh(tmp_path / "box.stl")
+    extent = back.get_axis_aligned_bounding_box().get_extent()
+    np.testing.assert_allclose(extent, [100.0, 200.0, 50.0], rtol=1e-6)
+    assert len(np.asarray(mesh.vertices)) == 8  # the caller's mesh is not scaled in place
+    assert back.has_vertex_normals() or back.has_triangle_normals()
+
+
+@pytest.mark.parametrize("ext", [".ply", ".obj"])
+def test_mesh_round_trip(tmp_path, ext):
+    mesh = o3d.geometry.TriangleMesh.create_sphere(0.1, resolution=8)
+    io.write_mesh(tmp_path / f"s{ext}", mesh)
+    back = io.read_mesh(tmp_path / f"s{ext}")
+    # compare the triangles as coordinate triples (readers may renumber vertices)
+    def tris(m):
+        t = np.asarray(m.vertices)[np.asarray(m.triangles)].round(6)
+        return np.sort(t.reshape(len(t), -1), axis=0)
+
+    np.testing.assert_allclose(tris(back), tris(mesh), atol=1e-6)
+
+
+def test_point_cloud_round_trip(tmp_path, rng):
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.normal(size=(50, 3))))
+    back = io.read_point_cloud(io.write_point_cloud(tmp_path / "p.ply", pcd))
+    np.testing.assert_allclose(np.asarray(back.points), np.asarray(pcd.points), atol=1e-12)
+
+
+def _random_poses(rng, n):
+    out = []
+    for _ in range(n):
+        axis = rng.normal(size=3)
+        out.append(C.make_pose(C.rotation(axis, rng.uniform(-3, 3)), rng.normal(size=3)))
+    return np.array(out)
+
+
+def test_tum_trajectory_round_trip(tmp_path, rng):
+    poses = _random_poses(rng, 6)
+    ts = 1305031102.175304 + np.arange(6) / 30
+    p = io.write_tum_trajectory(tmp_path / "traj.txt", ts, poses)
+    ts2, poses2 = io.read_tum_trajectory(p)
+    np.testing.assert_array_equal(ts2, ts)
+    assert np.abs(poses2 - poses).max() < 1e-9
+
+
+def test_tum_trajectory_bad_line(tmp_path):
+    (tmp_path / "t.txt").write_text("# c\n1 2 3\n")
+    with pytest.raises(DataFormatError, match="t.txt:2.*8 fields"):
+        io.read_tum_trajectory(tmp_path / "t.txt")
+
+
+def test_redwood_log_round_trip(tmp_path, rng):
+    poses = _random_poses(rng, 4)
+    p = io.write_redwood_log(tmp_path / "t.log", poses)
+    meta, poses2 = io.read_redwood_log(p)
+    assert meta == [(0, 0, 1), (1, 1, 2), (2, 2, 3), (3, 3, 4)]
+    assert np.abs(poses2 - poses).max() < 1e-9
+
+
+def test_capture_session_keeps_frames_written_before_a_fault(tmp_path, rng):
+    intr = C.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
+    frames = [
+        C.Frame(rng.integers(0, 256, (6, 8, 3), dtype=np.uint8),
+                np.round(rng.uniform(0.5, 2, (6, 8)), 3).astype(np.float32), intr,
+                C.make_pose(C.rot_z(0.1 * i), [i, 0, 0]), timestamp=i / 30, meta={"angle_deg": 30 * i})
+        for i in range(3)
+    ]
+    with pytest.raises(RuntimeError, match="servo"):
+        with io.CaptureWriter(tmp_path / "cap") as w:
+            for i, f in enumerate(frames):
+                if i == 2:
+                    raise RuntimeError("servo stopped answering")
+                w.add(f)
+    back = list(io.read_capture(tmp_path / "cap"))
+    assert len(back) == 2
+    for f, g in zip(frames, back, strict=False):
+        np.testing.assert_array_equal(g.rgb, f.rgb)
+        np.testing.assert_allclose(g.depth, f.depth, atol=5e-4)
+        np.testing.assert_allclose(g.T_world_cam, f.T_world_cam)
+        assert g.meta["angle_deg"] == f.meta["angle_deg"]
+    assert json.loads((tmp_path / "cap" / "manifest.json").read_text())["format"]
+    with pytest.raises(ConfigError, match="already holds"):
+        io.CaptureWriter(tmp_path / "cap")
