@@ -193,7 +193,9 @@ class Intrinsics:
 REALSENSE_PRESETS: dict[tuple[str, str, int, int], Intrinsics] = {}
 
 
-def _add_preset(model: str, stream: str, w: int, h: int, fx: float, fy: float, cx: float, cy: float):
+def _add_preset(
+    model: str, stream: str, w: int, h: int, fx: float, fy: float, cx: float, cy: float
+):
     REALSENSE_PRESETS[(model, stream, w, h)] = Intrinsics(w, h, fx, fy, cx, cy)
 
 
@@ -208,7 +210,9 @@ _add_preset("D415", "depth", 640, 480, 582.62, 582.69, 313.04, 238.44)
 _add_preset("D415", "depth", 848, 480, 611.0, 611.0, 423.5, 239.5)
 
 
-def realsense_preset(model: str = "D435i", stream: str = "depth", width: int = 640, height: int = 480) -> Intrinsics:
+def realsense_preset(
+    model: str = "D435i", stream: str = "depth", width: int = 640, height: int = 480
+) -> Intrinsics:
     """Nominal intrinsics of a RealSense stream.
 
     Parameters
@@ -454,7 +458,9 @@ def _check_pose(T: np.ndarray, name: str) -> None:
         )
 
 
-def make_pose(R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = None) -> np.ndarray:
+def make_pose(
+    R: np.ndarray | None = None, t: Sequence[float] | np.ndarray | None = None
+) -> np.ndarray:
     """4x4 rigid transform from a rotation (3x3) and a translation (3,)."""
     T = np.eye(4)
     if R is not None:

@@ -22,8 +22,10 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
     results = reproduce(quick=args.quick, only=args.only, seed=args.seed)
     failed = [r for r in results if r.status == "failed"]
-    print(f"{len(results) - len(failed)} of {len(results)} notebooks ran "
-          f"({sum(r.status == 'skipped' for r in results)} skipped); reports in reports/")
+    print(
+        f"{len(results) - len(failed)} of {len(results)} notebooks ran "
+        f"({sum(r.status == 'skipped' for r in results)} skipped); reports in reports/"
+    )
     return 1 if failed else 0
 
 
@@ -37,12 +39,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
         key, value = item.split("=", 1)
         overrides[key.strip()] = parse_value(value.strip())
     out = Path(args.out or f"reports/runs/{args.experiment}")
-    metrics = run_experiment(args.experiment, out, quick=args.quick, seed=args.seed,
-                             overrides=overrides)
+    metrics = run_experiment(
+        args.experiment, out, quick=args.quick, seed=args.seed, overrides=overrides
+    )
     width = max(len(k) for k in metrics)
     for key in sorted(metrics):
         value = metrics[key]
-        print(f"{key:<{width}}  {value:.4g}" if isinstance(value, float) else f"{key:<{width}}  {value}")
+        print(
+            f"{key:<{width}}  {value:.4g}"
+            if isinstance(value, float)
+            else f"{key:<{width}}  {value}"
+        )
     print(f"wrote {out / 'metrics.json'}")
     return 0
 
@@ -65,8 +72,11 @@ def _cmd_devices(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="python -m labkit", description=__doc__,
-                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = argparse.ArgumentParser(
+        prog="python -m labkit",
+        description=__doc__,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("reproduce", help="execute every notebook into reports/")
     r.add_argument("--quick", action="store_true", help="QUICK mode (small frames, few stops)")
@@ -78,8 +88,13 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quick", action="store_true")
     e.add_argument("--out", help="output folder (default reports/runs/EXPERIMENT)")
     e.add_argument("--seed", type=int, default=0)
-    e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a config value (TOML syntax), repeatable")
+    e.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a config value (TOML syntax), repeatable",
+    )
     e.set_defaults(func=_cmd_run)
     d = sub.add_parser("datasets", help="where each named dataset was found")
     d.set_defaults(func=_cmd_datasets)

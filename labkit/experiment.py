@@ -43,8 +43,14 @@ def parse_value(text: str) -> Any:
         return text
 
 
-def load_config(name: str, overrides: dict[str, Any] | None = None, *, quick: bool = False,
-                seed: int = 0, config_dir: Path | None = None) -> dict[str, Any]:
+def load_config(
+    name: str,
+    overrides: dict[str, Any] | None = None,
+    *,
+    quick: bool = False,
+    seed: int = 0,
+    config_dir: Path | None = None,
+) -> dict[str, Any]:
     """The config of experiment ``name``: its TOML, then ``[quick]`` values when ``quick``,
     then ``overrides``. Unknown override keys raise, naming the keys the config has."""
     path = (config_dir or CONFIG_DIR) / f"{name.replace('-', '_')}.toml"
@@ -58,7 +64,9 @@ def load_config(name: str, overrides: dict[str, Any] | None = None, *, quick: bo
         config.update(quick_values)
     for key, value in (overrides or {}).items():
         if key not in config:
-            raise ConfigError(f"--set {key}=...: {path.name} has no key {key!r}; keys: {sorted(config)}")
+            raise ConfigError(
+                f"--set {key}=...: {path.name} has no key {key!r}; keys: {sorted(config)}"
+            )
         config[key] = value
     config["quick"] = bool(quick)
     config["seed"] = int(seed)
@@ -99,8 +107,14 @@ def resolve(name: str):
         raise ConfigError(f"experiment {name!r} is not implemented yet ({exc})") from exc
 
 
-def run_experiment(name: str, out_dir: Path | str, *, quick: bool = False, seed: int = 0,
-                   overrides: dict[str, Any] | None = None) -> dict[str, Any]:
+def run_experiment(
+    name: str,
+    out_dir: Path | str,
+    *,
+    quick: bool = False,
+    seed: int = 0,
+    overrides: dict[str, Any] | None = None,
+) -> dict[str, Any]:
     """Run one experiment end to end and write ``out_dir/metrics.json``."""
     out_dir = Path(out_dir)
     config = load_config(name, overrides, quick=quick, seed=seed)

@@ -77,7 +77,10 @@ def _need_file(path: PathLike) -> Path:
 
 def _convention_hint(raw_median: float) -> str:
     hints = []
-    for name, scale in (("RealSense/Redwood (1000 per metre)", 1000.0), ("TUM/ICL-NUIM (5000 per metre)", 5000.0)):
+    for name, scale in (
+        ("RealSense/Redwood (1000 per metre)", 1000.0),
+        ("TUM/ICL-NUIM (5000 per metre)", 5000.0),
+    ):
         m = raw_median / scale
         if PLAUSIBLE_MEDIAN_M[0] <= m <= PLAUSIBLE_MEDIAN_M[1]:
             hints.append(f"{name} gives a median of {m:.2f} m")
@@ -128,7 +131,9 @@ def read_depth(
             f"{_convention_hint(raw_median)}"
         )
     if not (depth_scale > 0 and np.isfinite(depth_scale)):
-        raise ConfigError(f"depth_scale={depth_scale!r}: must be a positive number (units per metre)")
+        raise ConfigError(
+            f"depth_scale={depth_scale!r}: must be a positive number (units per metre)"
+        )
     depth = raw.astype(np.float32) / np.float32(depth_scale)
     depth[~valid] = 0.0
     if check_plausible and np.any(valid):

@@ -46,8 +46,15 @@ def kernel_name() -> str:
     return KERNEL_NAME if KERNEL_NAME in specs else "python3"
 
 
-def execute(path: Path, out_notebook: Path, out_dir: Path, *, quick: bool, seed: int = 0,
-            timeout_s: int = 1800) -> NotebookResult:
+def execute(
+    path: Path,
+    out_notebook: Path,
+    out_dir: Path,
+    *,
+    quick: bool,
+    seed: int = 0,
+    timeout_s: int = 1800,
+) -> NotebookResult:
     """Execute one notebook; failures are returned as results, skips recognised."""
     import papermill as pm
 
@@ -57,9 +64,12 @@ def execute(path: Path, out_notebook: Path, out_dir: Path, *, quick: bool, seed:
     status, message = "ok", ""
     try:
         pm.execute_notebook(
-            str(path), str(out_notebook),
+            str(path),
+            str(out_notebook),
             parameters={"QUICK": bool(quick), "OUT_DIR": str(out_dir), "SEED": int(seed)},
-            kernel_name=kernel_name(), cwd=str(path.parent), progress_bar=False,
+            kernel_name=kernel_name(),
+            cwd=str(path.parent),
+            progress_bar=False,
             execution_timeout=timeout_s,
         )
     except pm.PapermillExecutionError as exc:
@@ -71,8 +81,13 @@ def execute(path: Path, out_notebook: Path, out_dir: Path, *, quick: bool, seed:
     return NotebookResult(path.stem, status, time.perf_counter() - t0, figures, message)
 
 
-def reproduce(*, quick: bool = False, only: list[str] | None = None, seed: int = 0,
-              reports: Path = REPORTS_DIR) -> list[NotebookResult]:
+def reproduce(
+    *,
+    quick: bool = False,
+    only: list[str] | None = None,
+    seed: int = 0,
+    reports: Path = REPORTS_DIR,
+) -> list[NotebookResult]:
     """Execute every notebook (or those whose name contains one of ``only``)."""
     from tqdm import tqdm
 
@@ -81,10 +96,16 @@ def reproduce(*, quick: bool = False, only: list[str] | None = None, seed: int =
     bar = tqdm(paths, desc="notebooks", unit="nb")
     for path in bar:
         bar.set_postfix_str(path.stem)
-        res = execute(path, reports / "notebooks" / path.name, reports / "figures" / path.stem,
-                      quick=quick, seed=seed)
+        res = execute(
+            path,
+            reports / "notebooks" / path.name,
+            reports / "figures" / path.stem,
+            quick=quick,
+            seed=seed,
+        )
         tqdm.write(res.summary())
         results.append(res)
     (reports / "summary.json").write_text(
-        json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n")
+        json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n"
+    )
     return results

@@ -5,13 +5,9 @@ import open3d as o3d
 import pytest
 
 from labkit import camera as C
-from labkit import datasets, io
+from labkit import datasets, fusion, io
 from labkit.errors import DataFormatError, DatasetNotFoundError
 from tests.conftest import require_dataset
-
-
-def _mean_nn(a, b):
-    return float(np.asarray(a.compute_point_cloud_distance(b)).mean())
 
 
 def test_tum_depth_scale_convention():
@@ -37,10 +33,9 @@ def test_redwood_trajectory_convention_is_camera_to_world():
     require_dataset("redwood_synthetic")
     frames = datasets.redwood_frames()
     assert len(frames) == 5
-    clouds = [f.to_pointcloud(stride=2) for f in frames]
-    right = _mean_nn(clouds[4], clouds[0])
+    right = fusion.pose_consistency(frames)[4]
     wrong = [C.Frame(f.rgb, f.depth, f.intrinsics, C.invert(f.T_world_cam)) for f in frames]
-    inverted = _mean_nn(wrong[4].to_pointcloud(stride=2), wrong[0].to_pointcloud(stride=2))
+    inverted = fusion.pose_consistency(wrong)[4]
     assert right < 0.01, right  # about 6 mm
     assert inverted > 0.03, inverted
 
@@ -65,12 +60,14 @@ def test_icl_nuim_is_right_handed_and_upright():
     for i in (3, 4):
         d = np.asarray(clouds[i].compute_point_cloud_distance(clouds[0]))
         assert np.median(d) < 0.03
-    F = np.diag([1.0, -1.0, 1.0, 1.0])
     mirrored = []
     for f in (frames[0], frames[4]):
         pts, _, _ = C.backproject(f.depth, f.intrinsics, stride=4)
-        mirrored.append(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(
-            C.apply(f.T_world_cam, pts * [1, -1, 1]))))
+        mirrored.append(
+            o3d.geometry.PointCloud(
+                o3d.utility.Vector3dVector(C.apply(f.T_world_cam, pts * [1, -1, 1]))
+            )
+        )
     d = np.asarray(mirrored[1].compute_point_cloud_distance(mirrored[0]))
     assert np.median(d) > 0.04  # about 5.7 cm against 1.3 cm
 

@@ -74,6 +74,7 @@ def test_mesh_round_trip(tmp_path, ext):
     mesh = o3d.geometry.TriangleMesh.create_sphere(0.1, resolution=8)
     io.write_mesh(tmp_path / f"s{ext}", mesh)
     back = io.read_mesh(tmp_path / f"s{ext}")
+
     # compare the triangles as coordinate triples (readers may renumber vertices)
     def tris(m):
         t = np.asarray(m.vertices)[np.asarray(m.triangles)].round(6)
@@ -122,9 +123,14 @@ def test_redwood_log_round_trip(tmp_path, rng):
 def test_capture_session_keeps_frames_written_before_a_fault(tmp_path, rng):
     intr = C.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
     frames = [
-        C.Frame(rng.integers(0, 256, (6, 8, 3), dtype=np.uint8),
-                np.round(rng.uniform(0.5, 2, (6, 8)), 3).astype(np.float32), intr,
-                C.make_pose(C.rot_z(0.1 * i), [i, 0, 0]), timestamp=i / 30, meta={"angle_deg": 30 * i})
+        C.Frame(
+            rng.integers(0, 256, (6, 8, 3), dtype=np.uint8),
+            np.round(rng.uniform(0.5, 2, (6, 8)), 3).astype(np.float32),
+            intr,
+            C.make_pose(C.rot_z(0.1 * i), [i, 0, 0]),
+            timestamp=i / 30,
+            meta={"angle_deg": 30 * i},
+        )
         for i in range(3)
     ]
     with pytest.raises(RuntimeError, match="servo"):

@@ -1,0 +1,98 @@
+"""Fusion of RGB-D frames into one world-frame point cloud (and Open3D's TSDF volume)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+
+from labkit.camera import Frame
+from labkit.errors import ConfigError
+
+__all__ = ["fuse_point_clouds", "tsdf_fuse", "cloud_distance"]
+
+
+def fuse_point_clouds(
+    frames: Iterable[Frame],
+    *,
+    voxel_size: float | None = 0.01,
+    stride: int = 1,
+    depth_max: float | None = None,
+):
+    """Back-project every frame with its ``T_world_cam`` and merge the clouds.
+
+    Parameters
+    ----------
+    frames : iterable of Frame
+    voxel_size : float, metres, or None
+        Voxel down-sampling of the merged cloud (None keeps every point).
+    stride : int
+        Pixel stride of the back-projection.
+    depth_max : float, metres, optional
+        Truncate depth beyond this (the room scan truncates at 6 m).
+
+    Returns
+    -------
+    open3d.geometry.PointCloud in the world frame (coloured when the frames have colour).
+    """
+    import open3d as o3d
+
+    merged = o3d.geometry.PointCloud()
+    n = 0
+    for frame in frames:
+        merged += frame.to_pointcloud(stride=stride, depth_max=depth_max)
+        n += 1
+    if n == 0:
+        raise ConfigError("fuse_point_clouds: no frames given")
+    if voxel_size:
+        merged = merged.voxel_down_sample(voxel_size)
+    return merged
+
+
+def tsdf_fuse(
+    frames: Iterable[Frame],
+    *,
+    voxel_size: float = 0.01,
+    sdf_trunc: float | None = None,
+    depth_max: float = 6.0,
+):
+    """Integrate frames into Open3D's scalable TSDF volume; returns the volume.
+
+    ``sdf_trunc`` defaults to 4 voxels. Extract with ``volume.extract_triangle_mesh()`` or
+    ``volume.extract_point_cloud()``. Distortion in the intrinsics is ignored (TSDF uses a
+    pinhole), so undistort first.
+    """
+    import open3d as o3d
+
+    from labkit.camera import invert
+
+    volume = o3d.pipelines.integration.ScalableTSDFVolume(
+        voxel_length=voxel_size,
+        sdf_trunc=sdf_trunc or 4 * voxel_size,
+        color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8,
+    )
+    for f in frames:
+        rgb = f.rgb if f.rgb is not None else np.full(f.depth.shape + (3,), 128, np.uint8)
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(rgb)),
+            o3d.geometry.Image(np.ascontiguousarray(f.depth)),
+            depth_scale=1.0,
+            depth_trunc=depth_max,
+            convert_rgb_to_intensity=False,
+        )
+        volume.integrate(rgbd, f.intrinsics.to_open3d(), invert(f.T_world_cam))
+    return volume
+
+
+def cloud_distance(source, target) -> np.ndarray:
+    """Distance (metres) from each point of ``source`` to its nearest point in ``target``."""
+    return np.asarray(source.compute_point_cloud_distance(target))
+
+
+def pose_consistency(frames: list[Frame], reference: int = 0, *, stride: int = 2) -> np.ndarray:
+    """Mean nearest-neighbour distance (metres) from each frame's world cloud to the reference
+    frame's: a few millimetres when the poses and their convention are right."""
+    ref = frames[reference].to_pointcloud(stride=stride)
+    return np.array(
+        [float(cloud_distance(f.to_pointcloud(stride=stride), ref).mean()) for f in frames]
+    )
