@@ -117,8 +117,8 @@ def run_experiment(
 ) -> dict[str, Any]:
     """Run one experiment end to end and write ``out_dir/metrics.json``."""
     out_dir = Path(out_dir)
-    config = load_config(name, overrides, quick=quick, seed=seed)
     func = resolve(name)
+    config = load_config(name, overrides, quick=quick, seed=seed)
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     metrics = dict(func(config, out_dir))

@@ -68,6 +68,7 @@ def execute(
             str(out_notebook),
             parameters={"QUICK": bool(quick), "OUT_DIR": str(out_dir), "SEED": int(seed)},
             kernel_name=kernel_name(),
+            language="python",
             cwd=str(path.parent),
             progress_bar=False,
             execution_timeout=timeout_s,
