@@ -28,7 +28,7 @@ test: setup lint
 	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
 
 lint: setup
-	$(PY) -m ruff check labkit tests experiments
+	$(PY) -m ruff check .
 
 lab: setup
 	$(VENV)/bin/jupyter lab notebooks/

@@ -96,3 +96,53 @@ def pose_consistency(frames: list[Frame], reference: int = 0, *, stride: int = 2
     return np.array(
         [float(cloud_distance(f.to_pointcloud(stride=stride), ref).mean()) for f in frames]
     )
+
+
+def frame_cloud(
+    frame: Frame,
+    *,
+    stride: int = 1,
+    depth_max: float | None = None,
+    normals_radius: float | None = 0.1,
+    normals_max_nn: int = 30,
+):
+    """World-frame cloud of one frame with normals oriented towards the camera.
+
+    Normals use Open3D's hybrid KD-tree search (``normals_radius`` metres, at most
+    ``normals_max_nn`` neighbours; the study's 0.1 m / 30), estimated in the camera frame
+    and oriented towards the optical centre before the world transform, so that each
+    normal points to where it was seen from. ``normals_radius=None`` skips normals.
+    """
+    import open3d as o3d
+
+    pcd = frame.to_pointcloud(world=False, stride=stride, depth_max=depth_max)
+    if normals_radius and len(pcd.points) >= 3:
+        pcd.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(radius=normals_radius, max_nn=normals_max_nn)
+        )
+        pcd.orient_normals_towards_camera_location(np.zeros(3))
+    return pcd.transform(frame.T_world_cam)
+
+
+def crop_box(pcd, center, size):
+    """Keep the points inside an axis-aligned box (``center`` and ``size`` in metres)."""
+    import open3d as o3d
+
+    c = np.asarray(center, dtype=np.float64)
+    half = 0.5 * np.asarray(size, dtype=np.float64)
+    if np.any(half <= 0):
+        raise ConfigError(f"crop_box size {size!r}: every side must be positive")
+    box = o3d.geometry.AxisAlignedBoundingBox(c - half, c + half)
+    return pcd.crop(box)
+
+
+def remove_outliers(pcd, nb_neighbors: int = 100, std_ratio: float = 2.0):
+    """Statistical outlier removal (the study's 100 neighbours, 2.0 sigma).
+
+    Returns the filtered cloud; clouds with fewer points than ``nb_neighbors`` come back
+    unchanged (the statistic is undefined there).
+    """
+    if len(pcd.points) <= nb_neighbors:
+        return pcd
+    filtered, _ = pcd.remove_statistical_outlier(nb_neighbors=nb_neighbors, std_ratio=std_ratio)
+    return filtered

@@ -1,0 +1,247 @@
+"""Reconstruction metrics against ground truth.
+
+All inputs are ``(N, 3)`` arrays in metres (or Open3D point clouds); results in millimetres or
+percent as their names say. Definitions follow Tanks and Temples (Knapitsch et al. 2017):
+precision is the share of reconstructed points within ``tau`` of the ground truth, recall
+(completeness) the share of ground-truth samples within ``tau`` of the reconstruction, and the
+F-score their harmonic mean.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from labkit.errors import ConfigError
+
+__all__ = [
+    "as_points",
+    "nearest_distances",
+    "reconstruction_metrics",
+    "voxel_gap_pct",
+    "plane_fit",
+    "plane_residuals",
+    "wall_rms",
+    "seam_gap_mm",
+    "drift_per_2m_mm",
+]
+
+
+def as_points(cloud) -> np.ndarray:
+    """``(N, 3)`` float64 array from an array or an Open3D point cloud / mesh."""
+    if hasattr(cloud, "points"):
+        return np.asarray(cloud.points, dtype=np.float64)
+    if hasattr(cloud, "vertices"):
+        return np.asarray(cloud.vertices, dtype=np.float64)
+    pts = np.asarray(cloud, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ConfigError(f"points have shape {pts.shape}: expected (N, 3)")
+    return pts
+
+
+def nearest_distances(source, target) -> np.ndarray:
+    """Distance (metres) from every source point to its nearest target point (KD-tree)."""
+    from scipy.spatial import cKDTree
+
+    src, tgt = as_points(source), as_points(target)
+    if len(tgt) == 0:
+        return np.full(len(src), np.inf)
+    d, _ = cKDTree(tgt).query(src, k=1, workers=-1)
+    return d
+
+
+def reconstruction_metrics(recon, gt_samples, tau_m: float, gt_mesh=None) -> dict[str, float]:
+    """Accuracy, completeness and F-score of a reconstruction.
+
+    Parameters
+    ----------
+    recon : (N, 3) reconstructed points, metres
+    gt_samples : (M, 3) points sampled uniformly on the ground-truth surface (200k or more)
+    tau_m : float, metres
+        Distance threshold (2 mm for the figure, 10 mm for rooms).
+    gt_mesh : open3d.geometry.TriangleMesh, optional
+        When given, the reconstruction-to-truth distance is the exact point-to-surface
+        distance (Open3D ray-casting scene) instead of the distance to the nearest sample.
+
+    Returns
+    -------
+    dict with ``accuracy_mm`` (mean recon -> truth distance), ``accuracy_median_mm``,
+    ``precision_pct``, ``completeness_pct`` (truth samples within tau of recon),
+    ``fscore`` (in [0, 1]), ``tau_mm``, ``points``.
+    """
+    if tau_m <= 0:
+        raise ConfigError(f"tau_m={tau_m}: must be positive (metres)")
+    rec, gt = as_points(recon), as_points(gt_samples)
+    if len(rec) == 0:
+        return {
+            "accuracy_mm": float("nan"),
+            "accuracy_median_mm": float("nan"),
+            "precision_pct": 0.0,
+            "completeness_pct": 0.0,
+            "fscore": 0.0,
+            "tau_mm": 1000 * tau_m,
+            "points": 0,
+        }
+    if gt_mesh is not None:
+        d_acc = mesh_distances(rec, gt_mesh)
+    else:
+        d_acc = nearest_distances(rec, gt)
+    d_comp = nearest_distances(gt, rec)
+    precision = float(np.mean(d_acc < tau_m))
+    recall = float(np.mean(d_comp < tau_m))
+    f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
+    return {
+        "accuracy_mm": 1000 * float(d_acc.mean()),
+        "accuracy_median_mm": 1000 * float(np.median(d_acc)),
+        "precision_pct": 100 * precision,
+        "completeness_pct": 100 * recall,
+        "fscore": f,
+        "tau_mm": 1000 * tau_m,
+        "points": int(len(rec)),
+    }
+
+
+def mesh_distances(points, mesh) -> np.ndarray:
+    """Exact unsigned distance (metres) from points to a triangle mesh's surface."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
+    q = o3d.core.Tensor(as_points(points).astype(np.float32))
+    return scene.compute_distance(q).numpy().astype(np.float64)
+
+
+def voxel_gap_pct(recon, gt_samples, voxel_m: float = 0.05) -> float:
+    """Share (%) of voxels holding ground-truth surface that hold no reconstructed point.
+
+    The study's "missing-data volume" at 5 cm voxels. The voxel grid is anchored at the
+    world origin so that two reconstructions of the same scene are compared on one grid.
+    """
+    if voxel_m <= 0:
+        raise ConfigError(f"voxel_m={voxel_m}: must be positive (metres)")
+    gt_keys = np.unique(np.floor(as_points(gt_samples) / voxel_m).astype(np.int64), axis=0)
+    rec = as_points(recon)
+    if len(rec) == 0:
+        return 100.0
+    rec_keys = np.unique(np.floor(rec / voxel_m).astype(np.int64), axis=0)
+    # membership of gt voxels in the reconstructed set, via a structured view
+    dt = np.dtype((np.void, gt_keys.dtype.itemsize * 3))
+    hit = np.isin(
+        np.ascontiguousarray(gt_keys).view(dt).ravel(),
+        np.ascontiguousarray(rec_keys).view(dt).ravel(),
+    )
+    return 100.0 * float(1.0 - hit.mean())
+
+
+def plane_fit(points) -> tuple[np.ndarray, float]:
+    """Least-squares plane ``n . x = d`` through points (SVD); returns unit ``n`` and ``d``."""
+    pts = as_points(points)
+    if len(pts) < 3:
+        raise ConfigError(f"plane_fit needs at least 3 points, got {len(pts)}")
+    c = pts.mean(axis=0)
+    _, _, vt = np.linalg.svd(pts - c, full_matrices=False)
+    n = vt[-1]
+    return n, float(n @ c)
+
+
+def plane_residuals(points, normal, offset) -> np.ndarray:
+    """Signed distances (metres) of points to the plane ``normal . x = offset``."""
+    n = np.asarray(normal, dtype=np.float64)
+    norm = np.linalg.norm(n)
+    return (as_points(points) @ n - offset) / norm
+
+
+def wall_rms(points, normal, offset, *, band_m: float = 0.05, bounds=None) -> dict[str, float]:
+    """RMS residual of the points on a plane wall, to the true plane and to a fitted plane.
+
+    Parameters
+    ----------
+    points : (N, 3) reconstructed points (or mesh vertices), metres
+    normal, offset : the true wall plane ``normal . x = offset``
+    band_m : points within this distance of the true plane count as the wall's
+    bounds : ((xmin, ymin, zmin), (xmax, ymax, zmax)), optional
+        Restrict to the wall's extent (away from corners and furniture).
+
+    Returns
+    -------
+    dict with ``wall_rms_mm`` (to the true plane), ``wall_rms_fit_mm`` (to the plane fitted to
+    the same points, which a real user can measure too), ``wall_points``.
+    """
+    pts = as_points(points)
+    if bounds is not None:
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        pts = pts[np.all((pts >= lo) & (pts <= hi), axis=1)]
+    r = plane_residuals(pts, normal, offset)
+    on = np.abs(r) < band_m
+    pts, r = pts[on], r[on]
+    if len(pts) < 3:
+        return {"wall_rms_mm": float("nan"), "wall_rms_fit_mm": float("nan"), "wall_points": 0}
+    n_fit, d_fit = plane_fit(pts)
+    r_fit = plane_residuals(pts, n_fit, d_fit)
+    return {
+        "wall_rms_mm": 1000 * float(np.sqrt(np.mean(r**2))),
+        "wall_rms_fit_mm": 1000 * float(np.sqrt(np.mean(r_fit**2))),
+        "wall_points": int(len(pts)),
+    }
+
+
+def seam_gap_mm(
+    points_a,
+    points_b,
+    normal,
+    offset,
+    *,
+    band_m: float = 0.05,
+    radius_m: float = 0.02,
+    min_neighbours: int = 5,
+) -> float:
+    """Median gap (mm) between two reconstructions of the same wall where they overlap.
+
+    For every wall point of ``b`` with at least ``min_neighbours`` wall points of ``a`` within
+    ``radius_m`` (measured in the wall plane), the gap is the distance along the wall normal
+    between the point and the mean of those neighbours. Returns NaN without overlap.
+    """
+    from scipy.spatial import cKDTree
+
+    n = np.asarray(normal, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    a, b = as_points(points_a), as_points(points_b)
+    a = a[np.abs(plane_residuals(a, n, offset)) < band_m]
+    b = b[np.abs(plane_residuals(b, n, offset)) < band_m]
+    if len(a) < min_neighbours or len(b) == 0:
+        return float("nan")
+    # in-plane coordinates
+    e1 = np.cross(n, [1.0, 0, 0] if abs(n[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(n, e1)
+    a2, b2 = np.c_[a @ e1, a @ e2], np.c_[b @ e1, b @ e2]
+    tree = cKDTree(a2)
+    neigh = tree.query_ball_point(b2, r=radius_m, workers=-1)
+    ha, hb = a @ n, b @ n
+    gaps = [
+        abs(hb[i] - ha[idx].mean()) for i, idx in enumerate(neigh) if len(idx) >= min_neighbours
+    ]
+    return 1000 * float(np.median(gaps)) if gaps else float("nan")
+
+
+def drift_per_2m_mm(estimated_positions, true_positions) -> float:
+    """Position error (mm) per 2 m of true path, averaged over the stops after the first.
+
+    For stop k the error ``|est_k - true_k|`` is divided by the true path length from stop 0
+    to stop k and multiplied by 2 m (the study quotes wheel-odometry drift as 3-4 cm per
+    2 m).
+
+    Parameters
+    ----------
+    estimated_positions, true_positions : (K, 2 or 3) positions of the stops, metres, in a
+        common frame whose origin is the first stop (K >= 2).
+    """
+    est = np.asarray(estimated_positions, dtype=np.float64)
+    true = np.asarray(true_positions, dtype=np.float64)
+    if est.shape != true.shape or len(est) < 2:
+        raise ConfigError("drift_per_2m_mm needs matching (K >= 2) estimated and true positions")
+    path = np.cumsum(np.linalg.norm(np.diff(true, axis=0), axis=1))
+    err = np.linalg.norm(est[1:] - true[1:], axis=1)
+    ok = path > 1e-6
+    if not np.any(ok):
+        return float("nan")
+    return 1000 * float(np.mean(err[ok] * 2.0 / path[ok]))

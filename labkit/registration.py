@@ -1,0 +1,191 @@
+"""Pose refinement: gated ICP and a pose graph over scan stops (Open3D pipelines).
+
+A refinement is only applied when it is plausible: an ICP result with a fitness below
+``min_fitness`` or a correction larger than the odometric uncertainty allows is rejected and
+logged (``IcpResult.accepted`` is False, ``reason`` says why), and the initial pose is kept.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from labkit.errors import ConfigError
+
+__all__ = ["IcpResult", "icp", "refine", "pose_graph", "correction_size"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclasses.dataclass
+class IcpResult:
+    """Outcome of one ICP refinement.
+
+    Attributes
+    ----------
+    transformation : (4, 4) the pose to use (the refined one when accepted, else the initial)
+    refined : (4, 4) what ICP returned, whether applied or not
+    fitness : share of source points with a correspondence within the threshold
+    inlier_rmse : metres, RMS distance of those correspondences
+    accepted : whether the refinement was applied
+    reason : why it was rejected ("" when accepted)
+    correction_m, correction_deg : size of the refinement relative to the initial pose
+    """
+
+    transformation: np.ndarray
+    refined: np.ndarray
+    fitness: float
+    inlier_rmse: float
+    accepted: bool
+    reason: str = ""
+    correction_m: float = 0.0
+    correction_deg: float = 0.0
+    information: np.ndarray | None = None
+
+
+def correction_size(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
+    """Translation (m) and rotation angle (deg) of ``T_b`` relative to ``T_a``."""
+    D = np.linalg.inv(T_a) @ T_b
+    angle = math.degrees(math.acos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)))
+    return float(np.linalg.norm(D[:3, 3])), angle
+
+
+def icp(
+    source,
+    target,
+    init: np.ndarray,
+    threshold_m: float,
+    *,
+    max_iterations: int = 50,
+    method: str = "point_to_plane",
+):
+    """Raw Open3D ICP; ``method`` is ``point_to_plane`` (target needs normals) or
+    ``point_to_point``. Returns Open3D's registration result."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    if threshold_m <= 0:
+        raise ConfigError(f"threshold_m={threshold_m}: must be positive (metres)")
+    if method == "point_to_plane":
+        if not target.has_normals():
+            raise ConfigError("point_to_plane ICP needs target normals: estimate them first")
+        estimation = reg.TransformationEstimationPointToPlane()
+    elif method == "point_to_point":
+        estimation = reg.TransformationEstimationPointToPoint()
+    else:
+        raise ConfigError(f"ICP method {method!r}: use 'point_to_plane' or 'point_to_point'")
+    return reg.registration_icp(
+        source,
+        target,
+        threshold_m,
+        np.asarray(init, dtype=np.float64),
+        estimation,
+        reg.ICPConvergenceCriteria(max_iteration=max_iterations),
+    )
+
+
+def refine(
+    source,
+    target,
+    init: np.ndarray,
+    *,
+    threshold_m: float,
+    max_iterations: int = 50,
+    method: str = "point_to_plane",
+    min_fitness: float = 0.3,
+    max_correction_m: float | None = None,
+    max_correction_deg: float | None = None,
+    label: str = "",
+) -> IcpResult:
+    """Gated ICP: refine ``init`` (the pose of ``source`` in ``target``'s frame) and accept
+    the result only when ``fitness >= min_fitness`` and the correction stays within
+    ``max_correction_m`` / ``max_correction_deg`` (the odometric uncertainty)."""
+    import open3d as o3d
+
+    init = np.asarray(init, dtype=np.float64)
+    if len(source.points) == 0 or len(target.points) == 0:
+        return IcpResult(init, init, 0.0, float("inf"), False, "empty cloud")
+    res = icp(source, target, init, threshold_m, max_iterations=max_iterations, method=method)
+    T = np.asarray(res.transformation)
+    dt, dr = correction_size(init, T)
+    reason = ""
+    if res.fitness < min_fitness:
+        reason = f"fitness {res.fitness:.3f} < {min_fitness}"
+    elif max_correction_m is not None and dt > max_correction_m:
+        reason = f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
+    elif max_correction_deg is not None and dr > max_correction_deg:
+        reason = f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    accepted = not reason
+    if not accepted:
+        log.warning("ICP refinement %s rejected: %s", label, reason)
+    info = o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+        source, target, threshold_m, T if accepted else init
+    )
+    return IcpResult(
+        T if accepted else init,
+        T,
+        float(res.fitness),
+        float(res.inlier_rmse),
+        accepted,
+        reason,
+        dt,
+        dr,
+        np.asarray(info),
+    )
+
+
+def pose_graph(
+    poses: list[np.ndarray],
+    edges: list[tuple[int, int, np.ndarray, np.ndarray, bool]],
+    *,
+    max_correspondence_m: float = 0.1,
+    reference: int = 0,
+) -> list[np.ndarray]:
+    """Globally optimise node poses (``T_world_node``) from relative measurements.
+
+    Parameters
+    ----------
+    poses : initial ``T_world_node`` of each node (odometry)
+    edges : ``(i, j, T_i_j, information (6x6), uncertain)``: node j expressed in node i's
+        frame (Open3D's convention: the edge's transformation maps j's points into i), with
+        its information matrix; ``uncertain=True`` for loop closures / ICP edges that the
+        optimiser may prune, False for odometry.
+    reference : the node held fixed.
+
+    Returns
+    -------
+    list of optimised ``T_world_node``.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    graph = reg.PoseGraph()
+    for T in poses:
+        graph.nodes.append(reg.PoseGraphNode(np.asarray(T, dtype=np.float64)))
+    for i, j, T_ij, info, uncertain in edges:
+        # Open3D's edge (source=j, target=i) holds the transform from j to i
+        graph.edges.append(
+            reg.PoseGraphEdge(
+                j,
+                i,
+                np.asarray(T_ij, dtype=np.float64),
+                np.asarray(info, dtype=np.float64),
+                uncertain,
+            )
+        )
+    option = reg.GlobalOptimizationOption(
+        max_correspondence_distance=max_correspondence_m,
+        edge_prune_threshold=0.25,
+        reference_node=reference,
+    )
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        reg.global_optimization(
+            graph,
+            reg.GlobalOptimizationLevenbergMarquardt(),
+            reg.GlobalOptimizationConvergenceCriteria(),
+            option,
+        )
+    return [np.asarray(n.pose) for n in graph.nodes]

@@ -1,0 +1,80 @@
+import numpy as np
+import open3d as o3d
+import pytest
+
+from labkit import camera as C
+from labkit import meshing, registration
+from labkit.metrics import mesh_distances
+
+
+def _room_corner(rng, n=30_000):
+    """Three orthogonal planes (floor and two walls): ICP is well constrained."""
+    k = n // 3
+    floor = np.c_[rng.uniform(0, 2, k), rng.uniform(0, 2, k), np.zeros(k)]
+    wall1 = np.c_[np.zeros(k), rng.uniform(0, 2, k), rng.uniform(0, 2, k)]
+    wall2 = np.c_[rng.uniform(0, 2, k), np.zeros(k), rng.uniform(0, 2, k)]
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.r_[floor, wall1, wall2]))
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=0.1, max_nn=30))
+    return pcd
+
+
+def test_gated_icp_recovers_a_small_offset(rng):
+    target = _room_corner(rng)
+    true = C.make_pose(C.rot_z(np.radians(1.0)), [0.02, -0.015, 0.01])
+    source = o3d.geometry.PointCloud(target).transform(np.linalg.inv(true))
+    res = registration.refine(
+        source, target, np.eye(4), threshold_m=0.1, max_iterations=50, max_correction_m=0.05
+    )
+    assert res.accepted, res.reason
+    dt, dr = registration.correction_size(true, res.transformation)
+    assert dt < 1e-3 and dr < 0.05
+    assert res.fitness > 0.95 and res.inlier_rmse < 1e-3
+
+
+def test_refinement_larger_than_the_uncertainty_is_rejected(rng):
+    target = _room_corner(rng)
+    true = C.make_pose(None, [0.04, 0.0, 0.0])
+    source = o3d.geometry.PointCloud(target).transform(np.linalg.inv(true))
+    res = registration.refine(source, target, np.eye(4), threshold_m=0.1, max_correction_m=0.02)
+    assert not res.accepted
+    assert "translation jump" in res.reason
+    np.testing.assert_array_equal(res.transformation, np.eye(4))  # the initial pose is kept
+
+
+def test_low_fitness_is_rejected(rng):
+    target = _room_corner(rng)
+    source = o3d.geometry.PointCloud(target).translate([5.0, 5.0, 5.0])
+    res = registration.refine(source, target, np.eye(4), threshold_m=0.05, min_fitness=0.3)
+    assert not res.accepted and "fitness" in res.reason
+
+
+def test_pose_graph_spreads_a_loop_closure_error():
+    # three nodes on a line; odometry says 1 m steps, a loop edge says node 2 is at 1.9 m
+    info = np.eye(6) * 100
+    odo = [C.make_pose(None, [i * 1.0, 0, 0]) for i in range(3)]
+    step = C.make_pose(None, [1.0, 0, 0])
+    edges = [
+        (0, 1, step, info, False),
+        (1, 2, step, info, False),
+        (0, 2, C.make_pose(None, [1.9, 0, 0]), info * 10, True),
+    ]
+    out = registration.pose_graph(odo, edges)
+    np.testing.assert_allclose(out[0], np.eye(4), atol=1e-9)
+    x2 = out[2][0, 3]
+    assert 1.9 <= x2 < 1.95  # pulled towards the stronger loop measurement
+    assert 0.9 < out[1][0, 3] < 1.0
+
+
+def test_poisson_mesh_of_a_sphere(rng):
+    v = rng.normal(size=(20_000, 3))
+    v /= np.linalg.norm(v, axis=1, keepdims=True)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(0.1 * v))
+    pcd.normals = o3d.utility.Vector3dVector(v)
+    mesh = meshing.poisson_mesh(pcd, depth=7, smooth_iterations=2, crop_to_cloud=False)
+    r = np.linalg.norm(np.asarray(mesh.vertices), axis=1)
+    assert np.abs(r - 0.1).mean() < 0.001
+    gt = o3d.geometry.TriangleMesh.create_sphere(0.1, resolution=100)
+    d = mesh_distances(meshing.mesh_points(mesh, 20_000), gt)
+    assert d.mean() < 0.001
+    with pytest.raises(Exception, match="normals"):
+        meshing.poisson_mesh(o3d.geometry.PointCloud(pcd.points))
