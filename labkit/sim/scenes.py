@@ -1,0 +1,656 @@
+"""Procedural scenes of the digital twin, each from a seed and a few named parameters.
+
+- :func:`figurine`, :func:`bunny`: small objects on a plinth for the turntable scan (Study A,
+  stage 1), inside the 0.26 x 0.26 x 0.2 m crop box centred at the world origin, z in [0, 0.2].
+- :func:`room`: a furnished 4 x 3.5 x 2.6 m room (Study A, stages 2-3) with named plain walls
+  and their true planes.
+- :func:`depth_environments`: the five household environments of Study B, each with a far
+  wall ~2 m ahead of a start pose.
+- :func:`random_room` / :func:`random_rooms`: further random rooms for training and held-out
+  tests, disjoint from the five study environments.
+
+World frame: z up, floor at z = 0, metres. ``scene.planes[name] = (n, d)`` with
+``n @ p + d = 0`` on the plane and ``n`` pointing into free space.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+import numpy as np
+
+from labkit.camera import make_pose
+from labkit.errors import ConfigError, DatasetNotFoundError
+from labkit.sim.scene import Light, Material, Scene, box, box_minmax, cylinder, lathe, rod
+
+__all__ = [
+    "CROP_BOX_MIN",
+    "CROP_BOX_MAX",
+    "figurine",
+    "bunny",
+    "room",
+    "depth_environments",
+    "random_room",
+    "random_rooms",
+    "look_at",
+]
+
+CROP_BOX_MIN = np.array([-0.13, -0.13, 0.0])
+"""Study A's figure-scan crop box (0.26 x 0.26 x 0.2 m) around the object, min corner, m."""
+CROP_BOX_MAX = np.array([0.13, 0.13, 0.2])
+"""Max corner of the crop box, metres."""
+
+# salts that separate the random streams of the builders (disjoint seeds)
+_SALT_ENV = 0x5EED_E7
+_SALT_TRAIN = 0x7A1_2
+_SALT_TEST = 0x7E57_3
+
+
+def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """``T_world_cam`` of an OpenCV camera at ``eye`` looking at ``target`` (z forward, y down).
+
+    Parameters
+    ----------
+    eye, target : (3,) float, metres, world frame
+    up : (3,) float, world up (default +z)
+    """
+    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
+    z = target - eye
+    if np.linalg.norm(z) == 0:
+        raise ConfigError("look_at: eye and target coincide")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ConfigError("look_at: viewing direction is parallel to up; pass another up")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_pose(np.stack([x, y, z], axis=1), eye)
+
+
+def _plane(n, point) -> tuple[np.ndarray, float]:
+    n = np.asarray(n, dtype=np.float64)
+    n = n / np.linalg.norm(n)
+    return n, float(-n @ np.asarray(point, dtype=np.float64))
+
+
+# --------------------------------------------------------------------------------------------
+# Figure-scan objects
+# --------------------------------------------------------------------------------------------
+
+
+def _plinth(scene: Scene, radius_m: float, height_m: float) -> None:
+    mat = Material("plinth_wood", (0.55, 0.42, 0.3), texture="wood", albedo2=(0.35, 0.24, 0.15),
+                   texture_scale_m=0.03)
+    scene.add(cylinder(radius_m, height_m, (0, 0, 0), 64), "plinth", mat, region="support")
+    table = Material("table", (0.75, 0.75, 0.72), surface="textureless")
+    scene.add(box((2.0, 2.0, 0.02), (0, 0, -0.01)), "table", table, region="floor")
+    scene.planes["table"] = _plane((0, 0, 1), (0, 0, 0))
+    scene.lights = [
+        Light("point", (0.6, -0.5, 1.2), intensity=1.4),
+        Light("point", (-0.8, 0.6, 1.0), intensity=0.6, cast_shadows=False),
+    ]
+    scene.ambient = 0.3
+
+
+def figurine(
+    seed: int = 0,
+    plinth_radius_m: float = 0.11,
+    plinth_height_m: float = 0.01,
+    body_height_m: float = 0.12,
+    arm_radius_m: float = 0.004,
+) -> Scene:
+    """A small figurine on a plinth for the turntable scan.
+
+    A cup-shaped body (lathe profile with an open cavity: a real concavity), a small bowl
+    beside it, two thin arms (rods of ``arm_radius_m``), a thin ring handle and a ball head,
+    standing on a thin disc plinth on a table top at z = 0. Everything lies inside the crop
+    box ``CROP_BOX_MIN .. CROP_BOX_MAX`` (x, y in [-0.13, 0.13], z in [0, 0.2]); the table top
+    (object "table", region "floor") is the support plane just below z = 0.
+
+    Parameters
+    ----------
+    seed : int, default 0
+        Jitters proportions and colours (a few millimetres / percent).
+    plinth_radius_m : float, metres, default 0.11
+    plinth_height_m : float, metres, default 0.01
+    body_height_m : float, metres, default 0.12
+    arm_radius_m : float, metres, default 0.004 (the thin parts)
+    """
+    if not 0 < plinth_radius_m <= 0.13:
+        raise ConfigError(f"figurine: plinth_radius_m={plinth_radius_m}; must be in (0, 0.13]")
+    if not 0.02 <= body_height_m <= 0.14:
+        raise ConfigError(f"figurine: body_height_m={body_height_m}; must be in [0.02, 0.14]")
+    rng = np.random.default_rng([int(seed), 0xF16])
+    j = lambda s: 1.0 + rng.uniform(-s, s)  # noqa: E731
+    sc = Scene(name=f"figurine_{seed}")
+    _plinth(sc, plinth_radius_m, plinth_height_m)
+    z0 = plinth_height_m
+    hb = body_height_m * j(0.05)
+    rb = 0.035 * j(0.08)
+    # cup body: outside up, rim, inside down to an inner floor (open cavity)
+    prof = np.array([
+        [0.0, 0.0], [rb * 0.8, 0.0], [rb, 0.15 * hb], [rb * 1.1, 0.5 * hb], [rb * 0.8, 0.85 * hb],
+        [rb * 0.9, hb], [rb * 0.75, hb], [rb * 0.65, 0.85 * hb], [rb * 0.9, 0.5 * hb],
+        [rb * 0.75, 0.3 * hb], [0.0, 0.3 * hb],
+    ])
+    body_mat = Material("glaze", (0.75, 0.35, 0.25), texture="noise", albedo2=(0.55, 0.2, 0.15),
+                        texture_scale_m=0.02, seed=int(seed))
+    bid = sc.add_material(body_mat)
+    sc.add(lathe(prof, (0, 0, z0), 48), "body", bid)
+    # ball head on a neck rod, offset so the cup stays open
+    sc.add(rod((0.0, rb * 1.2, z0 + 0.7 * hb), (0.0, rb * 1.6, z0 + hb + 0.02), 0.006), "neck", bid)
+    sc.add(_sphere(0.018 * j(0.1), (0.0, rb * 1.7, z0 + hb + 0.035)), "head", bid)
+    # thin arms
+    arm_mat = sc.add_material(Material("arm_paint", (0.2, 0.45, 0.7)))
+    za = z0 + 0.55 * hb
+    sc.add(rod((rb * 1.05, 0, za), (0.085, 0.02, za + 0.04 * j(0.2)), arm_radius_m), "arm_right",
+           arm_mat)
+    sc.add(rod((-rb * 1.05, 0, za), (-0.085, -0.015, za + 0.03 * j(0.2)), arm_radius_m),
+           "arm_left", arm_mat)
+    # ring handle on the back (thin torus)
+    import open3d as o3d
+
+    ring = o3d.geometry.TriangleMesh.create_torus(0.022, 0.0035, 48, 12)
+    ring.rotate(np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), center=(0, 0, 0))  # vertical
+    ring.translate((0.0, -rb - 0.018, z0 + 0.5 * hb))
+    sc.add(ring, "handle", arm_mat)
+    # small bowl beside the body (concave)
+    rbo = 0.028 * j(0.1)
+    hbo = 0.025
+    bowl = np.array([[0, 0], [rbo * 0.5, 0], [rbo, hbo], [rbo * 0.9, hbo], [rbo * 0.45, 0.15 * hbo],
+                     [0, 0.15 * hbo]])
+    sc.add(lathe(bowl, (0.06, -0.06, z0), 40), "bowl",
+           Material("bowl_glaze", (0.85, 0.8, 0.6), surface="matte"))
+    sc.meta.update(crop_box=(CROP_BOX_MIN.copy(), CROP_BOX_MAX.copy()), seed=int(seed))
+    return sc
+
+
+def _sphere(radius: float, center) -> object:
+    import open3d as o3d
+
+    m = o3d.geometry.TriangleMesh.create_sphere(radius, 20)
+    m.translate(tuple(float(c) for c in center))
+    return m
+
+
+def bunny(
+    seed: int = 0,
+    height_m: float = 0.15,
+    plinth_radius_m: float = 0.11,
+    plinth_height_m: float = 0.01,
+    resolution: int = 1,
+) -> Scene:
+    """The Stanford bunny on a plinth, placed like :func:`figurine` (inside the crop box).
+
+    Parameters
+    ----------
+    seed : int, default 0
+        Yaw of the bunny on the plinth (uniform) and its colour.
+    height_m : float, metres, default 0.15
+        Bunny height after scaling (the mesh is rescaled uniformly; must leave it inside the
+        crop box).
+    plinth_radius_m, plinth_height_m : float, metres, default 0.11, 0.01
+    resolution : int, default 1
+        1 = full mesh, 2..4 = decimated (``labkit.datasets.bunny_mesh_path``).
+
+    Raises
+    ------
+    DatasetNotFoundError
+        When the bunny mesh is in no data root (set ``LABKIT_DATA``).
+    """
+    import open3d as o3d
+
+    from labkit.datasets import bunny_mesh_path
+
+    path = bunny_mesh_path(resolution)
+    if not path.exists():
+        raise DatasetNotFoundError(f"bunny mesh {path} is missing: set LABKIT_DATA")
+    mesh = o3d.io.read_triangle_mesh(str(path))
+    if len(mesh.triangles) == 0:
+        raise DatasetNotFoundError(f"bunny mesh {path} could not be read")
+    rng = np.random.default_rng([int(seed), 0xB0B])
+    mesh.rotate(np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]), center=(0, 0, 0))  # y up -> z up
+    yaw = rng.uniform(0, 2 * np.pi)
+    c, s = math.cos(yaw), math.sin(yaw)
+    mesh.rotate(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]), center=(0, 0, 0))
+    v = np.asarray(mesh.vertices)
+    lo, hi = v.min(0), v.max(0)
+    scale = height_m / (hi[2] - lo[2])
+    v = (v - [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, lo[2]]) * scale
+    v[:, 2] += plinth_height_m
+    if np.any(np.abs(v[:, :2]) > 0.13) or v[:, 2].max() > 0.2:
+        raise ConfigError(
+            f"bunny: height_m={height_m} makes the bunny leave the 0.26 x 0.26 x 0.2 m crop box; "
+            "use height_m <= 0.17"
+        )
+    mesh.vertices = o3d.utility.Vector3dVector(v)
+    mesh.compute_triangle_normals()
+    sc = Scene(name=f"bunny_{seed}")
+    _plinth(sc, plinth_radius_m, plinth_height_m)
+    tint = rng.uniform(0.85, 1.0)
+    sc.add(mesh, "bunny", Material("bunny_clay", (0.78 * tint, 0.7 * tint, 0.58), texture="noise",
+                                   albedo2=(0.6, 0.52, 0.42), texture_scale_m=0.015))
+    sc.meta.update(crop_box=(CROP_BOX_MIN.copy(), CROP_BOX_MAX.copy()), seed=int(seed))
+    return sc
+
+
+# --------------------------------------------------------------------------------------------
+# The room
+# --------------------------------------------------------------------------------------------
+
+
+def _wall_with_openings(sc: Scene, name: str, axis: int, coord: float, outward: float,
+                        span: tuple[float, float], height: float, openings, mat: int,
+                        thickness: float = 0.1) -> None:
+    """A wall plane at ``x`` (axis 0) or ``y`` (axis 1) = coord, cut by rectangular openings.
+
+    ``openings``: list of (a0, a1, z0, z1) in the wall's horizontal coordinate and height. The
+    wall is built from boxes of ``thickness`` behind the interior face (towards ``outward``).
+    """
+    a0, a1 = span
+    pieces = []
+    cuts = sorted(openings)
+    # vertical strips between openings, and above/below each opening
+    edges = [a0]
+    for o in cuts:
+        edges += [o[0], o[1]]
+    edges.append(a1)
+    for i in range(0, len(edges), 2):
+        if edges[i + 1] - edges[i] > 1e-6:
+            pieces.append((edges[i], edges[i + 1], 0.0, height))
+    for o0, o1, z0, z1 in cuts:
+        if z0 > 1e-6:
+            pieces.append((o0, o1, 0.0, z0))
+        if z1 < height - 1e-6:
+            pieces.append((o0, o1, z1, height))
+    w0, w1 = sorted((coord, coord + outward * thickness))
+    for k, (p0, p1, z0, z1) in enumerate(pieces):
+        if axis == 0:
+            m = box_minmax((w0, p0, z0), (w1, p1, z1))
+        else:
+            m = box_minmax((p0, w0, z0), (p1, w1, z1))
+        sc.add(m, name if k == 0 else f"{name}_part{k}", mat, region="wall")
+
+
+def room(
+    seed: int = 0,
+    size_x_m: float = 4.0,
+    size_y_m: float = 3.5,
+    height_m: float = 2.6,
+    floor_texture: str = "wood",
+) -> Scene:
+    """A furnished room for the pan and hop-and-spin scans.
+
+    The room spans ``x in [-size_x/2, size_x/2]``, ``y in [-size_y/2, size_y/2]``,
+    ``z in [0, height]`` (default 4 x 3.5 x 2.6 m). Walls:
+
+    - ``wall_west`` (x = -2) and ``wall_south`` (y = -1.75): plain, textureless, no openings
+      (``scene.meta["plain_walls"]``);
+    - ``wall_north`` (y = +1.75): a door opening 0.9 x 2.05 m onto a corridor (its far wall
+      ``corridor_wall`` 1.2 m behind);
+    - ``wall_east`` (x = +2): two windows with dark glass panes recessed in the opening.
+
+    Furniture, set slightly away from the walls so a 360 deg scan from near (0, 0, 1.2-1.5)
+    leaves real occlusion holes: a desk with a dark shiny monitor and a chair, a dresser, a
+    filing cabinet (shiny metal), cartons on the floor, a low bookshelf. Floor: wood planks
+    (``floor_texture`` "wood" or "tiles"); ceiling plain white; one ceiling light plus a
+    window light.
+
+    ``scene.planes`` holds the true interior planes of the four walls, the floor and the
+    ceiling (``n @ p + d = 0``, ``n`` into the room).
+
+    Parameters
+    ----------
+    seed : int, default 0
+        Jitters furniture positions (a few cm) and colours.
+    size_x_m, size_y_m, height_m : float, metres, default 4.0, 3.5, 2.6
+    floor_texture : {"wood", "tiles"}, default "wood"
+    """
+    if size_x_m < 3.0 or size_y_m < 2.8 or not 2.2 <= height_m <= 4.0:
+        raise ConfigError(
+            f"room: size {size_x_m} x {size_y_m} x {height_m} m is too small for the furniture; "
+            "use size_x_m >= 3, size_y_m >= 2.8, height_m in [2.2, 4]"
+        )
+    if floor_texture not in ("wood", "tiles"):
+        raise ConfigError(f"room: floor_texture={floor_texture!r}; choose 'wood' or 'tiles'")
+    rng = np.random.default_rng([int(seed), 0x400])
+    jit = lambda s=0.04: rng.uniform(-s, s)  # noqa: E731
+    X, Y, H = size_x_m / 2, size_y_m / 2, height_m
+    sc = Scene(name=f"room_{seed}", ambient=0.28)
+    paint = sc.add_material(Material("wall_paint", (0.82, 0.8, 0.76), surface="textureless"))
+    paint2 = sc.add_material(Material("wall_paint_warm", (0.8, 0.74, 0.64), surface="textureless"))
+    if floor_texture == "wood":
+        floor_mat = Material("oak_floor", (0.62, 0.45, 0.3), texture="wood",
+                             albedo2=(0.4, 0.27, 0.16), texture_scale_m=0.15, seed=int(seed))
+    else:
+        floor_mat = Material("floor_tiles", (0.8, 0.78, 0.74), texture="tiles",
+                             albedo2=(0.35, 0.33, 0.3), texture_scale_m=0.3, seed=int(seed))
+    t = 0.1
+    floor_id = sc.add_material(floor_mat)
+    sc.add(box_minmax((-X - t, -Y - t, -t), (X + t, Y + t, 0.0)), "floor", floor_id,
+           region="floor")
+    sc.add(box_minmax((-X - t, -Y - t, H), (X + t, Y + t, H + t)), "ceiling",
+           Material("ceiling_white", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
+    _wall_with_openings(sc, "wall_west", 0, -X, -1, (-Y - t, Y + t), H, [], paint)
+    _wall_with_openings(sc, "wall_south", 1, -Y, -1, (-X, X), H, [], paint)
+    door = (0.6 + jit(), 1.5 + jit(), 0.0, 2.05)
+    _wall_with_openings(sc, "wall_north", 1, Y, +1, (-X, X), H, [door], paint2)
+    win1 = (-1.1 + jit(), -0.3 + jit(), 0.9, 2.0)
+    win2 = (0.4 + jit(), 1.2 + jit(), 0.9, 2.0)
+    _wall_with_openings(sc, "wall_east", 0, X, +1, (-Y - t, Y + t), H, [win1, win2], paint2)
+    glass = sc.add_material(Material("dark_glass", (0.04, 0.05, 0.06), surface="shiny",
+                                     specular=0.8, shininess=120))
+    for k, (a0, a1, z0, z1) in enumerate((win1, win2)):
+        sc.add(box_minmax((X + 0.05, a0, z0), (X + 0.06, a1, z1)), f"window_{k + 1}", glass,
+               region="wall")
+    # corridor behind the door
+    d0, d1 = door[0] - 0.3, door[1] + 0.3
+    sc.add(box_minmax((d0, Y + 1.3, 0), (d1, Y + 1.4, H)), "corridor_wall", paint2, region="wall")
+    sc.add(box_minmax((d0 - 0.1, Y + t, 0), (d0, Y + 1.3, H)), "corridor_side_a", paint2,
+           region="wall")
+    sc.add(box_minmax((d1, Y + t, 0), (d1 + 0.1, Y + 1.3, H)), "corridor_side_b", paint2,
+           region="wall")
+    sc.add(box_minmax((d0, Y, -t), (d1, Y + 1.3, 0)), "corridor_floor", floor_id,
+           region="floor")
+
+    # furniture ---------------------------------------------------------------------------
+    wood = sc.add_material(Material("desk_wood", (0.55, 0.38, 0.22), texture="wood",
+                                    albedo2=(0.38, 0.24, 0.12), texture_scale_m=0.12,
+                                    seed=int(seed) + 1))
+    # desk against the south wall, 0.15 m away from it
+    dx = -0.6 + jit()
+    dy = -Y + 0.15 + 0.35
+    sc.add(box((1.4, 0.7, 0.04), (dx, dy, 0.74)), "desk_top", wood)
+    for k, (sx, sy) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
+        sc.add(box((0.05, 0.05, 0.72), (dx + sx * 0.65, dy + sy * 0.3, 0.36)), f"desk_leg_{k}",
+               wood)
+    monitor = sc.add_material(Material("monitor_black", (0.03, 0.03, 0.035), surface="dark",
+                                       specular=0.6, shininess=80))
+    sc.add(box((0.62, 0.04, 0.38), (dx, dy - 0.12, 0.76 + 0.08 + 0.19)), "monitor", monitor)
+    sc.add(box((0.06, 0.06, 0.1), (dx, dy - 0.12, 0.81)), "monitor_stand", monitor)
+    chair = sc.add_material(Material("chair_fabric", (0.2, 0.3, 0.45), texture="noise",
+                                     albedo2=(0.12, 0.2, 0.32), texture_scale_m=0.05))
+    cx, cy = dx + 0.1 + jit(), dy + 0.65 + jit()
+    sc.add(box((0.48, 0.48, 0.08), (cx, cy, 0.46)), "chair_seat", chair)
+    sc.add(box((0.48, 0.06, 0.5), (cx, cy + 0.22, 0.75)), "chair_back", chair)
+    sc.add(cylinder(0.03, 0.42, (cx, cy, 0.0)), "chair_post", monitor)
+    # dresser against the west wall
+    dres = sc.add_material(Material("dresser_white", (0.85, 0.84, 0.8), texture="stripes",
+                                    albedo2=(0.7, 0.69, 0.66), texture_scale_m=0.25))
+    ry = 0.5 + jit()
+    sc.add(box((0.5, 1.1, 0.85), (-X + 0.12 + 0.25, ry, 0.425)), "dresser", dres)
+    # filing cabinet in the north-west corner region
+    metal = sc.add_material(Material("cabinet_metal", (0.55, 0.57, 0.6), surface="shiny",
+                                     specular=0.5, shininess=60))
+    sc.add(box((0.45, 0.6, 1.3), (-1.1 + jit(), Y - 0.1 - 0.3, 0.65)), "filing_cabinet", metal)
+    # cartons on the floor near the east wall
+    card = sc.add_material(Material("cardboard", (0.66, 0.5, 0.32), texture="noise",
+                                    albedo2=(0.55, 0.4, 0.24), texture_scale_m=0.08))
+    bx, by = X - 0.45, -Y + 0.55
+    sc.add(box((0.5, 0.4, 0.35), (bx + jit(), by, 0.175), yaw_rad=0.1), "carton_1", card)
+    sc.add(box((0.4, 0.35, 0.3), (bx - 0.55 + jit(), by + 0.1, 0.15), yaw_rad=-0.25), "carton_2",
+           card)
+    sc.add(box((0.35, 0.3, 0.25), (bx + jit(), by + 0.02, 0.35 + 0.125), yaw_rad=0.3), "carton_3",
+           card)
+    # low bookshelf on the east wall between the windows' bottoms
+    shelf = sc.add_material(Material("shelf_books", (0.6, 0.2, 0.2), texture="stripes",
+                                     albedo2=(0.2, 0.35, 0.55), texture_scale_m=0.06))
+    sc.add(box((0.3, 0.9, 0.8), (X - 0.2, 0.55 + jit(), 0.4)), "bookshelf", shelf)
+
+    sc.lights = [
+        Light("point", (0.2, 0.1, H - 0.15), intensity=2.2),
+        Light("directional", direction=(-1.0, 0.2, -0.6), intensity=0.35, color=(1.0, 0.97, 0.9),
+              cast_shadows=False),
+    ]
+    sc.planes = {
+        "floor": _plane((0, 0, 1), (0, 0, 0)),
+        "ceiling": _plane((0, 0, -1), (0, 0, H)),
+        "wall_west": _plane((1, 0, 0), (-X, 0, 0)),
+        "wall_east": _plane((-1, 0, 0), (X, 0, 0)),
+        "wall_south": _plane((0, 1, 0), (0, -Y, 0)),
+        "wall_north": _plane((0, -1, 0), (0, Y, 0)),
+    }
+    sc.meta.update(
+        plain_walls=["wall_west", "wall_south"],
+        size_m=(size_x_m, size_y_m, height_m),
+        scan_centre=np.array([0.0, 0.0, 1.35]),
+        door=door, windows=(win1, win2), seed=int(seed),
+    )
+    return sc
+
+
+# --------------------------------------------------------------------------------------------
+# Study B environments
+# --------------------------------------------------------------------------------------------
+
+
+def _env_shell(sc: Scene, rng: np.random.Generator, wall_mat: Material, floor_mat: Material,
+               wall_y: float, half_width: float, height: float) -> int:
+    wall_id = sc.add(box_minmax((-half_width, wall_y, 0), (half_width, wall_y + 0.1, height)),
+                     "far_wall", wall_mat, region="wall")
+    side = sc.add_material(Material("side_wall", tuple(np.clip(np.asarray(wall_mat.albedo) *
+                                    rng.uniform(0.9, 1.0), 0, 1)), surface="textureless"))
+    sc.add(box_minmax((-half_width - 0.1, -1.5, 0), (-half_width, wall_y + 0.1, height)),
+           "left_wall", side, region="wall")
+    sc.add(box_minmax((half_width, -1.5, 0), (half_width + 0.1, wall_y + 0.1, height)),
+           "right_wall", side, region="wall")
+    sc.add(box_minmax((-half_width, -1.5, -0.1), (half_width, wall_y, 0.0)), "floor", floor_mat,
+           region="floor")
+    sc.add(box_minmax((-half_width, -1.5, height), (half_width, wall_y, height + 0.1)), "ceiling",
+           Material("ceiling", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
+    sc.planes["far_wall"] = _plane((0, -1, 0), (0, wall_y, 0))
+    sc.planes["floor"] = _plane((0, 0, 1), (0, 0, 0))
+    return wall_id
+
+
+def depth_environments(
+    seed: int = 0,
+    wall_distance_m: float = 2.0,
+    camera_height_m: float = 0.6,
+) -> list[Scene]:
+    """The five household environments of the monocular-depth study (Study B).
+
+    Each scene has a far wall (object ``far_wall``, plane ``planes["far_wall"]``) at
+    ``wall_distance_m`` (default 2 m) ahead of the start pose
+    ``scene.meta["T_world_cam_start"]`` (camera at ``(0, 0, camera_height_m)`` looking along
+    +y, level), side walls, a floor, a ceiling and foreground objects; regions (wall / floor /
+    foreground) are the objects' ``region`` labels (``scene.region_map(object_id)``).
+
+    1. wood-panelled far wall with a water bottle standing right in front of the panelling and
+       coloured like it (the low-contrast trap: ``meta["trap_object"] = "bottle"``,
+       ``meta["trap_background"] = "wall_panel"``), a small table;
+    2. a couch against the wall, a cushion;
+    3. a waste bin and a plant pot;
+    4. a cardboard box and a stool;
+    5. a duffel bag lying on the floor and a shoe box.
+
+    All well lit (a ceiling light and a frontal fill) and, apart from the trap, high contrast.
+
+    Parameters
+    ----------
+    seed : int, default 0
+        Jitters positions and colours slightly (the study's layouts stay recognisable).
+    wall_distance_m : float, metres, default 2.0
+    camera_height_m : float, metres, default 0.6
+    """
+    if not 1.0 <= wall_distance_m <= 6.0:
+        raise ConfigError(f"depth_environments: wall_distance_m={wall_distance_m}; use 1..6 m")
+    scenes = []
+    for env in range(1, 6):
+        rng = np.random.default_rng([int(seed), env, _SALT_ENV])
+        jit = lambda s=0.03: rng.uniform(-s, s)  # noqa: E731
+        sc = Scene(name=f"depth_env_{env}", ambient=0.3)
+        W = wall_distance_m
+        wall_colors = {1: (0.8, 0.78, 0.72), 2: (0.55, 0.68, 0.78), 3: (0.85, 0.82, 0.7),
+                       4: (0.7, 0.75, 0.65), 5: (0.82, 0.7, 0.68)}
+        wall_mat = Material(f"wall_{env}", wall_colors[env], surface="textureless")
+        floor_kind = {1: "wood", 2: "tiles", 3: "wood", 4: "checker", 5: "tiles"}[env]
+        floor_mat = Material(f"floor_{env}", (0.6, 0.45, 0.32) if floor_kind == "wood"
+                             else (0.78, 0.76, 0.72), texture=floor_kind,
+                             albedo2=(0.38, 0.26, 0.16) if floor_kind == "wood" else (0.3, 0.3, 0.3),
+                             texture_scale_m=0.2 if floor_kind != "checker" else 0.3, seed=env)
+        wall_id = _env_shell(sc, rng, wall_mat, floor_mat, W, 1.8, 2.5)
+        if env == 1:
+            panel = Material("wood_panel", (0.5, 0.34, 0.2), texture="wood",
+                             albedo2=(0.42, 0.28, 0.16), texture_scale_m=0.1, seed=11)
+            sc.add(box_minmax((-0.9, W - 0.02, 0.0), (0.9, W, 1.1)), "wall_panel", panel,
+                   region="wall")
+            bottle_mat = Material("bottle_brown", tuple(np.round(panel.mean_albedo(), 3)))
+            bx = 0.1 + jit()
+            by = W - 0.25
+            sc.add(cylinder(0.035, 0.22, (bx, by, 0.0), 32), "bottle", bottle_mat)
+            sc.add(cylinder(0.014, 0.06, (bx, by, 0.22), 16), "bottle_neck", bottle_mat)
+            sc.add(box((0.6, 0.4, 0.45), (-0.8, W - 0.6, 0.225)), "side_table",
+                   Material("table_white", (0.9, 0.9, 0.88)))
+            sc.meta.update(trap_object="bottle", trap_background="wall_panel")
+        elif env == 2:
+            couch = sc.add_material(Material("couch_fabric", (0.6, 0.15, 0.12), texture="noise",
+                                             albedo2=(0.45, 0.08, 0.06), texture_scale_m=0.05))
+            cx = jit(0.1)
+            sc.add(box((1.8, 0.85, 0.42), (cx, W - 0.5, 0.21)), "couch_seat", couch)
+            sc.add(box((1.8, 0.2, 0.45), (cx, W - 0.15, 0.62)), "couch_back", couch)
+            sc.add(box((0.2, 0.85, 0.25), (cx - 0.8, W - 0.5, 0.55)), "couch_arm_l", couch)
+            sc.add(box((0.2, 0.85, 0.25), (cx + 0.8, W - 0.5, 0.55)), "couch_arm_r", couch)
+            sc.add(box((0.4, 0.15, 0.35), (cx + 0.3, W - 0.35, 0.6), yaw_rad=0.2), "cushion",
+                   Material("cushion", (0.95, 0.85, 0.2)))
+        elif env == 3:
+            sc.add(cylinder(0.16, 0.4, (-0.3 + jit(), W - 0.6, 0.0), 40), "bin",
+                   Material("bin_blue", (0.1, 0.25, 0.7)))
+            sc.add(cylinder(0.12, 0.25, (0.5 + jit(), W - 0.4, 0.0), 32), "plant_pot",
+                   Material("terracotta", (0.7, 0.35, 0.2)))
+            sc.add(_sphere(0.2, (0.5, W - 0.4, 0.45)), "plant",
+                   Material("leaves", (0.15, 0.5, 0.15), texture="noise",
+                            albedo2=(0.05, 0.3, 0.05), texture_scale_m=0.03))
+        elif env == 4:
+            sc.add(box((0.5, 0.4, 0.4), (0.1 + jit(), W - 0.8, 0.2), yaw_rad=0.3), "box",
+                   Material("cardboard", (0.66, 0.5, 0.32), texture="noise",
+                            albedo2=(0.5, 0.36, 0.2), texture_scale_m=0.08))
+            sc.add(cylinder(0.17, 0.45, (-0.6 + jit(), W - 0.5, 0.0), 32), "stool",
+                   Material("stool_black", (0.12, 0.12, 0.12)))
+        else:
+            bag = Material("duffel_green", (0.15, 0.45, 0.25), texture="stripes",
+                           albedo2=(0.1, 0.3, 0.16), texture_scale_m=0.3)
+            bx = 0.0 + jit(0.1)
+            by = W - 0.9
+            sc.add(rod((bx - 0.3, by, 0.16), (bx + 0.3, by, 0.16), 0.16, 32), "duffel_bag", bag)
+            sc.add(_sphere(0.16, (bx - 0.3, by, 0.16)), "duffel_end_l", bag)
+            sc.add(_sphere(0.16, (bx + 0.3, by, 0.16)), "duffel_end_r", bag)
+            sc.add(box((0.35, 0.22, 0.13), (0.7, W - 0.4, 0.065)), "shoe_box",
+                   Material("shoe_box", (0.9, 0.9, 0.92)))
+        sc.lights = [
+            Light("point", (0.0, W * 0.5, 2.35), intensity=2.0),
+            Light("point", (0.3, -0.8, 1.2), intensity=0.8, cast_shadows=False),
+        ]
+        sc.meta.update(
+            environment=env,
+            T_world_cam_start=look_at((0.0, 0.0, camera_height_m), (0.0, 1.0, camera_height_m)),
+            far_wall_id=wall_id,
+            far_wall_distance_m=W,
+            seed=int(seed),
+        )
+        scenes.append(sc)
+    return scenes
+
+
+# --------------------------------------------------------------------------------------------
+# Random rooms
+# --------------------------------------------------------------------------------------------
+
+_PALETTE = [
+    (0.8, 0.78, 0.72), (0.6, 0.7, 0.8), (0.85, 0.8, 0.6), (0.7, 0.8, 0.7), (0.9, 0.9, 0.9),
+    (0.75, 0.6, 0.55), (0.5, 0.55, 0.6), (0.95, 0.9, 0.8),
+]
+
+
+def random_room(seed: int, split: str = "train", n_objects: int | None = None) -> Scene:
+    """A random furnished room for training or held-out testing of depth models.
+
+    Dimensions 3-6 x 2.5-5 x 2.3-3 m, 3-9 boxes and cylinders of random sizes and materials
+    (textured or plain), random wall/floor textures, 1-3 lights. The random stream is
+    ``default_rng([seed, salt])`` with a salt per split, distinct from the salt of
+    :func:`depth_environments`, so random rooms never repeat a study environment and the
+    "train" and "test" splits never share a room.
+
+    Parameters
+    ----------
+    seed : int
+    split : {"train", "test"}, default "train"
+    n_objects : int or None, default None (random 3-9)
+
+    ``meta["T_world_cam_start"]`` is a level camera 0.5 m inside the south wall looking north.
+    """
+    if split not in ("train", "test"):
+        raise ConfigError(f"random_room: split={split!r}; choose 'train' or 'test'")
+    salt = _SALT_TRAIN if split == "train" else _SALT_TEST
+    rng = np.random.default_rng([int(seed), salt])
+    sx, sy, H = rng.uniform(3.0, 6.0), rng.uniform(2.5, 5.0), rng.uniform(2.3, 3.0)
+    X, Y = sx / 2, sy / 2
+    sc = Scene(name=f"random_room_{split}_{seed}", ambient=float(rng.uniform(0.15, 0.4)))
+
+    def rand_mat(name: str, textured_p: float = 0.5) -> Material:
+        c1 = tuple(np.clip(np.asarray(_PALETTE[rng.integers(len(_PALETTE))]) *
+                           rng.uniform(0.6, 1.1, 3), 0, 1))
+        tex = [None, "checker", "tiles", "wood", "noise", "stripes"][rng.integers(1, 6)] \
+            if rng.uniform() < textured_p else None
+        c2 = tuple(np.clip(np.asarray(c1) * rng.uniform(0.3, 0.8), 0, 1))
+        surf = "textureless" if tex is None else "matte"
+        r = rng.uniform()
+        if r < 0.08:
+            surf = "dark"
+            c1 = tuple(np.asarray(c1) * 0.1)
+        elif r < 0.15:
+            surf = "shiny"
+        return Material(name, c1, surface=surf, texture=tex, albedo2=c2,
+                        texture_scale_m=float(rng.uniform(0.05, 0.4)),
+                        seed=int(rng.integers(1 << 30)))
+
+    t = 0.1
+    sc.add(box_minmax((-X - t, -Y - t, -t), (X + t, Y + t, 0)), "floor", rand_mat("floor", 0.9),
+           region="floor")
+    sc.add(box_minmax((-X - t, -Y - t, H), (X + t, Y + t, H + t)), "ceiling",
+           Material("ceiling", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
+    wall = sc.add_material(rand_mat("walls", 0.3))
+    sc.add(box_minmax((-X - t, -Y, 0), (-X, Y, H)), "wall_west", wall, region="wall")
+    sc.add(box_minmax((X, -Y, 0), (X + t, Y, H)), "wall_east", wall, region="wall")
+    sc.add(box_minmax((-X - t, -Y - t, 0), (X + t, -Y, H)), "wall_south", wall, region="wall")
+    sc.add(box_minmax((-X - t, Y, 0), (X + t, Y + t, H)), "wall_north", wall, region="wall")
+    n = int(rng.integers(3, 10)) if n_objects is None else int(n_objects)
+    for k in range(n):
+        mat = rand_mat(f"obj_{k}")
+        if rng.uniform() < 0.6:
+            size = rng.uniform([0.2, 0.2, 0.2], [1.2, 0.9, 1.6])
+            cx = rng.uniform(-X + size[0] / 2, X - size[0] / 2)
+            cy = rng.uniform(-Y + 0.8, Y - size[1] / 2)
+            sc.add(box(size, (cx, cy, size[2] / 2), yaw_rad=float(rng.uniform(-0.5, 0.5))),
+                   f"box_{k}", mat)
+        else:
+            r, hgt = rng.uniform(0.08, 0.4), rng.uniform(0.2, 1.4)
+            sc.add(cylinder(r, hgt, (rng.uniform(-X + r, X - r), rng.uniform(-Y + 0.8, Y - r), 0)),
+                   f"cylinder_{k}", mat)
+    lights = [Light("point", (rng.uniform(-X / 2, X / 2), rng.uniform(-Y / 2, Y / 2), H - 0.1),
+                    intensity=float(rng.uniform(1.2, 3.0)))]
+    for _ in range(int(rng.integers(0, 3))):
+        lights.append(Light("point", (rng.uniform(-X, X) * 0.8, rng.uniform(-Y, Y) * 0.8,
+                                      rng.uniform(1.0, H - 0.2)),
+                            intensity=float(rng.uniform(0.3, 1.0)), cast_shadows=False))
+    sc.lights = lights
+    sc.planes = {
+        "floor": _plane((0, 0, 1), (0, 0, 0)),
+        "wall_north": _plane((0, -1, 0), (0, Y, 0)),
+        "far_wall": _plane((0, -1, 0), (0, Y, 0)),
+    }
+    cam_h = float(rng.uniform(0.4, 1.5))
+    sc.meta.update(
+        T_world_cam_start=look_at((0.0, -Y + 0.5, cam_h), (0.0, Y, cam_h)),
+        far_wall_id=sc.object("wall_north").object_id,
+        far_wall_distance_m=2 * Y - 0.5,
+        size_m=(sx, sy, H), split=split, seed=int(seed),
+    )
+    return sc
+
+
+def random_rooms(n: int, seed: int = 0, split: str = "train") -> Iterator[Scene]:
+    """Yield ``n`` random rooms ``random_room(seed + i, split)`` for i in 0..n-1."""
+    for i in range(int(n)):
+        yield random_room(int(seed) + i, split=split)
