@@ -85,13 +85,17 @@ class SimServoModel:
 
     Every move also costs ``settle_s`` of simulated time (Study A waits 1 s after each move).
 
+    Study A gives no servo error figures; the defaults are assumed values for an uncalibrated
+    hobby continuous-rotation servo: about 0.6 deg RMS after one 30 deg move and about
+    3.9 deg RMS after a full 12 x 30 deg revolution (mostly the systematic speed error).
+
     Parameters
     ----------
     mode : {"timed", "positional"}, default "timed"
     speed_deg_per_s : float, degrees/second, default 60.0
         Nominal turning speed the pulse durations are computed from (and the positional
         servo's slew rate for the time budget).
-    speed_error_std : float, relative, default 0.02
+    speed_error_std : float, relative, default 0.01
         Standard deviation of the per-servo true-speed factor ``k`` (timed mode).
     angle_noise_std_deg : float, degrees, default 0.5
         Random error per timed move.
@@ -114,7 +118,7 @@ class SimServoModel:
         mode: Literal["timed", "positional"] = "timed",
         *,
         speed_deg_per_s: float = 60.0,
-        speed_error_std: float = 0.02,
+        speed_error_std: float = 0.01,
         angle_noise_std_deg: float = 0.5,
         backlash_deg: float = 1.0,
         positional_noise_std_deg: float = 0.3,
@@ -379,6 +383,7 @@ class SimRoverModel:
         self.encoder_counts = np.zeros(2, dtype=np.int64)  # left, right
         self.time_s = 0.0
         self.distance_m = 0.0  # commanded path length driven
+        #: true heading minus target heading after the last motion (and correction), degrees
         self.last_residual_yaw_deg = 0.0
 
     @property
@@ -468,6 +473,7 @@ class SimRoverModel:
             self._odom[1] += d_enc * math.sin(imu_before)
         if self.yaw_correction:
             self._correct_yaw()
+        self.last_residual_yaw_deg = self.heading_error_deg
 
     def hop(self) -> None:
         """Drive one stride of ``hop_m`` metres (Study A's 0.4 m hop)."""
@@ -500,6 +506,7 @@ class SimRoverModel:
         self._turn_open_loop(math.radians(a))
         if self.yaw_correction:
             self._correct_yaw()
+        self.last_residual_yaw_deg = self.heading_error_deg
 
     def _correct_yaw(self) -> None:
         """IMU-assisted proportional yaw correction towards ``target_yaw_rad``."""
@@ -512,7 +519,6 @@ class SimRoverModel:
             if abs(0.5 * self.track_width_m * step) < self.m_per_pulse:  # below one pulse
                 step = math.copysign(2.0 * self.m_per_pulse / self.track_width_m, err)
             self._turn_open_loop(step)
-        self.last_residual_yaw_deg = self.heading_error_deg
 
     def __repr__(self) -> str:
         x, y, yaw = self._true
