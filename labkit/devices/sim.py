@@ -304,6 +304,9 @@ class SimCamera(_Closable):
         millimetres off, Study A's "inaccurate distance compensation"); default ``rig``.
     T_world_cam : (4, 4) float, optional
         Fixed pose when ``rig`` is None (default identity).
+    T_world_base : (4, 4) float, optional
+        Fixed pose of the rig's base when there is no rover (e.g. a pan head on a tripod
+        away from the origin); default identity.
     depth_config, color_config : optional
         Sensor configurations passed to the renderer (``DepthSensorConfig``,
         ``ColorCameraConfig`` of :mod:`labkit.sim.sensor`); None: the renderer's defaults.
@@ -335,6 +338,7 @@ class SimCamera(_Closable):
         *,
         true_rig: Rig | None = None,
         T_world_cam: np.ndarray | None = None,
+        T_world_base: np.ndarray | None = None,
         depth_config: Any = None,
         color_config: Any = None,
         aligned: bool = True,
@@ -370,6 +374,17 @@ class SimCamera(_Closable):
         self.fixed_T_world_cam = np.eye(4) if T_world_cam is None else np.array(T_world_cam, float)
         if self.fixed_T_world_cam.shape != (4, 4):
             raise ConfigError(f"SimCamera T_world_cam has shape {self.fixed_T_world_cam.shape}")
+        self.fixed_T_world_base = None if T_world_base is None else np.array(T_world_base, float)
+        if self.fixed_T_world_base is not None:
+            if self.fixed_T_world_base.shape != (4, 4):
+                raise ConfigError(
+                    f"SimCamera T_world_base has shape {self.fixed_T_world_base.shape}"
+                )
+            if rover is not None or isinstance(rig, TurntableRig):
+                raise ConfigError(
+                    "SimCamera T_world_base= is for a fixed pan base; a rover sets its own pose "
+                    "and a turntable's object sits at the origin"
+                )
         self.depth_config = depth_config
         self.color_config = color_config
         self.aligned = bool(aligned)
@@ -409,7 +424,7 @@ class SimCamera(_Closable):
 
     def _base(self, true: bool) -> np.ndarray | None:
         if self.rover is None:
-            return None
+            return self.fixed_T_world_base
         return self.rover.true_pose() if true else self.rover.odometry()
 
     def believed_T_world_cam(self) -> np.ndarray:
@@ -529,12 +544,13 @@ class SimRig:
         rover_model: SimRoverModel | None,
         with_rover: bool,
         camera_kwargs: dict[str, Any],
+        start: tuple[float, float, float] | None = None,
     ) -> SimRig:
         s_servo, s_rover, s_cam = _child_seeds(seed, 3)
-        servo = SimPanServo(servo_model, seed=s_servo) if servo_model else SimPanServo(seed=s_servo)
+        servo = SimPanServo(servo_model, seed=s_servo)
         rover = None
         if with_rover:
-            rover = SimRover(rover_model, seed=s_rover) if rover_model else SimRover(seed=s_rover)
+            rover = SimRover(rover_model, seed=s_rover, start=start)
         camera = SimCamera(scene, rig, servo, rover, seed=s_cam, **camera_kwargs)
         return cls(scene=scene, rig=rig, camera=camera, servo=servo, rover=rover)
 
@@ -563,7 +579,10 @@ class SimRig:
         servo_model: SimServoModel | None = None,
         **camera_kwargs: Any,
     ) -> SimRig:
-        """Room scan: :class:`PanRig` at eye level + timed servo, no rover."""
+        """Room scan: :class:`PanRig` at eye level + timed servo, no rover.
+
+        Pass ``T_world_base=`` (a camera keyword) to stand the pan head away from the origin.
+        """
         return cls._build(scene, rig or PanRig(), seed, servo_model, None, False, camera_kwargs)
 
     @classmethod
@@ -575,11 +594,16 @@ class SimRig:
         rig: RoverPanRig | None = None,
         servo_model: SimServoModel | None = None,
         rover_model: SimRoverModel | None = None,
+        start: tuple[float, float, float] | None = None,
         **camera_kwargs: Any,
     ) -> SimRig:
-        """Mobile scan: :class:`RoverPanRig` on a :class:`SimRover` + timed servo."""
+        """Mobile scan: :class:`RoverPanRig` on a :class:`SimRover` + timed servo.
+
+        ``start = (x_m, y_m, yaw_deg)`` places the rover (default: origin facing +x).
+        """
         return cls._build(
-            scene, rig or RoverPanRig(), seed, servo_model, rover_model, True, camera_kwargs
+            scene, rig or RoverPanRig(), seed, servo_model, rover_model, True, camera_kwargs,
+            start,
         )
 
     def true_T_world_cam(self) -> np.ndarray:

@@ -259,3 +259,18 @@ def test_real_renderer_turntable_scene():
     assert 0.2 < gt.depth[30, 40] < 0.4
     np.testing.assert_allclose(frame.T_world_cam, sr.rig.T_world_cam(60.0))
     assert not np.allclose(gt.T_world_cam, frame.T_world_cam)
+
+
+def test_fixed_pan_base_and_mobile_start(fake):
+    from labkit.rig import base_pose
+
+    base = base_pose(1.0, -0.5, 90.0)
+    sr = SimRig.pan("x", seed=0, renderer=fake, intrinsics=INTR, T_world_base=base)
+    np.testing.assert_allclose(sr.believed_T_world_cam()[:3, 3], [1.0, -0.5, 1.3])
+    assert math.degrees(yaw_of(sr.believed_T_world_cam())) == pytest.approx(90.0)
+    with pytest.raises(ConfigError, match="T_world_base"):
+        SimRig.turntable("x", renderer=fake, T_world_base=base)
+    sm = SimRig.mobile("x", seed=0, renderer=fake, intrinsics=INTR, start=(-1.0, 0.5, 180.0))
+    np.testing.assert_allclose(sm.rover.odometry(), base_pose(-1.0, 0.5, 180.0), atol=1e-12)
+    sm.rover.forward(0.4)
+    assert sm.rover.odometry()[0, 3] == pytest.approx(-1.4, abs=1e-3)
