@@ -20,12 +20,15 @@ librealsense 2.59 quirks this module handles (see ``docs/hardware.md``):
 
 - it *writes* recordings only as ROS2 ``.db3`` (``rs.recorder`` refuses a ``.bag`` path),
   but plays both ROS1 ``.bag`` and ``.db3``;
+- a playback starts reading when its *first* sensor starts, so ``rs.pipeline`` (which starts
+  depth, then colour) loses the first colour frames at random, and its syncer emits a depth
+  frame with the previous colour frame before the right pair. Recordings are therefore read
+  from the playback device itself: paused while every sensor starts, non-real-time, with
+  back-pressure, each colour frame paired with the depth frame nearest in time;
 - ``rs.align`` is not the identity even when depth and colour share intrinsics and an
-  identity extrinsic (it reprojects pixel footprints and shifts about 4 % of the pixels), so
+  identity extrinsic (it reprojects pixel footprints and moves about 4 % of the pixels), so
   alignment is skipped when the depth stream is already on the colour grid;
-- playback runs in real time unless ``playback.set_real_time(False)``; in non-real-time
-  mode it waits for the consumer, so no frame is dropped, and the end of the file shows as
-  ``playback_status.stopped`` after the last frameset has been taken.
+- the end of a file shows as ``playback_status.stopped`` once the last frame is delivered.
 """
 
 from __future__ import annotations
@@ -140,6 +143,180 @@ def _color_array(vf: Any, rs: Any, source: str) -> np.ndarray:
 
 
 # --------------------------------------------------------------------------------------------
+# playback: the recording's sensors read frame by frame, paired by timestamp
+# --------------------------------------------------------------------------------------------
+
+
+class _PlaybackReader:
+    """Frames of a recording, in file order, with back-pressure and a clean end.
+
+    librealsense's playback starts reading as soon as the *first* sensor starts, so a
+    pipeline (which starts depth, then colour) loses the colour stream's first frames at
+    random; its syncer also emits a depth frame with the previous colour frame before the
+    right pair. Here the playback is paused while every sensor starts, resumed after, and
+    runs in non-real-time mode: the reader thread waits in our callback while
+    ``queue_size`` frames are pending, so nothing is dropped and memory stays bounded.
+    """
+
+    def __init__(self, rs: Any, path: Path, queue_size: int = 6):
+        import queue
+
+        self.rs = rs
+        self.path = path
+        self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
+        self._stopping = threading.Event()
+        self._started: list[Any] = []
+        self._ctx = rs.context()
+        try:
+            self.device = self._ctx.load_device(str(path))
+        except RuntimeError as exc:
+            raise DataFormatError(f"{path}: librealsense cannot open it ({exc})") from exc
+        self._loaded = True
+        try:
+            self.device.set_real_time(False)
+            self.device.pause()
+            chosen: dict[Any, tuple[Any, Any]] = {}
+            for sensor in self.device.query_sensors():
+                for sp in sensor.get_stream_profiles():
+                    st = sp.stream_type()
+                    if st in (rs.stream.depth, rs.stream.color) and st not in chosen:
+                        chosen[st] = (sensor, sp.as_video_stream_profile())
+            if rs.stream.depth not in chosen:
+                raise DataFormatError(f"{path}: the recording holds no depth stream")
+            self.depth_profile = chosen[rs.stream.depth][1]
+            self.depth_sensor = chosen[rs.stream.depth][0]
+            self.color_profile = chosen.get(rs.stream.color, (None, None))[1]
+            by_sensor: dict[int, tuple[Any, list[Any]]] = {}
+            for sensor, sp in chosen.values():
+                by_sensor.setdefault(id(sensor), (sensor, []))[1].append(sp)
+            for sensor, profiles in by_sensor.values():
+                sensor.open(profiles)
+                self._started.append(sensor)
+                sensor.start(self._on_frame)
+            self.device.resume()
+        except BaseException:
+            self.close()
+            raise
+
+    def _on_frame(self, frame: Any) -> None:
+        import queue
+
+        # runs on librealsense's reader thread; blocking here pauses the playback
+        while not self._stopping.is_set():
+            try:
+                self._queue.put(frame, timeout=0.05)
+                return
+            except queue.Full:
+                continue
+
+    def finished(self) -> bool:
+        return self.device.current_status() == self.rs.playback_status.stopped
+
+    def next_frame(self, timeout_s: float) -> Any | None:
+        """The next frame in file order; None at the end of the file.
+
+        Raises DeviceError when the playback neither delivers nor ends within ``timeout_s``.
+        """
+        import queue
+
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                return self._queue.get(timeout=0.05)
+            except queue.Empty:
+                pass
+            if self.finished():
+                try:  # the last frame may have been queued just before the status changed
+                    return self._queue.get_nowait()
+                except queue.Empty:
+                    return None
+            if time.monotonic() > deadline:
+                raise DeviceError(
+                    f"{self.path}: the playback delivered no frame within {timeout_s:g} s and "
+                    f"is {self.device.current_status()}. Fix: check the file (rs-convert, "
+                    "realsense-viewer), or raise timeout_s"
+                )
+
+    def close(self) -> None:
+        self._stopping.set()
+        for sensor in self._started:
+            try:
+                sensor.stop()
+            except RuntimeError:
+                pass
+            try:
+                sensor.close()
+            except RuntimeError:
+                pass
+        self._started = []
+        while True:  # release the frames we still hold
+            try:
+                self._queue.get_nowait()
+            except Exception:  # noqa: BLE001 - queue.Empty
+                break
+        if getattr(self, "_loaded", False):
+            self._loaded = False
+            try:
+                self._ctx.unload_device(str(self.path))
+            except RuntimeError:
+                pass
+
+
+class _Pairer:
+    """Pair each colour frame of a recording with the depth frame nearest in time.
+
+    Candidates are the depth frames read so far plus the first one read after the colour
+    frame (a recording is in arrival order, not strictly timestamp order across sensors).
+    Each depth and each colour frame is used once; a depth frame without a colour partner
+    (the sample D435 file ends with one) is dropped. Without a colour stream every depth
+    frame is delivered.
+    """
+
+    def __init__(self, reader: _PlaybackReader, with_color: bool):
+        self.reader = reader
+        self.with_color = with_color
+        self._n = 0
+        self._depths: list[tuple[int, Any]] = []
+        self._colors: list[tuple[int, Any]] = []
+        self._eof = False
+
+    def _pull(self, timeout_s: float) -> None:
+        f = self.reader.next_frame(timeout_s)
+        if f is None:
+            self._eof = True
+            return
+        self._n += 1
+        st = f.get_profile().stream_type()
+        if st == self.reader.rs.stream.depth:
+            self._depths.append((self._n, f))
+            del self._depths[:-8]  # bounded, even if the colour stream stalls
+        elif st == self.reader.rs.stream.color:
+            self._colors.append((self._n, f))
+            del self._colors[:-8]
+
+    def next_pair(self, timeout_s: float) -> tuple[Any, Any | None] | None:
+        while True:
+            if not self.with_color:
+                if self._depths:
+                    return self._depths.pop(0)[1], None
+            elif self._colors:
+                ci, c = self._colors[0]
+                if self._eof or any(i > ci for i, _ in self._depths):
+                    self._colors.pop(0)
+                    if self._depths:
+                        ct = c.get_timestamp()
+                        k = min(range(len(self._depths)),
+                                key=lambda j: abs(self._depths[j][1].get_timestamp() - ct))
+                        d = self._depths[k][1]
+                        del self._depths[: k + 1]
+                        return d, c
+                    continue
+            if self._eof:
+                return None
+            self._pull(timeout_s)
+
+
+# --------------------------------------------------------------------------------------------
 # the camera
 # --------------------------------------------------------------------------------------------
 
@@ -167,16 +344,21 @@ class RealSenseCamera:
         Record the session (raw streams, unaligned) to this ``.db3`` file as it runs; play
         it back later with :meth:`from_file`.
     timeout_s : float, seconds
-        Longest wait for one frameset.
+        Longest wait for one frame.
 
     Attributes
     ----------
     intrinsics : Intrinsics
-        Of the colour grid, which the aligned depth shares.
+        Of the colour grid, which the aligned depth shares (the calibration's when given).
+    stream_intrinsics : Intrinsics
+        The colour stream's own (the depth stream's without colour).
+    aligned : bool
+        Whether ``rs.align`` runs: False when depth is already on the colour grid (equal
+        intrinsics, identity extrinsic), as in recordings made by :func:`record_frames`.
     depth_units : float, metres
         The depth sensor's unit (``get_depth_scale()``); each frame's own unit is applied.
     device_info : dict
-        ``name``, ``serial``, ``firmware`` (or the file for a recording).
+        ``name``, ``serial``, ``firmware`` (and ``file`` for a recording).
     """
 
     def __init__(
@@ -203,12 +385,7 @@ class RealSenseCamera:
         if warmup_frames < 0:
             raise ConfigError(f"warmup_frames={warmup_frames}: must be >= 0")
         rs = self._rs
-        serial = self._choose_device(serial)
-        self.source = f"RealSense {serial}"
-        cfg = rs.config()
-        cfg.enable_device(serial)
-        cfg.enable_stream(rs.stream.depth, int(width), int(height), rs.format.z16, int(fps))
-        cfg.enable_stream(rs.stream.color, int(width), int(height), rs.format.rgb8, int(fps))
+        rec = None
         if record_to is not None:
             rec = Path(record_to)
             if rec.suffix != RECORD_SUFFIX:
@@ -216,15 +393,35 @@ class RealSenseCamera:
                     f"record_to={str(rec)!r}: librealsense {rs.__version__} records only "
                     f"'{RECORD_SUFFIX}' (rosbag2) files; name it {rec.with_suffix('.db3').name}"
                 )
+        serial = self._choose_device(serial)
+        self.source = f"RealSense {serial}"
+        cfg = rs.config()
+        cfg.enable_device(serial)
+        cfg.enable_stream(rs.stream.depth, int(width), int(height), rs.format.z16, int(fps))
+        cfg.enable_stream(rs.stream.color, int(width), int(height), rs.format.rgb8, int(fps))
+        if rec is not None:
             rec.parent.mkdir(parents=True, exist_ok=True)
             cfg.enable_record_to_file(str(rec))
             self.recording_path = rec
-        self._start(cfg, calibration)
+        pipe = rs.pipeline()
         try:
+            profile = pipe.start(cfg)
+        except RuntimeError as exc:
+            raise DeviceError(
+                f"{self.source}: the pipeline did not start ({exc}). Fix: use a USB 3 port "
+                "and cable, a supported size/fps, and make sure no other program (RealSense "
+                "Viewer) holds the camera"
+            ) from exc
+        self._pipe = pipe
+        try:
+            dev = profile.get_device()
+            depth_sp = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+            color_sp = profile.get_stream(rs.stream.color).as_video_stream_profile()
+            self._configure(dev, dev.first_depth_sensor(), depth_sp, color_sp, calibration)
             if enable_imu:
                 self._start_imu(serial)
             for _ in range(int(warmup_frames)):
-                self._wait_frameset()
+                self._next_pair()
         except BaseException:
             self.close()
             raise
@@ -239,8 +436,9 @@ class RealSenseCamera:
     ) -> RealSenseCamera:
         """Play a recording (``.bag`` ROS1 or ``.db3`` ROS2) frame by frame, not in real time.
 
-        :meth:`capture` raises :class:`EndOfStream` after the last frame; :meth:`frames`
-        stops there.
+        Every colour frame becomes one :class:`Frame`, with the depth frame nearest in time
+        (a depth-only recording: every depth frame). :meth:`capture` raises
+        :class:`EndOfStream` after the last one; :meth:`frames` stops there.
         """
         p = Path(path)
         if not p.is_file():
@@ -251,14 +449,17 @@ class RealSenseCamera:
             )
         self = cls.__new__(cls)
         self._init_state(timeout_s)
-        rs = self._rs
         self.source = str(p)
-        cfg = rs.config()
+        reader = _PlaybackReader(self._rs, p)
+        self._reader = reader
         try:
-            cfg.enable_device_from_file(str(p), repeat_playback=False)
-        except RuntimeError as exc:
-            raise DataFormatError(f"{p}: librealsense cannot open it ({exc})") from exc
-        self._start(cfg, calibration)
+            self._pairer = _Pairer(reader, reader.color_profile is not None)
+            self._configure(reader.device, reader.depth_sensor, reader.depth_profile,
+                            reader.color_profile, calibration)
+            self.device_info["file"] = str(p)
+        except BaseException:
+            self.close()
+            raise
         return self
 
     # ---- set-up --------------------------------------------------------------------------
@@ -269,13 +470,16 @@ class RealSenseCamera:
         self._rs = _rs()
         self._pipe = None
         self._imu_pipe = None
-        self._playback = None
+        self._reader: _PlaybackReader | None = None
+        self._pairer: _Pairer | None = None
         self._align = None
+        self._composer = None
+        self._composed = None
         self._closed = False
-        self._last_depth_number: int | None = None
         self._imu_lock = threading.Lock()
         self._imu: dict[str, Any] = {}
         self.timeout_s = float(timeout_s)
+        self.source = "RealSense"
         self.recording_path: Path | None = None
         self.device_info: dict[str, str] = {}
         self.frames_delivered = 0
@@ -304,48 +508,17 @@ class RealSenseCamera:
             )
         return str(serial)
 
-    def _start(self, cfg: Any, calibration: str | os.PathLike | None) -> None:
+    def _configure(self, dev: Any, depth_sensor: Any, depth_sp: Any, color_sp: Any | None,
+                   calibration: str | os.PathLike | None) -> None:
         rs = self._rs
-        pipe = rs.pipeline()
-        try:
-            profile = pipe.start(cfg)
-        except RuntimeError as exc:
-            raise DeviceError(
-                f"{self.source}: the pipeline did not start ({exc}). Fix: use a USB 3 port "
-                "and cable, a supported size/fps, and make sure no other program (RealSense "
-                "Viewer) holds the camera"
-            ) from exc
-        self._pipe = pipe
-        try:
-            self._configure(profile, calibration)
-        except BaseException:
-            self.close()
-            raise
-
-    def _configure(self, profile: Any, calibration: str | os.PathLike | None) -> None:
-        rs = self._rs
-        dev = profile.get_device()
-        if dev.is_playback():
-            self._playback = dev.as_playback()
-            self._playback.set_real_time(False)
         self.device_info = {
             "name": _info(dev, rs.camera_info.name),
             "serial": _info(dev, rs.camera_info.serial_number),
             "firmware": _info(dev, rs.camera_info.firmware_version),
         }
-        if self._playback is not None:
-            self.device_info["file"] = self.source
-        depth_sp = color_sp = None
-        for sp in profile.get_streams():
-            if sp.stream_type() == rs.stream.depth and depth_sp is None:
-                depth_sp = sp.as_video_stream_profile()
-            elif sp.stream_type() == rs.stream.color and color_sp is None:
-                color_sp = sp.as_video_stream_profile()
-        if depth_sp is None:
-            raise DataFormatError(f"{self.source}: no depth stream in it")
         self._has_color = color_sp is not None
         try:
-            self.depth_units = float(dev.first_depth_sensor().get_depth_scale())
+            self.depth_units = float(depth_sensor.as_depth_sensor().get_depth_scale())
         except RuntimeError:
             self.depth_units = float("nan")  # each frame's get_units() is used anyway
         di = depth_sp.get_intrinsics()
@@ -362,12 +535,20 @@ class RealSenseCamera:
             stream_intr = intrinsics_from_rs(di)
         self.stream_intrinsics = stream_intr
         self.aligned = self._align is not None
+        if self._align is not None and self._reader is not None:
+            # rs.align takes a frameset: compose the playback's pair into one
+            self._composer = rs.processing_block(self._compose)
+            self._composed = rs.frame_queue(2, keep_frames=True)
+            self._composer.start(self._composed)
         if calibration is not None:
             from labkit.io import load_calibration
 
             self.intrinsics = load_calibration(calibration, stream_intr.width, stream_intr.height)
         else:
             self.intrinsics = stream_intr
+
+    def _compose(self, frame: Any, source: Any) -> None:
+        source.frame_ready(source.allocate_composite_frame(self._pending_pair))
 
     def _start_imu(self, serial: str) -> None:
         rs = self._rs
@@ -385,17 +566,17 @@ class RealSenseCamera:
         pipe = rs.pipeline()
 
         def on_motion(f):
-            m = f.as_motion_frame() if f.is_motion_frame() else None
-            if m is None:
+            if not f.is_motion_frame():
                 return
+            m = f.as_motion_frame()
             d = m.get_motion_data()
-            key = ("imu_accel_mps2" if m.get_profile().stream_type() == rs.stream.accel
-                   else "imu_gyro_radps")
+            accel = m.get_profile().stream_type() == rs.stream.accel
+            key = "imu_accel" if accel else "imu_gyro"
             with self._imu_lock:
-                self._imu[key] = [float(d.x), float(d.y), float(d.z)]
-                self._imu[key.replace("_mps2", "").replace("_radps", "") + "_timestamp_s"] = (
-                    m.get_timestamp() / 1000.0
-                )
+                self._imu[key + ("_mps2" if accel else "_radps")] = [
+                    float(d.x), float(d.y), float(d.z)
+                ]
+                self._imu[key + "_timestamp_s"] = m.get_timestamp() / 1000.0
 
         try:
             pipe.start(cfg, on_motion)
@@ -410,36 +591,34 @@ class RealSenseCamera:
 
     @property
     def is_playback(self) -> bool:
-        return self._playback is not None
+        return self._reader is not None
 
     def imu(self) -> dict[str, Any]:
         """The latest IMU readings (empty unless ``enable_imu=True``)."""
         with self._imu_lock:
             return dict(self._imu)
 
-    def _wait_frameset(self) -> Any:
-        """The next frameset holding depth (and colour, when recorded), or raise."""
-        if self._closed or self._pipe is None:
+    def _next_pair(self) -> tuple[Any, Any | None]:
+        """The next (depth frame, colour frame or None), before alignment."""
+        if self._closed:
             raise DeviceError(f"{self.source}: the camera is closed. Fix: open a new one")
-        rs = self._rs
+        if self._pairer is not None:
+            pair = self._pairer.next_pair(self.timeout_s)
+            if pair is None:
+                raise EndOfStream(
+                    f"{self.source}: end of the recording after {self.frames_delivered} frames"
+                )
+            return pair
         deadline = time.monotonic() + self.timeout_s
-        poll_ms = 100
-        reader_done = False
         while True:
-            ok, fs = self._pipe.try_wait_for_frames(poll_ms)
+            ok, fs = self._pipe.try_wait_for_frames(100)
             if ok:
-                if self._complete(fs):
-                    return fs
-            elif self.is_playback and (
-                reader_done or self._playback.current_status() == rs.playback_status.stopped
-            ):
-                if reader_done:
-                    raise EndOfStream(
-                        f"{self.source}: end of the recording after {self.frames_delivered} "
-                        "frames"
-                    )
-                reader_done = True  # the reader has finished: take what is still queued
-                continue
+                depth, color = fs.get_depth_frame(), fs.get_color_frame()
+                if depth and color:
+                    if self._align is not None:
+                        fs = self._align.process(fs)
+                        return fs.get_depth_frame(), fs.get_color_frame()
+                    return depth, color
             if time.monotonic() > deadline:
                 raise DeviceError(
                     f"{self.source}: no complete depth+colour frameset within "
@@ -448,16 +627,17 @@ class RealSenseCamera:
                     "timeout_s"
                 )
 
-    def _complete(self, fs: Any) -> bool:
-        """Whether a frameset is new and holds depth (and colour, when the stream exists)."""
-        depth = fs.get_depth_frame()
-        if not depth or (self._has_color and not fs.get_color_frame()):
-            return False  # an incomplete set (a stream started late)
-        number = depth.get_frame_number()
-        if self.is_playback and number == self._last_depth_number:
-            return False  # the same depth frame matched again with a later colour frame
-        self._last_depth_number = number
-        return True
+    def _aligned_pair(self) -> tuple[Any, Any | None]:
+        depth, color = self._next_pair()
+        if self._reader is not None and self._align is not None and color is not None:
+            self._pending_pair = [depth, color]
+            self._composer.invoke(depth)
+            ok, comp = self._composed.try_wait_for_frame(int(self.timeout_s * 1000))
+            if not ok:
+                raise DeviceError(f"{self.source}: could not compose a frameset to align")
+            fs = self._align.process(comp.as_frameset())
+            depth, color = fs.get_depth_frame(), fs.get_color_frame()
+        return depth, color
 
     def capture(self) -> Frame:
         """The next frame: depth aligned to colour, float32 metres (0 = invalid), RGB uint8.
@@ -467,34 +647,31 @@ class RealSenseCamera:
         EndOfStream
             A recording has no more frames.
         DeviceError
-            No frames within ``timeout_s``.
+            No frames within ``timeout_s``, or the camera is closed.
         """
-        rs = self._rs
-        fs = self._wait_frameset()
-        if self._align is not None:
-            fs = self._align.process(fs)
-        depth_f = fs.get_depth_frame()
+        depth_f, color_f = self._aligned_pair()
+        depth_f = depth_f.as_depth_frame()
+        color_f = color_f.as_video_frame() if color_f is not None else None
         raw = np.asanyarray(depth_f.get_data())
         units = float(depth_f.get_units())
         depth = raw.astype(np.float32) * np.float32(units)
-        rgb = None
         meta: dict[str, Any] = {
             "source": "realsense-playback" if self.is_playback else "realsense",
             "device": self.device_info.get("serial", ""),
             "frame_number": int(depth_f.get_frame_number()),
+            "depth_timestamp_s": depth_f.get_timestamp() / 1000.0,
             "depth_units_m": units,
             "timestamp_domain": str(depth_f.get_frame_timestamp_domain()),
             "aligned": self.aligned,
         }
         if self.is_playback:
             meta["file"] = self.source
-        if self._has_color:
-            color_f = fs.get_color_frame()
-            rgb = _color_array(color_f, rs, self.source)
+        rgb = None
+        ts = depth_f.get_timestamp()
+        if color_f is not None:
+            rgb = _color_array(color_f, self._rs, self.source)
             meta["color_frame_number"] = int(color_f.get_frame_number())
             ts = color_f.get_timestamp()
-        else:
-            ts = depth_f.get_timestamp()
         if depth.shape != (self.intrinsics.height, self.intrinsics.width):
             raise DataFormatError(
                 f"{self.source}: depth is {depth.shape[1]}x{depth.shape[0]} but the intrinsics "
@@ -506,19 +683,20 @@ class RealSenseCamera:
                      timestamp=float(ts) / 1000.0, meta=meta)
 
     def frames(self) -> Iterator[Frame]:
-        """Yield frames until the recording ends (a live camera: until closed or an error)."""
+        """Yield frames until the recording ends (a live camera: until an error)."""
         while True:
             try:
-                yield self.capture()
+                frame = self.capture()
             except EndOfStream:
                 return
+            yield frame
 
     __iter__ = frames
 
     # ---- shutdown ------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Stop the pipelines (finishing a recording file) and release the camera. Idempotent."""
+        """Stop streaming (finishing a recording file) and release the camera. Idempotent."""
         if getattr(self, "_closed", True):
             return
         self._closed = True
@@ -530,7 +708,13 @@ class RealSenseCamera:
                     pipe.stop()
                 except RuntimeError:
                     pass  # never started or already stopped
-        self._playback = None
+        reader, self._reader = self._reader, None
+        if reader is not None:
+            reader.close()
+        self._pairer = None
+        self._composer = None
+        self._composed = None
+        self._pending_pair = None
         self._align = None
 
     def __enter__(self) -> RealSenseCamera:
@@ -546,7 +730,7 @@ class RealSenseCamera:
             pass
 
     def __repr__(self) -> str:
-        state = "closed" if self._closed else "open"
+        state = "closed" if getattr(self, "_closed", True) else "open"
         return f"RealSenseCamera({self.source!r}, {state})"
 
 
