@@ -1,6 +1,6 @@
 """The digital twin: scenes with materials, the D4xx depth model, colour cameras, targets.
 
-- :mod:`labkit.sim.scene`      :class:`Scene`, :class:`Material`, :class:`Light` (Open3D ray casting)
+- :mod:`labkit.sim.scene`      :class:`Scene`, :class:`Material`, :class:`Light` (ray casting)
 - :mod:`labkit.sim.scenes`     procedural scenes: figurine, bunny, room, depth environments
 - :mod:`labkit.sim.sensor`     :func:`render_frame` (D4xx depth + colour), :func:`render_color`
 - :mod:`labkit.sim.chessboard` the 9x6 calibration target and :func:`render_chessboard_views`

@@ -165,7 +165,7 @@ def render_chessboard_views(
     ----------
     n_views : int, default 18
     rng : numpy Generator or int seed, default 0
-    color_config : ColorCameraConfig, default ``d435_rgb(supersample=3)``
+    color_config : ColorCameraConfig, default ``d435_rgb(supersample=2)``
     square_size_m : float, metres, default 0.025
     fill_range : (float, float), default (0.3, 0.6)
         Fraction of the image area the board covers.
@@ -182,7 +182,7 @@ def render_chessboard_views(
     if not 0 < lo_f <= hi_f < 1:
         raise ConfigError(f"render_chessboard_views: fill_range={fill_range}; need 0 < a <= b < 1")
     rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(int(rng))
-    cfg = color_config or d435_rgb(supersample=3)
+    cfg = color_config or d435_rgb(supersample=2)
     intr = cfg.intrinsics
     s = float(square_size_m)
     border = s
@@ -208,9 +208,13 @@ def render_chessboard_views(
             T = make_pose(R, c - R @ centre_b)
             pts = outline_b @ T[:3, :3].T + T[:3, 3]
             uv, z = project(pts, intr)
-            if (np.all(z > 0) and np.all(np.isfinite(uv))
-                    and np.all(uv[:, 0] > margin_px) and np.all(uv[:, 0] < intr.width - margin_px)
-                    and np.all(uv[:, 1] > margin_px) and np.all(uv[:, 1] < intr.height - margin_px)):
+            inside = (
+                np.all(z > 0) and np.all(np.isfinite(uv))
+                and np.all(uv > margin_px)
+                and np.all(uv[:, 0] < intr.width - margin_px)
+                and np.all(uv[:, 1] < intr.height - margin_px)
+            )
+            if inside:
                 break
         else:  # pragma: no cover - fill_range/margins impossible for the camera
             raise ConfigError(
@@ -222,8 +226,7 @@ def render_chessboard_views(
         wall_z = d + 0.6
         half = 2.0 * wall_z
         sc.add(plane_quad((-half, -half, wall_z), (2 * half, 0, 0), (0, 2 * half, 0)), "wall",
-               Material("wall_grey", (0.35, 0.36, 0.37), texture="noise",
-                        albedo2=(0.28, 0.28, 0.29), texture_scale_m=0.2), region="wall")
+               Material("wall_grey", (0.33, 0.34, 0.35)), region="wall")
         sc.lights = [Light("directional", direction=(0.15, 0.1, 1.0), intensity=0.55,
                            cast_shadows=False)]
         images.append(render_color(sc, np.eye(4), rng, cfg))

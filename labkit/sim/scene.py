@@ -506,7 +506,9 @@ class Scene:
             hit=hit,
         )
 
-    def occluded(self, origins: np.ndarray, targets: np.ndarray, margin_m: float = 0.0) -> np.ndarray:
+    def occluded(
+        self, origins: np.ndarray, targets: np.ndarray, margin_m: float = 0.0
+    ) -> np.ndarray:
         """Whether the segments ``origins -> targets`` are blocked by any surface.
 
         Parameters
@@ -580,7 +582,8 @@ class Scene:
     def surface_area(self, object_ids: Sequence[int] | None = None) -> float:
         """Total triangle area, square metres."""
         tri, _ = self._triangles(object_ids)
-        return float(0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).sum())
+        cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        return float(0.5 * np.linalg.norm(cross, axis=1).sum())
 
     def sample_surface(
         self,
@@ -741,7 +744,8 @@ def plane_quad(corner: Sequence[float], edge_u: Sequence[float], edge_v: Sequenc
     c, u, v = (np.asarray(x, float) for x in (corner, edge_u, edge_v))
     verts = np.stack([c, c + u, c + u + v, c + v])
     m = o3d.geometry.TriangleMesh(
-        o3d.utility.Vector3dVector(verts), o3d.utility.Vector3iVector(np.array([[0, 1, 2], [0, 2, 3]]))
+        o3d.utility.Vector3dVector(verts),
+        o3d.utility.Vector3iVector(np.array([[0, 1, 2], [0, 2, 3]])),
     )
     m.compute_triangle_normals()
     return m

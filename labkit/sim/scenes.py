@@ -479,16 +479,17 @@ def depth_environments(
     scenes = []
     for env in range(1, 6):
         rng = np.random.default_rng([int(seed), env, _SALT_ENV])
-        jit = lambda s=0.03: rng.uniform(-s, s)  # noqa: E731
+        jit = lambda s=0.03, rng=rng: rng.uniform(-s, s)  # noqa: E731
         sc = Scene(name=f"depth_env_{env}", ambient=0.3)
         W = wall_distance_m
         wall_colors = {1: (0.8, 0.78, 0.72), 2: (0.55, 0.68, 0.78), 3: (0.85, 0.82, 0.7),
                        4: (0.7, 0.75, 0.65), 5: (0.82, 0.7, 0.68)}
         wall_mat = Material(f"wall_{env}", wall_colors[env], surface="textureless")
         floor_kind = {1: "wood", 2: "tiles", 3: "wood", 4: "checker", 5: "tiles"}[env]
-        floor_mat = Material(f"floor_{env}", (0.6, 0.45, 0.32) if floor_kind == "wood"
-                             else (0.78, 0.76, 0.72), texture=floor_kind,
-                             albedo2=(0.38, 0.26, 0.16) if floor_kind == "wood" else (0.3, 0.3, 0.3),
+        wood = floor_kind == "wood"
+        floor_mat = Material(f"floor_{env}", (0.6, 0.45, 0.32) if wood else (0.78, 0.76, 0.72),
+                             texture=floor_kind,
+                             albedo2=(0.38, 0.26, 0.16) if wood else (0.3, 0.3, 0.3),
                              texture_scale_m=0.2 if floor_kind != "checker" else 0.3, seed=env)
         wall_id = _env_shell(sc, rng, wall_mat, floor_mat, W, 1.8, 2.5)
         if env == 1:

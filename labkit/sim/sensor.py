@@ -206,7 +206,9 @@ class DepthSensorConfig:
         ]
         for name, ok, what in checks:
             if not ok:
-                raise ConfigError(f"DepthSensorConfig.{name}={getattr(self, name)!r}: must be {what}")
+                raise ConfigError(
+                    f"DepthSensorConfig.{name}={getattr(self, name)!r}: must be {what}"
+                )
         if self.min_z_m is not None and self.min_z_m < 0:
             raise ConfigError(f"DepthSensorConfig.min_z_m={self.min_z_m}: must be >= 0 m or None")
         if self.left_band_px is not None and not 0 <= self.left_band_px < self.width:
@@ -536,7 +538,8 @@ def _expose(
     img = img * (np.float32(cfg.exposure) * np.asarray(cfg.white_balance, dtype=np.float32))
     if cfg.vignetting:
         yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
-        r2 = ((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 + ((h - 1) / 2) ** 2)
+        hx, hy = (w - 1) / 2, (h - 1) / 2
+        r2 = ((xx - hx) ** 2 + (yy - hy) ** 2) / (hx**2 + hy**2)
         img = img * (1.0 - np.float32(cfg.vignetting) * r2)[..., None]
     img = np.power(np.clip(img, 0.0, None), np.float32(1.0 / cfg.gamma))
     noise = rng.standard_normal(img.shape, dtype=np.float32) * np.float32(cfg.noise_std)
@@ -598,7 +601,9 @@ class RenderResult:
 
         ``T_world_cam`` overrides the stored true pose (e.g. with what the rig believes).
         """
-        rgb = self.rgb if (self.rgb is not None and self.rgb.shape[:2] == self.depth.shape) else None
+        rgb = self.rgb
+        if rgb is not None and rgb.shape[:2] != self.depth.shape:
+            rgb = None
         return Frame(
             rgb=rgb, depth=self.depth, intrinsics=self.intrinsics,
             T_world_cam=self.T_world_cam if T_world_cam is None else T_world_cam,
