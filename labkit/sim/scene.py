@@ -34,6 +34,7 @@ __all__ = [
     "Scene",
     "RayHits",
     "value_noise",
+    "value_noise_2d",
 ]
 
 SURFACE_CLASSES = ("matte", "dark", "shiny", "textureless")
@@ -56,19 +57,19 @@ NO_HIT = -1
 
 def _hash3(ix: np.ndarray, iy: np.ndarray, iz: np.ndarray, seed: int) -> np.ndarray:
     """Deterministic pseudo-random values in [0, 1) on the integer lattice (vectorised)."""
+    u32 = np.uint32
     h = (
-        ix.astype(np.int64) * 73856093
-        ^ iy.astype(np.int64) * 19349663
-        ^ iz.astype(np.int64) * 83492791
-        ^ (int(seed) * 2654435761)
-    ) & 0xFFFFFFFF
-    h = h.astype(np.uint64)
-    h ^= h >> np.uint64(16)
-    h = (h * np.uint64(0x45D9F3B)) & np.uint64(0xFFFFFFFF)
-    h ^= h >> np.uint64(16)
-    h = (h * np.uint64(0x45D9F3B)) & np.uint64(0xFFFFFFFF)
-    h ^= h >> np.uint64(16)
-    return (h & np.uint64(0xFFFFFF)).astype(np.float32) / np.float32(16777216.0)
+        ix.astype(u32) * u32(73856093)
+        ^ iy.astype(u32) * u32(19349663)
+        ^ iz.astype(u32) * u32(83492791)
+        ^ u32((int(seed) * 2654435761) & 0xFFFFFFFF)
+    )
+    h ^= h >> u32(16)
+    h *= u32(0x45D9F3B)
+    h ^= h >> u32(16)
+    h *= u32(0x45D9F3B)
+    h ^= h >> u32(16)
+    return (h >> u32(8)).astype(np.float32) * np.float32(1.0 / 16777216.0)
 
 
 def value_noise(points: np.ndarray, scale_m: float, seed: int = 0) -> np.ndarray:
@@ -101,6 +102,25 @@ def value_noise(points: np.ndarray, scale_m: float, seed: int = 0) -> np.ndarray
                 v = _hash3(i0[:, 0] + dx, i0[:, 1] + dy, i0[:, 2] + dz, seed)
                 out += wx * wy * wz * v
     return out
+
+
+def value_noise_2d(a: np.ndarray, b: np.ndarray, scale_m: float, seed: int = 0) -> np.ndarray:
+    """Smooth 2D value noise in [0, 1] of in-plane coordinates ``a, b`` (metres), (N,) float32."""
+    pa = np.asarray(a, dtype=np.float64) / float(scale_m)
+    pb = np.asarray(b, dtype=np.float64) / float(scale_m)
+    ia, ib = np.floor(pa), np.floor(pb)
+    fa, fb = (pa - ia).astype(np.float32), (pb - ib).astype(np.float32)
+    fa = fa * fa * (3.0 - 2.0 * fa)
+    fb = fb * fb * (3.0 - 2.0 * fb)
+    ia, ib = ia.astype(np.int64), ib.astype(np.int64)
+    z = np.zeros_like(ia)
+    v00 = _hash3(ia, ib, z, seed)
+    v10 = _hash3(ia + 1, ib, z, seed)
+    v01 = _hash3(ia, ib + 1, z, seed)
+    v11 = _hash3(ia + 1, ib + 1, z, seed)
+    top = v00 + fa * (v10 - v00)
+    bot = v01 + fa * (v11 - v01)
+    return top + fb * (bot - top)
 
 
 def _in_plane_coords(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -213,13 +233,13 @@ class Material:
             fa, fb = (a / s) % 1.0, (b / s) % 1.0
             grout = 0.04
             w = ((fa < grout) | (fb < grout)).astype(np.float32)
-            w = np.maximum(w, 0.15 * value_noise(points, s, self.seed))
+            w = np.maximum(w, 0.15 * value_noise_2d(a, b, s, self.seed))
         elif self.texture == "wood":
             # planks of width s along b, grain rings along a distorted by noise
             plank = np.floor(b / s).astype(np.int64)
             zero = np.zeros_like(plank)
             shift = _hash3(plank, zero, zero, self.seed)
-            warp = value_noise(points, 0.5 * s, self.seed + 1)
+            warp = value_noise_2d(a, b, 0.5 * s, self.seed + 1)
             grain = 0.5 + 0.5 * np.sin(2 * np.pi * (a / (0.35 * s) + 3.0 * warp + 7.0 * shift))
             gap = (((b / s) % 1.0) < 0.02).astype(np.float32)
             w = np.clip(0.55 * grain**3 + 0.25 * shift + gap, 0.0, 1.0).astype(np.float32)

@@ -106,8 +106,8 @@ class DepthSensorConfig:
     subpixel : float, pixels, default 0.08
         RMS subpixel disparity error (Intel: ~0.08, 0.03 on well-textured scenes).
     baseline_m : float, metres, default 0.050
-        Stereo baseline; the second (right) imager sits at ``second_imager_side * baseline_m``
-        along the camera x axis.
+        Stereo baseline (D435/D435i: 50 mm; pass 0.055 for a D415); the second (right) imager
+        sits at ``second_imager_side * baseline_m`` along the camera x axis.
     second_imager_side : {+1, -1}, default +1
         +1 puts the second imager to the right (+x), as on a real D4xx (depth origin = left
         imager); stereo-occlusion holes then appear on the left of foreground objects.
@@ -181,7 +181,14 @@ class DepthSensorConfig:
         if self.intrinsics is None:
             self.intrinsics = realsense_preset(self.model, "depth", self.width, self.height)
         else:
-            self.width, self.height = self.intrinsics.width, self.intrinsics.height
+            size = (self.intrinsics.width, self.intrinsics.height)
+            if (self.width, self.height) not in ((640, 480), size):
+                raise ConfigError(
+                    f"DepthSensorConfig: width x height = {self.width} x {self.height} but the "
+                    f"intrinsics are {size[0]} x {size[1]}; pass intrinsics=None to take the "
+                    "preset of that size, or scale the intrinsics with Intrinsics.scaled()"
+                )
+            self.width, self.height = size
         if self.intrinsics.has_distortion:
             raise ConfigError(
                 "DepthSensorConfig.intrinsics has distortion: D4xx depth is rectified; pass "

@@ -214,6 +214,8 @@ def test_render_to_frame_and_config_errors():
     with pytest.raises(ConfigError, match="rng"):
         render_frame(box_scene(), cam_pose(), None, small_config())
     assert DepthSensorConfig(width=848, height=480).intrinsics.width == 848
+    with pytest.raises(ConfigError, match="intrinsics=None"):
+        DepthSensorConfig(width=848, height=480, intrinsics=INTR_320)
 
 
 # ---- colour -------------------------------------------------------------------------------
