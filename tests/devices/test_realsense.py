@@ -175,7 +175,9 @@ def test_from_file_errors(tmp_path):
         RealSenseCamera.from_file(tmp_path / "x.mp4")
 
 
-def test_live_camera_validates_mode_and_reports_no_camera():
+def test_live_camera_validates_mode_and_reports_no_camera(tmp_path):
+    with pytest.raises(ConfigError, match=r"records only '\.db3'"):
+        RealSenseCamera(record_to=tmp_path / "session.bag")
     with pytest.raises(ConfigError, match="640x480"):
         RealSenseCamera(width=1280, height=720)
     with pytest.raises(ConfigError, match="fps"):
@@ -218,3 +220,14 @@ def test_slow_consumer_loses_no_frame(tmp_path):
     assert [f.meta["frame_number"] for f in out] == list(range(1, 11))
     for a, b in zip(frames, out, strict=True):
         np.testing.assert_array_equal(a.rgb, b.rgb)
+
+
+def test_close_while_the_playback_waits_on_a_full_queue(tmp_path):
+    frames = synthetic_frames(12, Intrinsics(160, 120, 150.0, 150.0, 79.5, 59.5))
+    path = record_frames(tmp_path / "long.db3", frames, fps=30)
+    cam = RealSenseCamera.from_file(path)
+    cam.capture()
+    time.sleep(0.2)  # the reader thread now blocks on the full queue
+    t0 = time.monotonic()
+    cam.close()
+    assert time.monotonic() - t0 < 5.0

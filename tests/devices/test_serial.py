@@ -264,13 +264,14 @@ def recorded_session(tmp_path_factory):
 
 @pytest.mark.timeout(30, method="thread")
 def test_scan_loop_runs_on_emulators_and_a_recording(recorded_session, tmp_path):
-    from labkit.devices.realsense import RealSenseCamera
+    from labkit.devices import open_camera, open_rover, open_servo
 
     path, frames = recorded_session
+    # opened by name, as a notebook or an experiment config does
     with (ServoEmulator(speed_deg_per_s=900.0) as s_emu, RoverEmulator() as r_emu,
-          SerialPanServo(s_emu.port, **SERVO) as servo,
-          SerialRover(r_emu.port, **ROVER) as rover,
-          RealSenseCamera.from_file(path) as cam,
+          open_servo("serial", port=s_emu.port, **SERVO) as servo,
+          open_rover("serial", port=r_emu.port, **ROVER) as rover,
+          open_camera("bag", path=path) as cam,
           io.CaptureWriter(tmp_path / "cap") as writer):
         scan(cam, servo, rover, writer)
     got = list(io.read_capture(tmp_path / "cap"))
