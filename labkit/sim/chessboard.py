@@ -69,9 +69,13 @@ def chessboard_material(
     s = float(square_size_m)
 
     def tex(points: np.ndarray, normals: np.ndarray) -> np.ndarray:
-        p = np.asarray(points, np.float64) @ T_board_world[:3, :3].T + T_board_world[:3, 3]
-        ix = np.floor(p[:, 0] / s).astype(np.int64) + 1  # 0 .. cols
-        iy = np.floor(p[:, 1] / s).astype(np.int64) + 1  # 0 .. rows
+        p = np.asarray(points, np.float64)
+        R, t = T_board_world[:3, :3], T_board_world[:3, 3]
+        # board-frame x, y (column arithmetic: no BLAS threads for a 3x3 product)
+        bx = p[:, 0] * R[0, 0] + p[:, 1] * R[0, 1] + p[:, 2] * R[0, 2] + t[0]
+        by = p[:, 0] * R[1, 0] + p[:, 1] * R[1, 1] + p[:, 2] * R[1, 2] + t[1]
+        ix = np.floor(bx / s).astype(np.int64) + 1  # 0 .. cols
+        iy = np.floor(by / s).astype(np.int64) + 1  # 0 .. rows
         inside = (ix >= 0) & (ix <= cols) & (iy >= 0) & (iy <= rows)
         dark = inside & ((ix + iy) % 2 == 0)
         v = np.where(dark, black, white).astype(np.float32)

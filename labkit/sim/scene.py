@@ -505,15 +505,18 @@ class Scene:
 
         rc = self._raycaster()
         d = np.asarray(directions, dtype=np.float32).reshape(-1, 3)
-        o = np.broadcast_to(np.asarray(origins, dtype=np.float32).reshape(-1, 3), d.shape)
-        rays = np.concatenate([o, d], axis=1)
+        rays = np.empty((d.shape[0], 6), dtype=np.float32)
+        rays[:, :3] = np.asarray(origins, dtype=np.float32).reshape(-1, 3)
+        rays[:, 3:] = d
+        o = rays[:, :3]
         ans = rc.cast_rays(o3d.core.Tensor(rays))
         t = ans["t_hit"].numpy()
         gid = ans["geometry_ids"].numpy().astype(np.int64)
         hit = np.isfinite(t)
         gidx = np.where(hit, gid, len(self._lut_obj) - 1)
         nrm = ans["primitive_normals"].numpy()
-        sign = np.where(np.einsum("ij,ij->i", nrm, d) > 0, np.float32(-1.0), np.float32(1.0))
+        ndd = nrm[:, 0] * d[:, 0] + nrm[:, 1] * d[:, 1] + nrm[:, 2] * d[:, 2]
+        sign = np.where(ndd > 0, np.float32(-1.0), np.float32(1.0))
         sign[~hit] = 0.0
         nrm *= sign[:, None]
         pts = o + d * np.where(hit, t, np.float32(np.nan))[:, None]
@@ -547,11 +550,14 @@ class Scene:
 
         rc = self._raycaster()
         tg = np.asarray(targets, dtype=np.float32).reshape(-1, 3)
-        o = np.broadcast_to(np.asarray(origins, dtype=np.float32).reshape(-1, 3), tg.shape)
-        d = tg - o
-        length = np.sqrt(np.einsum("ij,ij->i", d, d))[:, None]
-        keep = np.clip((length - margin_m) / np.maximum(length, 1e-12), 0.0, 1.0)
-        rays = np.concatenate([o, d * keep], axis=1).astype(np.float32)
+        rays = np.empty((tg.shape[0], 6), dtype=np.float32)
+        rays[:, :3] = np.asarray(origins, dtype=np.float32).reshape(-1, 3)
+        d = rays[:, 3:]
+        np.subtract(tg, rays[:, :3], out=d)
+        length = np.sqrt(d[:, 0] ** 2 + d[:, 1] ** 2 + d[:, 2] ** 2)
+        keep = np.clip((length - np.float32(margin_m)) / np.maximum(length, np.float32(1e-12)),
+                       0.0, 1.0)
+        d *= keep[:, None]
         return rc.test_occlusions(o3d.core.Tensor(rays), tnear=0.0, tfar=1.0).numpy()
 
     def occluded_dirs(

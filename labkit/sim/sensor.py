@@ -411,7 +411,8 @@ def _smooth_field(rng: np.random.Generator, h: int, w: int, scale_px: float) -> 
 
 
 def _dot(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    return np.einsum("ij,ij->i", a, b)
+    """Row-wise dot product of (N, 3) arrays (column arithmetic: no BLAS threads)."""
+    return a[:, 0] * b[:, 0] + a[:, 1] * b[:, 1] + a[:, 2] * b[:, 2]
 
 
 def _normalize(v: np.ndarray) -> np.ndarray:
@@ -487,7 +488,7 @@ def shade(scene: Scene, hits: RayHits, view_origin: np.ndarray) -> np.ndarray:
         else:
             dvec = np.asarray(light.direction, dtype=np.float32)
             Lu = -dvec / np.linalg.norm(dvec)
-            ndl = N @ Lu
+            ndl = N[:, 0] * Lu[0] + N[:, 1] * Lu[1] + N[:, 2] * Lu[2]
             atten = None
         lit = ndl > 0
         if light.cast_shadows and np.any(lit):
@@ -629,7 +630,10 @@ def _world_rays(intrinsics: Intrinsics, T_world_cam: np.ndarray) -> tuple[np.nda
         raise ConfigError(f"T_world_cam has shape {T.shape}: expected (4, 4)")
     d_cam = camera_rays(intrinsics)
     R = T[:3, :3].astype(np.float32)
-    return T[:3, 3].astype(np.float32), d_cam @ R.T
+    out = np.empty_like(d_cam)
+    for k in range(3):  # column arithmetic: faster than a BLAS call with a 3-wide inner size
+        out[:, k] = d_cam[:, 0] * R[k, 0] + d_cam[:, 1] * R[k, 1] + d_cam[:, 2] * R[k, 2]
+    return T[:3, 3].astype(np.float32), out
 
 
 def render_frame(
