@@ -103,8 +103,11 @@ def test_bag_frames_iterator_stops_at_the_end():
 
 
 def test_synthetic_session_plays_back_identically(synthetic_session):
+    from labkit.devices import Camera
+
     path, frames = synthetic_session
     with RealSenseCamera.from_file(path) as cam:
+        assert isinstance(cam, Camera)
         assert cam.intrinsics == frames[0].intrinsics
         assert not cam.aligned  # same grid, identity extrinsic: alignment is skipped
         assert cam.depth_units == pytest.approx(0.001, rel=1e-6)
