@@ -236,7 +236,7 @@ class SerialLink:
                 self._buf.clear()
                 if partial:
                     raise SerialGarbled(
-                        self._msg(cmd, repr(partial),
+                        self._msg(cmd, partial.decode("ascii", "replace"),
                                   f"an incomplete reply line within {timeout:g} s",
                                   "check the baud rate (115200) and that the sketch on the board "
                                   "is the labkit firmware"),
