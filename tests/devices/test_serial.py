@@ -307,3 +307,10 @@ def test_fault_mid_scan_keeps_the_frames_written(recorded_session, tmp_path, fau
     got = list(io.read_capture(tmp_path / "cap"))
     assert [f.meta["stop"] for f in got] == [0, 1]
     np.testing.assert_array_equal(got[1].rgb, frames[1].rgb)
+
+
+def test_an_echoing_line_is_garbled_not_ok():
+    # pyserial's loop:// echoes what is written, as a port without firmware behind it might
+    with SerialLink("loop://", timeout_s=TIMEOUT_S) as link:
+        with pytest.raises(SerialGarbled, match="'ping' got 'ping'"):
+            link.command("ping")
