@@ -616,6 +616,7 @@ class Scene:
         n: int,
         rng: np.random.Generator | int | None = None,
         object_ids: Sequence[int] | None = None,
+        within: tuple[Sequence[float], Sequence[float]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Points sampled uniformly by area on the ground-truth surfaces.
 
@@ -626,6 +627,10 @@ class Scene:
         rng : numpy Generator or int seed, default seed 0
         object_ids : sequence of int, optional
             Restrict to these objects.
+        within : ((3,), (3,)) float, metres, optional
+            Keep only surface inside this axis-aligned box ``(min, max)`` (inclusive), e.g.
+            ``scene.meta["interior_box"]`` of a room, which drops the never-visible outer
+            faces of wall and floor slabs. Sampling stays uniform over the area inside.
 
         Returns
         -------
@@ -633,27 +638,58 @@ class Scene:
         normals : (n, 3) float64, unit face normals (mesh winding)
         object_ids : (n,) int32
         """
-        if int(n) < 1:
+        n = int(n)
+        if n < 1:
             raise ConfigError(f"sample_surface: n={n}; must be >= 1")
         rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng or 0)
         tri, ids = self._triangles(object_ids)
+        if within is not None:
+            lo = np.asarray(within[0], float) - 1e-9
+            hi = np.asarray(within[1], float) + 1e-9
+            if lo.shape != (3,) or hi.shape != (3,) or np.any(hi <= lo):
+                raise ConfigError(
+                    f"sample_surface: within={within!r}; pass ((xmin, ymin, zmin), "
+                    "(xmax, ymax, zmax)) with max > min"
+                )
+            # drop triangles entirely outside the box (rejection handles the rest)
+            tmin, tmax = tri.min(axis=1), tri.max(axis=1)
+            keep = np.all(tmax >= lo, axis=1) & np.all(tmin <= hi, axis=1)
+            tri, ids = tri[keep], ids[keep]
+            if len(tri) == 0:
+                raise ConfigError(f"sample_surface: no surface inside within={within!r}")
         cross = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
         area2 = np.linalg.norm(cross, axis=1)
         ok = area2 > 0
         tri, ids, cross, area2 = tri[ok], ids[ok], cross[ok], area2[ok]
         cdf = np.cumsum(area2)
-        pick = np.searchsorted(cdf, rng.uniform(0.0, cdf[-1], int(n)), side="right")
-        pick = np.minimum(pick, len(cdf) - 1)
-        r1 = np.sqrt(rng.uniform(size=int(n)))
-        r2 = rng.uniform(size=int(n))
-        t = tri[pick]
-        pts = (
-            (1 - r1)[:, None] * t[:, 0]
-            + (r1 * (1 - r2))[:, None] * t[:, 1]
-            + (r1 * r2)[:, None] * t[:, 2]
-        )
-        nrm = cross[pick] / area2[pick, None]
-        return pts, nrm, ids[pick]
+        out_p, out_n, out_i, have = [], [], [], 0
+        for _ in range(100):
+            m = n - have if within is None else int(1.2 * (n - have)) + 64
+            pick = np.searchsorted(cdf, rng.uniform(0.0, cdf[-1], m), side="right")
+            pick = np.minimum(pick, len(cdf) - 1)
+            r1 = np.sqrt(rng.uniform(size=m))
+            r2 = rng.uniform(size=m)
+            t = tri[pick]
+            pts = (
+                (1 - r1)[:, None] * t[:, 0]
+                + (r1 * (1 - r2))[:, None] * t[:, 1]
+                + (r1 * r2)[:, None] * t[:, 2]
+            )
+            if within is not None:
+                inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+                pts, pick = pts[inside], pick[inside]
+            out_p.append(pts)
+            out_n.append(cross[pick] / area2[pick, None])
+            out_i.append(ids[pick])
+            have += len(pts)
+            if have >= n:
+                break
+        else:
+            raise ConfigError(
+                f"sample_surface: within={within!r} keeps too little of the surface to sample"
+            )
+        return (np.concatenate(out_p)[:n], np.concatenate(out_n)[:n],
+                np.concatenate(out_i)[:n])
 
     def fingerprint(self) -> str:
         """SHA-1 of geometry and materials (equal fingerprints = identical scenes)."""

@@ -298,7 +298,10 @@ def room(
     window light.
 
     ``scene.planes`` holds the true interior planes of the four walls, the floor and the
-    ceiling (``n @ p + d = 0``, ``n`` into the room).
+    ceiling (``n @ p + d = 0``, ``n`` into the room). ``scene.meta["interior_box"]`` is the
+    room's inside as ``(min, max)``: pass it as ``scene.sample_surface(n, rng,
+    within=...)`` to sample only surfaces a scan from inside can ever see (the outer faces of
+    the wall slabs and the corridor are dropped).
 
     Parameters
     ----------
@@ -414,6 +417,7 @@ def room(
     sc.meta.update(
         plain_walls=["wall_west", "wall_south"],
         size_m=(size_x_m, size_y_m, height_m),
+        interior_box=(np.array([-X, -Y, 0.0]), np.array([X, Y, H])),
         scan_centre=np.array([0.0, 0.0, 1.35]),
         door=door, windows=(win1, win2), seed=int(seed),
     )
@@ -647,6 +651,7 @@ def random_room(seed: int, split: str = "train", n_objects: int | None = None) -
         far_wall_id=sc.object("wall_north").object_id,
         far_wall_distance_m=2 * Y - 0.5,
         size_m=(sx, sy, H), split=split, seed=int(seed),
+        interior_box=(np.array([-X, -Y, 0.0]), np.array([X, Y, H])),
     )
     return sc
 

@@ -39,6 +39,10 @@ def test_sample_surface_is_uniform_by_area():
     expected = len(unit) / 16
     assert np.all(np.abs(hist / expected - 1) < 0.05)
     assert np.allclose(np.abs(nrm[:, 2]), 1.0)
+    # restricted to a box: uniform over the area inside it
+    sub, _, sub_ids = sc.sample_surface(50_000, 1, within=((0, 0, -1), (0.5, 1, 1)))
+    assert len(sub) == 50_000 and np.all(sub[:, 0] <= 0.5) and np.all(sub_ids == 0)
+    assert (sub[:, 1] < 0.5).mean() == pytest.approx(0.5, abs=0.01)
 
 
 def test_cast_returns_ground_truth():
@@ -118,12 +122,19 @@ def test_room_dimensions_planes_and_occlusion_holes():
         sc.object(needed)
     assert sc.materials[sc.object("monitor").material_id].surface in ("dark", "shiny")
     # a 360 deg scan from the centre cannot see everything: real occlusion holes
-    pts, nrm, ids = sc.sample_surface(20_000, 0)
-    interior = (np.abs(pts[:, 0]) <= 2.0 + 1e-6) & (np.abs(pts[:, 1]) <= 1.75 + 1e-6) & (
-        pts[:, 2] >= -1e-6) & (pts[:, 2] <= 2.6 + 1e-6)
-    p = pts[interior] + nrm[interior] * 1e-4
-    hidden = sc.occluded(np.array([0.0, 0.0, 1.35]), p, margin_m=2e-3)
-    assert 0.05 < hidden.mean() < 0.7
+    lo, hi = sc.meta["interior_box"]
+    pts, nrm, ids = sc.sample_surface(20_000, 0, within=(lo, hi))
+    assert len(pts) == 20_000
+    assert np.all(pts >= lo - 1e-6) and np.all(pts <= hi + 1e-6)
+    c = np.array([0.0, 0.0, 1.35])
+    facing = np.sum(nrm * (c - pts), axis=1)  # unit normals of either winding
+    p = pts + nrm * np.sign(facing)[:, None] * 1e-4
+    hidden = sc.occluded(c, p, margin_m=2e-3)
+    assert 0.05 < hidden.mean() < 0.5, hidden.mean()
+    # per object: the wall behind the dresser is partly hidden, the ceiling fully visible
+    west = ids == sc.object("wall_west").object_id
+    ceiling = ids == sc.object("ceiling").object_id
+    assert hidden[west].mean() > 0.1 and hidden[ceiling].mean() < 0.01
 
 
 def test_depth_environments():
