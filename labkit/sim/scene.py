@@ -336,6 +336,25 @@ class SceneObject:
         if self.object_id < 0:
             raise ConfigError(f"SceneObject {self.name!r}: object_id must be >= 0")
 
+    def __getstate__(self) -> dict[str, Any]:
+        # Open3D meshes do not pickle: store their arrays (for multiprocessing, deepcopy)
+        state = self.__dict__.copy()
+        state["mesh"] = (
+            np.asarray(self.mesh.vertices).copy(),
+            np.asarray(self.mesh.triangles).copy(),
+        )
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        import open3d as o3d
+
+        v, f = state["mesh"]
+        mesh = o3d.geometry.TriangleMesh(
+            o3d.utility.Vector3dVector(v), o3d.utility.Vector3iVector(f)
+        )
+        mesh.compute_triangle_normals()
+        self.__dict__.update({**state, "mesh": mesh})
+
 
 @dataclasses.dataclass
 class RayHits:
@@ -406,6 +425,15 @@ class Scene:
         self._rc = None
         self._lut_obj: np.ndarray | None = None
         self._lut_mat: np.ndarray | None = None
+
+    def __getstate__(self) -> dict[str, Any]:
+        # the Open3D raycasting scene cannot be pickled or copied: rebuild it on demand
+        state = self.__dict__.copy()
+        state["_rc"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
 
     # ---- building ----------------------------------------------------------------------
 

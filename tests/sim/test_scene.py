@@ -174,3 +174,15 @@ def test_random_rooms_are_disjoint_from_the_study():
     assert random_room(3).fingerprint() == train[3]
     with pytest.raises(ConfigError):
         random_room(0, split="val")
+
+
+def test_scenes_pickle_and_copy():
+    import copy
+    import pickle
+
+    sc = figurine(0)
+    sc.cast(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))  # builds the raycaster
+    for other in (pickle.loads(pickle.dumps(sc)), copy.deepcopy(sc)):
+        assert other.fingerprint() == sc.fingerprint()
+        h = other.cast(np.array([0.0, 0.0, 0.5]), np.array([[0.0, 0.0, -1.0]]))
+        assert h.hit[0] and other.object(int(h.object_id[0])).name in ("body", "plinth")
