@@ -628,6 +628,12 @@ def _world_rays(intrinsics: Intrinsics, T_world_cam: np.ndarray) -> tuple[np.nda
     T = np.asarray(T_world_cam, dtype=np.float64)
     if T.shape != (4, 4):
         raise ConfigError(f"T_world_cam has shape {T.shape}: expected (4, 4)")
+    R64 = T[:3, :3]
+    if not np.allclose(R64 @ R64.T, np.eye(3), atol=1e-5) or np.linalg.det(R64) < 0:
+        raise ConfigError(
+            "T_world_cam: the rotation block is not a proper rotation; build poses with "
+            "labkit.camera.make_pose or labkit.sim.look_at"
+        )
     d_cam = camera_rays(intrinsics)
     R = T[:3, :3].astype(np.float32)
     out = np.empty_like(d_cam)
