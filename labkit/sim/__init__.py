@@ -4,6 +4,19 @@
 - :mod:`labkit.sim.scenes`     procedural scenes: figurine, bunny, room, depth environments
 - :mod:`labkit.sim.sensor`     :func:`render_frame` (D4xx depth + colour), :func:`render_color`
 - :mod:`labkit.sim.chessboard` the 9x6 calibration target and :func:`render_chessboard_views`
+- :mod:`labkit.sim.actuators`  servo and rover error models (used by labkit.devices.sim)
+
+Example::
+
+    import numpy as np
+    from labkit import sim
+
+    scene = sim.room(seed=0)
+    T = sim.look_at((0.0, 0.0, 1.35), (1.0, 0.0, 1.35))       # T_world_cam, OpenCV axes
+    r = sim.render_frame(scene, T, np.random.default_rng(0))    # D435i 640x480
+    r.depth, r.gt_depth, r.rgb, r.invalid                       # sensor output + ground truth
+    frame = r.to_frame()                                        # labkit.camera.Frame
+    pts, normals, ids = scene.sample_surface(200_000, 0, within=scene.meta["interior_box"])
 """
 
 from labkit.sim.chessboard import (
