@@ -6,6 +6,7 @@ reproduce [--quick] [--only NAME]      execute every notebook into reports/
 run EXPERIMENT [--quick] [--out DIR] [--seed N] [--set key=value ...]
 datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
+train-depth [--member NAME] [--quick]   train the built-in monocular depth members
 """
 
 from __future__ import annotations
@@ -71,6 +72,12 @@ def _cmd_devices(args: argparse.Namespace) -> int:
     return print_devices()
 
 
+def _cmd_train_depth(args: argparse.Namespace) -> int:
+    from labkit.depth.train import main as train_main
+
+    return train_main(member=args.member, quick=args.quick, model_dir=args.model_dir)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m labkit",
@@ -100,6 +107,11 @@ def build_parser() -> argparse.ArgumentParser:
     d.set_defaults(func=_cmd_datasets)
     v = sub.add_parser("devices", help="list RealSense cameras and serial ports")
     v.set_defaults(func=_cmd_devices)
+    t = sub.add_parser("train-depth", help="train the built-in monocular depth members")
+    t.add_argument("--member", help="one member (default: all three)")
+    t.add_argument("--quick", action="store_true", help="tiny run, written to reports/cache")
+    t.add_argument("--model-dir", help="output folder (default data/models)")
+    t.set_defaults(func=_cmd_train_depth)
     return p
 
 

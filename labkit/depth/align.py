@@ -1,0 +1,232 @@
+"""From relative predictions to metres: the study's correction and the standard alternatives.
+
+Study B's correction (``real = scale * merged + shift``):
+
+- **scale** from a degree-1 least-squares line (``np.polyfit``) of real depth against the
+  merged prediction over every valid pixel (real depth 0 or non-finite removed), averaged
+  over the first ``n_scale_frames`` = 5 frames of an environment (:func:`study_scale`);
+- **shift** per frame from one known distance, the far wall:
+  ``shift = mean(real at wall pixels) - scale * mean(merged at wall pixels)``
+  (:func:`wall_shift`), the wall distance being known from the drone's localisation.
+
+Alternatives, for comparison (each returns an :class:`Alignment`):
+
+- :func:`align_lsq_depth`: per-frame least-squares scale and shift in depth space;
+- :func:`align_lsq_disparity`: least squares in inverse-depth space, as MiDaS's authors
+  evaluate (the prediction must be disparity-like, larger = nearer);
+- :func:`align_median`: per-frame median scaling (no shift), as Monodepth2 evaluates;
+- :func:`temporal_average`: the study's future work, averaging the prediction over the last
+  ``k`` frames before correcting it.
+
+All fits use only *valid* pixels: finite prediction, finite real depth ``> 0``, and the
+optional mask.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Sequence
+
+import numpy as np
+
+from labkit.errors import ConfigError
+
+__all__ = [
+    "ALIGN_METHODS",
+    "Alignment",
+    "valid_mask",
+    "fit_line",
+    "study_scale",
+    "wall_shift",
+    "align_study",
+    "align_lsq_depth",
+    "align_lsq_disparity",
+    "align_median",
+    "temporal_average",
+]
+
+ALIGN_METHODS = ("study", "lsq_depth", "lsq_disparity", "median")
+
+
+@dataclasses.dataclass(frozen=True)
+class Alignment:
+    """``corrected = scale * pred + shift`` in ``space`` ("depth" or "disparity").
+
+    In disparity space the result is ``1 / (scale * pred + shift)``, clipped to
+    ``[min_depth_m, max_depth_m]``.
+    """
+
+    scale: float
+    shift: float
+    space: str = "depth"
+    min_depth_m: float = 0.05
+    max_depth_m: float = 50.0
+
+    def apply(self, pred: np.ndarray) -> np.ndarray:
+        """``(H, W)`` prediction -> ``(H, W) float32`` metres."""
+        p = np.asarray(pred, dtype=np.float64)
+        y = self.scale * p + self.shift
+        if self.space == "disparity":
+            y = 1.0 / np.clip(y, 1.0 / self.max_depth_m, 1.0 / self.min_depth_m)
+        elif self.space != "depth":
+            raise ConfigError(f"Alignment.space={self.space!r}; use 'depth' or 'disparity'")
+        return y.astype(np.float32)
+
+
+def valid_mask(pred: np.ndarray, real: np.ndarray, mask: np.ndarray | None = None) -> np.ndarray:
+    """Pixels usable for a fit: finite prediction, finite real depth > 0, and ``mask``."""
+    pred = np.asarray(pred)
+    real = np.asarray(real)
+    if pred.shape != real.shape:
+        raise ConfigError(f"pred {pred.shape} and real {real.shape} differ in shape")
+    m = np.isfinite(pred) & np.isfinite(real) & (real > 0)
+    if mask is not None:
+        mask = np.asarray(mask, dtype=bool)
+        if mask.shape != real.shape:
+            raise ConfigError(f"mask {mask.shape} does not match the depth map {real.shape}")
+        m &= mask
+    return m
+
+
+def _need(m: np.ndarray, n: int, what: str) -> None:
+    if int(m.sum()) < n:
+        raise ConfigError(
+            f"{what}: only {int(m.sum())} valid pixels (need >= {n}); the reference depth is "
+            "0 or non-finite almost everywhere, or the mask selects nothing"
+        )
+
+
+def fit_line(
+    pred: np.ndarray, real: np.ndarray, mask: np.ndarray | None = None
+) -> tuple[float, float]:
+    """Least-squares line ``real ~ slope * pred + intercept`` (``np.polyfit``, degree 1).
+
+    Parameters
+    ----------
+    pred : (H, W) float, merged prediction
+    real : (H, W) float32, metres, 0 = invalid
+    mask : (H, W) bool, optional extra selection
+
+    Returns
+    -------
+    slope, intercept : float (intercept in metres)
+    """
+    m = valid_mask(pred, real, mask)
+    _need(m, 2, "fit_line")
+    slope, intercept = np.polyfit(
+        np.asarray(pred, np.float64)[m], np.asarray(real, np.float64)[m], 1
+    )
+    return float(slope), float(intercept)
+
+
+def study_scale(
+    preds: Sequence[np.ndarray],
+    reals: Sequence[np.ndarray],
+    n_scale_frames: int = 5,
+    masks: Sequence[np.ndarray | None] | None = None,
+) -> float:
+    """The study's scale: the mean polyfit slope over the first ``n_scale_frames`` frames."""
+    if n_scale_frames < 1:
+        raise ConfigError(f"n_scale_frames={n_scale_frames}: must be >= 1")
+    if len(preds) != len(reals) or not preds:
+        raise ConfigError(f"study_scale: {len(preds)} predictions for {len(reals)} references")
+    n = min(n_scale_frames, len(preds))
+    masks = masks or [None] * len(preds)
+    return float(np.mean([fit_line(preds[i], reals[i], masks[i])[0] for i in range(n)]))
+
+
+def wall_shift(pred: np.ndarray, real: np.ndarray, wall_mask: np.ndarray, scale: float) -> float:
+    """``mean(real at wall) - scale * mean(pred at wall)``, metres (valid wall pixels only)."""
+    m = valid_mask(pred, real, wall_mask)
+    _need(m, 1, "wall_shift (no valid far-wall pixel in this frame)")
+    return float(
+        np.mean(np.asarray(real, np.float64)[m]) - scale * np.mean(np.asarray(pred, np.float64)[m])
+    )
+
+
+def align_study(
+    preds: Sequence[np.ndarray],
+    reals: Sequence[np.ndarray],
+    wall_masks: Sequence[np.ndarray],
+    n_scale_frames: int = 5,
+) -> list[Alignment]:
+    """The study's correction for every frame of one environment.
+
+    Parameters
+    ----------
+    preds : list of (H, W) merged predictions of one environment, in time order
+    reals : list of (H, W) float32 reference depth, metres, 0 = invalid
+    wall_masks : list of (H, W) bool, far-wall pixels
+    n_scale_frames : int, default 5
+
+    Returns
+    -------
+    list of Alignment, one per frame (same scale, per-frame shift)
+    """
+    if not (len(preds) == len(reals) == len(wall_masks)):
+        raise ConfigError("align_study: preds, reals and wall_masks need one entry per frame")
+    scale = study_scale(preds, reals, n_scale_frames)
+    return [
+        Alignment(scale, wall_shift(p, r, w, scale))
+        for p, r, w in zip(preds, reals, wall_masks, strict=True)
+    ]
+
+
+def align_lsq_depth(
+    pred: np.ndarray, real: np.ndarray, mask: np.ndarray | None = None
+) -> Alignment:
+    """Per-frame least-squares scale and shift in depth space."""
+    s, t = fit_line(pred, real, mask)
+    return Alignment(s, t, "depth")
+
+
+def align_lsq_disparity(
+    pred_disparity: np.ndarray,
+    real: np.ndarray,
+    mask: np.ndarray | None = None,
+    min_depth_m: float = 0.05,
+    max_depth_m: float = 50.0,
+) -> Alignment:
+    """Least squares ``1 / real ~ scale * pred + shift`` (MiDaS's evaluation protocol).
+
+    ``pred_disparity`` must be disparity-like (larger = nearer), e.g.
+    :meth:`labkit.depth.ensemble.Ensemble.merge_disparity` or a MiDaS output.
+    """
+    m = valid_mask(pred_disparity, real, mask)
+    _need(m, 2, "align_lsq_disparity")
+    inv = np.zeros(np.shape(real), np.float64)
+    inv[m] = 1.0 / np.asarray(real, np.float64)[m]
+    s, t = np.polyfit(np.asarray(pred_disparity, np.float64)[m], inv[m], 1)
+    return Alignment(float(s), float(t), "disparity", min_depth_m, max_depth_m)
+
+
+def align_median(pred: np.ndarray, real: np.ndarray, mask: np.ndarray | None = None) -> Alignment:
+    """Median scaling ``scale = median(real) / median(pred)``, no shift (Monodepth2)."""
+    m = valid_mask(pred, real, mask)
+    _need(m, 1, "align_median")
+    med_p = float(np.median(np.asarray(pred, np.float64)[m]))
+    if abs(med_p) < 1e-12:
+        raise ConfigError("align_median: the median prediction is 0; median scaling is undefined")
+    return Alignment(float(np.median(np.asarray(real, np.float64)[m])) / med_p, 0.0, "depth")
+
+
+def temporal_average(preds: Sequence[np.ndarray], k: int) -> list[np.ndarray]:
+    """Causal running mean of the last ``k`` predictions (fewer at the start).
+
+    Parameters
+    ----------
+    preds : list of (H, W) float predictions in time order
+    k : int >= 1, window length in frames (1 returns the input)
+
+    Returns
+    -------
+    list of (H, W) float32
+    """
+    if k < 1:
+        raise ConfigError(f"temporal window k={k}: must be >= 1 frame")
+    stack = [np.asarray(p, dtype=np.float64) for p in preds]
+    out = []
+    for i in range(len(stack)):
+        window = stack[max(0, i - k + 1) : i + 1]
+        out.append(np.mean(window, axis=0).astype(np.float32))
+    return out

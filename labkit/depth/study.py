@@ -1,0 +1,579 @@
+"""Experiment 4: the five-environment monocular depth error study (Study B), simulated.
+
+``python -m labkit run depth-study [--quick]`` or :func:`run_study` from a notebook.
+
+Per environment (:func:`labkit.sim.depth_environments`), ``n_frames`` = 20 RGB-D frames
+``frame_dt_s`` = 1/3 s apart while the camera moves forward at ``speed_mps`` = 0.15 m/s,
+rendered with the simulated D415 (noise, holes, left band): that noisy depth is the
+*reference*, as the study's D415 was; the exact ground truth is reported beside it. The
+three-member ensemble (5 : 1 : 1, merged-depth normalisation) predicts pseudo-depth, the
+study's correction maps it to metres (scale: mean polyfit slope of the first 5 frames; shift
+per frame from the known far-wall distance), and errors ``(real - corrected) / real`` are
+sampled every ``grid_step_px`` = 50 px.
+
+Outputs in ``out_dir``: ``table_3_1.csv`` (the study's Table 3.1 analogue), ``alignment.csv``
+(methods and normalisations compared), ``temporal.csv``, ``regions.csv``, ``timing.csv``,
+``tum.csv`` (when the TUM frames are in a data root), the figures (PNG) and the metrics
+returned to ``metrics.json``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labkit.depth import align as al
+from labkit.depth import metrics as mt
+from labkit.errors import ConfigError
+
+__all__ = [
+    "StudyResult",
+    "load_config",
+    "camera_poses",
+    "render_environment",
+    "run_study",
+    "run_experiment",
+    "time_models",
+    "tum_evaluation",
+    "summary",
+    "published_table",
+    "figure_paths",
+]
+
+
+@dataclasses.dataclass
+class StudyResult:
+    """Everything the notebook shows: tables (pandas), flat metrics, figure paths."""
+
+    table: Any  # Table 3.1 analogue
+    alignment: Any
+    temporal: Any
+    regions: Any
+    timing: Any
+    tum: Any
+    metrics: dict[str, Any]
+    figures: list[Path]
+    out_dir: Path
+
+
+def load_config(quick: bool = False, seed: int = 0, **overrides) -> dict[str, Any]:
+    """``experiments/depth_study.toml`` (``[quick]`` applied when ``quick``)."""
+    from labkit.experiment import load_config as _load
+
+    return _load("depth-study", overrides, quick=quick, seed=seed)
+
+
+def camera_poses(T_start: np.ndarray, n_frames: int, dt_s: float, speed_mps: float) -> list:
+    """Poses ``T_world_cam`` moving along the camera's optical axis (+z) at ``speed_mps``."""
+    out = []
+    for k in range(n_frames):
+        T = np.array(T_start, dtype=np.float64)
+        T[:3, 3] += T[:3, 2] * speed_mps * dt_s * k
+        out.append(T)
+    return out
+
+
+def _sensor(config: dict[str, Any]):
+    from labkit.camera import realsense_preset
+    from labkit.sim import DepthSensorConfig, d415_rgb
+
+    model = str(config["sensor_model"])
+    w, h = int(config["width"]), int(config["height"])
+    intr = realsense_preset(model, "depth", 640, 480)
+    if (w, h) != (640, 480):
+        intr = intr.scaled(w, h)
+    return DepthSensorConfig(intrinsics=intr, model=model), d415_rgb()
+
+
+def render_environment(scene, config: dict[str, Any], seed: int) -> list:
+    """The frames of one environment: list of :class:`labkit.sim.RenderResult`."""
+    from labkit.sim import render_frame
+
+    dcfg, ccfg = _sensor(config)
+    poses = camera_poses(
+        scene.meta["T_world_cam_start"],
+        int(config["n_frames"]),
+        float(config["frame_dt_s"]),
+        float(config["speed_mps"]),
+    )
+    rng = np.random.default_rng([int(seed), int(scene.meta.get("environment", 0)), 4])
+    return [render_frame(scene, T, rng, depth_config=dcfg, color_config=ccfg) for T in poses]
+
+
+def _ensemble(config: dict[str, Any], normalisation: str | None = None):
+    from labkit.depth.ensemble import Ensemble
+    from labkit.depth.models import load_builtin
+
+    names = list(config["members"])
+    weights = [float(w) for w in config["weights"]]
+    if len(names) != len(weights):
+        raise ConfigError(
+            f"depth_study: {len(names)} members but {len(weights)} weights; give one weight each"
+        )
+    model_dir = config.get("model_dir") or None
+    members = [load_builtin(n, model_dir, threads=int(config["threads"])) for n in names]
+    return Ensemble(
+        members,
+        weights,
+        normalisation or str(config["normalisation"]),
+        float(config["common_max_m"]),
+    )
+
+
+def time_models(ensemble, rgb: np.ndarray, runs: int = 20) -> Any:
+    """Per-member and total inference time on ``rgb`` (ms, mean +- std over ``runs``).
+
+    Returns a pandas DataFrame (``model``, ``mean_ms``, ``std_ms``, ``device``); one warm-up
+    call per member is not counted.
+    """
+    import pandas as pd
+
+    import labkit.depth.models as _models  # noqa: F401 - torch is imported by the members
+
+    totals = np.zeros(runs)
+    rows = []
+    per = {m.name: np.zeros(runs) for m in ensemble.members}
+    for m in ensemble.members:
+        m.predict(rgb)
+    for i in range(runs):
+        t0 = time.perf_counter()
+        preds = ensemble.predict_members(rgb)
+        ensemble.merge(preds)
+        totals[i] = 1e3 * (time.perf_counter() - t0)
+        for name, ms in ensemble.last_times_ms.items():
+            per[name][i] = ms
+    for name, v in per.items():
+        rows.append({"model": name, "mean_ms": v.mean(), "std_ms": v.std(), "device": "cpu"})
+    rows.append(
+        {
+            "model": "ensemble (all three)",
+            "mean_ms": totals.mean(),
+            "std_ms": totals.std(),
+            "device": "cpu",
+        }
+    )
+    return pd.DataFrame(rows)
+
+
+def tum_evaluation(ensemble, frames: list[str]) -> Any:
+    """abs_rel and delta1 of the ensemble on real TUM RGB-D frames after alignment.
+
+    Two alignments per frame: least squares in disparity space on the ensemble's
+    disparity-oriented merge (MiDaS's protocol) and least squares in depth space on the
+    merged-depth output. Returns a DataFrame, empty when the TUM frames are in no data root
+    (nothing is downloaded).
+    """
+    import pandas as pd
+
+    from labkit import datasets
+
+    rows = []
+    if not datasets.available("tum_rgbd"):
+        return pd.DataFrame(rows)
+    for item in frames:
+        seq, _, idx = item.partition(":")
+        f = datasets.tum_frame(seq, int(idx or 1))
+        preds = ensemble.predict_members(f.rgb)
+        disp = ensemble.merge_disparity(preds)
+        merged = ensemble.merge(preds)
+        valid = f.depth > 0
+        a_disp = al.align_lsq_disparity(disp, f.depth, valid).apply(disp)
+        a_dep = al.align_lsq_depth(merged, f.depth, valid).apply(merged)
+        m1 = mt.depth_metrics(a_disp, f.depth)
+        m2 = mt.depth_metrics(a_dep, f.depth)
+        rows.append(
+            {
+                "frame": item,
+                "abs_rel_lsq_disparity": m1["abs_rel"],
+                "delta1_lsq_disparity": m1["delta1"],
+                "abs_rel_lsq_depth": m2["abs_rel"],
+                "delta1_lsq_depth": m2["delta1"],
+                "n": m1["n"],
+            }
+        )
+    return pd.DataFrame(rows)
+
+
+def _cloud(depth: np.ndarray, intr, stride: int = 4) -> np.ndarray:
+    from labkit.camera import backproject
+
+    d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
+    pts = backproject(d, intr, stride=stride)[0]
+    return pts[np.isfinite(pts).all(1)]
+
+
+def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
+    """Run the whole study; see the module docstring for what is written."""
+    import pandas as pd
+    import torch
+
+    from labkit.depth import plots as dp
+    from labkit.sim import REGIONS, depth_environments
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(int(config["threads"]))
+    seed = int(config.get("seed", 0))
+    ens = _ensemble(config)
+    step = int(config["grid_step_px"])
+    n_sf = int(config["n_scale_frames"])
+    envs = depth_environments(
+        int(config["scene_seed"]) + seed,
+        float(config["wall_distance_m"]),
+        float(config["camera_height_m"]),
+    )
+    fig_frame = min(int(config["figure_frame"]), int(config["n_frames"]) - 1)
+    metrics: dict[str, Any] = {}
+    table_rows, region_rows = [], []
+    figures: list[Path] = []
+    panel_rows, scatter_samples, fit_frames = [], [], []
+    norm_errs = {n: [] for n in config["normalisations"]}
+    method_errs = {m: [] for m in config["align_methods"]}
+    temporal_errs = {int(k): [] for k in config["temporal_k"]}
+    fg_errs, gt_errs = [], []
+    t_render = t_pred = 0.0
+    for scene in envs:
+        env = int(scene.meta["environment"])
+        t0 = time.perf_counter()
+        frames = render_environment(scene, config, seed)
+        t_render += time.perf_counter() - t0
+        t0 = time.perf_counter()
+        member_preds = [ens.predict_members(f.rgb) for f in frames]
+        t_pred += time.perf_counter() - t0
+        reals = [f.depth for f in frames]
+        walls = [f.object_id == scene.meta["far_wall_id"] for f in frames]
+        region_idx = [scene.region_map(f.object_id) for f in frames]
+
+        def study_errors(preds, reals=reals, walls=walls):
+            als = al.align_study(preds, reals, walls, n_sf)
+            corr = [a.apply(p) for a, p in zip(als, preds, strict=True)]
+            errs = [mt.grid_errors(r, c, step) for r, c in zip(reals, corr, strict=True)]
+            return als, corr, errs
+
+        merged = {n: [ens.merge(p, n) for p in member_preds] for n in config["normalisations"]}
+        main = merged.get(str(config["normalisation"])) or [ens.merge(p) for p in member_preds]
+        als, corrected, grids = study_errors(main)
+        e_all = np.concatenate([g["err_pct"] for g in grids])
+        st = mt.error_stats(e_all)
+        shifts = np.array([a.shift for a in als])
+        # the same corrected maps against the exact ground truth
+        e_gt = np.concatenate(
+            [
+                mt.grid_errors(f.gt_depth, c, step)["err_pct"]
+                for f, c in zip(frames, corrected, strict=True)
+            ]
+        )
+        st_gt = mt.error_stats(e_gt)
+        gt_errs.append(st_gt["abs_mean_pct"])
+        dense = [mt.depth_metrics(c, r) for c, r in zip(corrected, reals, strict=True)]
+        table_rows.append(
+            {
+                "env": env,
+                "scale": als[0].scale,
+                "scale_cm_per_unit": 100.0 * als[0].scale,
+                "shift_cm": 100.0 * shifts.mean(),
+                "shift_std_cm": 100.0 * shifts.std(),
+                "min_err_pct": st["min_pct"],
+                "max_err_pct": st["max_pct"],
+                "avg_abs_err_pct": st["abs_mean_pct"],
+                "abs_err_std_pct": st["abs_std_pct"],
+                "mean_err_pct": st["mean_pct"],
+                "avg_abs_err_vs_gt_pct": st_gt["abs_mean_pct"],
+                "abs_rel": float(np.mean([d["abs_rel"] for d in dense])),
+                "delta1": float(np.mean([d["delta1"] for d in dense])),
+                "n_points": st["n"],
+            }
+        )
+        metrics[f"avg_abs_err_pct_env{env}"] = st["abs_mean_pct"]
+        metrics[f"abs_err_std_pct_env{env}"] = st["abs_std_pct"]
+        metrics[f"min_err_pct_env{env}"] = st["min_pct"]
+        metrics[f"max_err_pct_env{env}"] = st["max_pct"]
+        metrics[f"scale_env{env}"] = als[0].scale
+        metrics[f"shift_cm_env{env}"] = 100.0 * shifts.mean()
+        metrics[f"avg_abs_err_vs_gt_pct_env{env}"] = st_gt["abs_mean_pct"]
+        # regions (wall, floor, foreground) on the same grid
+        for reg in ("wall", "floor", "foreground"):
+            ridx = REGIONS.index(reg)
+            e = np.concatenate(
+                [
+                    mt.grid_errors(r, c, step, mask=ri == ridx)["err_pct"]
+                    for r, c, ri in zip(reals, corrected, region_idx, strict=True)
+                ]
+            )
+            s = mt.error_stats(e)
+            region_rows.append(
+                {
+                    "env": env,
+                    "region": reg,
+                    "avg_abs_err_pct": s["abs_mean_pct"],
+                    "abs_err_std_pct": s["abs_std_pct"],
+                    "mean_err_pct": s["mean_pct"],
+                    "n_points": s["n"],
+                }
+            )
+            metrics[f"{reg}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
+            if reg == "foreground" and s["n"]:
+                fg_errs.append(s["abs_mean_pct"])
+        trap = scene.meta.get("trap_object")
+        if trap:
+            tid = scene.object(trap).object_id
+            e = np.concatenate(
+                [
+                    mt.grid_errors(r, c, max(step // 5, 2), mask=f.object_id == tid)["err_pct"]
+                    for r, c, f in zip(reals, corrected, frames, strict=True)
+                ]
+            )
+            s = mt.error_stats(e)
+            metrics[f"trap_{trap}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
+            region_rows.append(
+                {
+                    "env": env,
+                    "region": f"trap: {trap}",
+                    "avg_abs_err_pct": s["abs_mean_pct"],
+                    "abs_err_std_pct": s["abs_std_pct"],
+                    "mean_err_pct": s["mean_pct"],
+                    "n_points": s["n"],
+                }
+            )
+        # normalisations, each with the study's correction
+        for n, preds in merged.items():
+            e = np.concatenate([g["err_pct"] for g in study_errors(preds)[2]])
+            norm_errs[n].append(mt.error_stats(e)["abs_mean_pct"])
+        # alignment methods on the main merged prediction
+        disp = [ens.merge_disparity(p) for p in member_preds]
+        for meth in config["align_methods"]:
+            if meth == "study":
+                corr = corrected
+            elif meth == "lsq_depth":
+                corr = [al.align_lsq_depth(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
+            elif meth == "lsq_disparity":
+                corr = [
+                    al.align_lsq_disparity(p, r).apply(p) for p, r in zip(disp, reals, strict=True)
+                ]
+            elif meth == "median":
+                corr = [al.align_median(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
+            else:
+                raise ConfigError(
+                    f"align_methods: unknown {meth!r}; choose from {al.ALIGN_METHODS}"
+                )
+            e = np.concatenate(
+                [mt.grid_errors(r, c, step)["err_pct"] for r, c in zip(reals, corr, strict=True)]
+            )
+            method_errs[meth].append(mt.error_stats(e)["abs_mean_pct"])
+        # temporal averaging of the merged prediction, then the study's correction
+        for k in temporal_errs:
+            e = np.concatenate(
+                [g["err_pct"] for g in study_errors(al.temporal_average(main, k))[2]]
+            )
+            temporal_errs[k].append(mt.error_stats(e)["abs_mean_pct"])
+
+        # ---- figures of this environment
+        f0 = frames[fig_frame]
+        panel_rows.append(
+            {
+                "title": f"env {env}",
+                "rgb": f0.rgb,
+                "reference": f0.depth,
+                "merged": main[fig_frame],
+                "corrected": corrected[fig_frame],
+            }
+        )
+        scatter_samples.append({"title": f"env {env}", "merged": main[fig_frame], "real": f0.depth})
+        if env == 1:
+            fit_frames = [
+                {"title": f"env 1 frame {i}", "merged": main[i], "real": reals[i]}
+                for i in range(min(len(frames), 6))
+            ]
+        p = out_dir / f"error_grid_env{env}.png"
+        dp.error_grid(f0.rgb, grids[fig_frame], p, title=f"env {env}, frame {fig_frame}:")
+        figures.append(p)
+        if env in [int(e) for e in config["point_cloud_envs"]]:
+            p = out_dir / f"point_clouds_env{env}.png"
+            dp.overlay_point_clouds(
+                _cloud(f0.depth, f0.intrinsics),
+                _cloud(corrected[fig_frame], f0.intrinsics),
+                p,
+                title=f"env {env}: reference (blue) vs corrected (red)",
+            )
+            figures.append(p)
+        import matplotlib.pyplot as plt
+
+        plt.close("all")
+
+    # ---- tables
+    table = pd.DataFrame(table_rows)
+    metrics["avg_abs_err_pct_mean"] = float(table["avg_abs_err_pct"].mean())
+    metrics["avg_abs_err_vs_gt_pct_mean"] = float(np.mean(gt_errs))
+    metrics["foreground_abs_err_pct_mean"] = float(np.mean(fg_errs)) if fg_errs else -1.0
+    regions = pd.DataFrame(region_rows)
+    for reg in ("wall", "floor"):
+        sub = regions[(regions.region == reg) & (regions.n_points > 0)]
+        metrics[f"{reg}_abs_err_pct_mean"] = float(sub.avg_abs_err_pct.mean()) if len(sub) else -1.0
+    a_rows = []
+    for meth, v in method_errs.items():
+        metrics[f"align_{meth}_abs_err_pct_mean"] = float(np.mean(v))
+        a_rows.append(
+            {
+                "kind": "alignment",
+                "name": meth,
+                **{f"env{i + 1}": x for i, x in enumerate(v)},
+                "mean": float(np.mean(v)),
+            }
+        )
+    for n, v in norm_errs.items():
+        metrics[f"norm_{n}_abs_err_pct_mean"] = float(np.mean(v))
+        a_rows.append(
+            {
+                "kind": "normalisation (study correction)",
+                "name": n,
+                **{f"env{i + 1}": x for i, x in enumerate(v)},
+                "mean": float(np.mean(v)),
+            }
+        )
+    alignment = pd.DataFrame(a_rows)
+    best = min(method_errs, key=lambda m: np.mean(method_errs[m]))
+    metrics["align_best_method"] = best
+    metrics["norm_best"] = min(norm_errs, key=lambda n: np.mean(norm_errs[n]))
+    t_rows = []
+    base = float(np.mean(temporal_errs[min(temporal_errs)]))
+    for k, v in temporal_errs.items():
+        metrics[f"temporal_k{k}_abs_err_pct_mean"] = float(np.mean(v))
+        t_rows.append(
+            {
+                "k_frames": k,
+                **{f"env{i + 1}": x for i, x in enumerate(v)},
+                "mean": float(np.mean(v)),
+                "gain_pct_points": base - float(np.mean(v)),
+            }
+        )
+    temporal = pd.DataFrame(t_rows)
+    best_k = min(temporal_errs, key=lambda k: np.mean(temporal_errs[k]))
+    metrics["temporal_best_k"] = int(best_k)
+    metrics["temporal_gain_pct_points"] = base - float(np.mean(temporal_errs[best_k]))
+
+    # ---- timing at 640x480 on this CPU
+    import cv2
+
+    rgb640 = cv2.resize(panel_rows[0]["rgb"], (640, 480), interpolation=cv2.INTER_LINEAR)
+    timing = time_models(ens, rgb640, int(config["timing_runs"]))
+    for _, r in timing.iterrows():
+        key = "ensemble" if r["model"].startswith("ensemble") else r["model"]
+        metrics[f"time_infer_{key}_ms"] = float(r["mean_ms"])
+        metrics[f"time_infer_{key}_std_ms"] = float(r["std_ms"])
+    metrics["time_infer_budget_ratio"] = metrics["time_infer_ensemble_ms"] / 100.0
+    metrics["gpu_available"] = bool(torch.cuda.is_available())
+    metrics["timing_device"] = (
+        f"cpu ({int(config['threads'])} threads); no GPU on this machine"
+        if not torch.cuda.is_available()
+        else "cpu; GPU present but not timed"
+    )
+
+    # ---- real TUM frames
+    tum = tum_evaluation(ens, list(config["tum_frames"]))
+    if len(tum):
+        metrics["tum_abs_rel"] = float(tum["abs_rel_lsq_disparity"].mean())
+        metrics["tum_delta1"] = float(tum["delta1_lsq_disparity"].mean())
+        metrics["tum_abs_rel_lsq_depth"] = float(tum["abs_rel_lsq_depth"].mean())
+        metrics["tum_delta1_lsq_depth"] = float(tum["delta1_lsq_depth"].mean())
+        metrics["tum_align_method"] = "lsq_disparity"
+        metrics["tum_n_frames"] = len(tum)
+        tum.to_csv(out_dir / "tum.csv", index=False)
+
+    # ---- files
+    table.to_csv(out_dir / "table_3_1.csv", index=False)
+    alignment.to_csv(out_dir / "alignment.csv", index=False)
+    temporal.to_csv(out_dir / "temporal.csv", index=False)
+    regions.to_csv(out_dir / "regions.csv", index=False)
+    timing.to_csv(out_dir / "timing.csv", index=False)
+    for name, fig_fn, arg in (
+        ("rgb_reference_prediction.png", dp.panels, panel_rows),
+        ("scatter_fit.png", dp.scatter_fit, scatter_samples),
+        ("depth_curve.png", dp.depth_curve, scatter_samples),
+        ("fit_lines_env1.png", dp.fit_lines, fit_frames),
+        ("timing.png", dp.timing_bars, timing),
+    ):
+        fig_fn(arg, out_dir / name)
+        figures.append(out_dir / name)
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+    metrics.update(
+        n_envs=len(envs),
+        n_frames=int(config["n_frames"]),
+        width=int(config["width"]),
+        height=int(config["height"]),
+        normalisation=str(config["normalisation"]),
+        weights=":".join(f"{w:g}" for w in config["weights"]),
+        time_render_s=t_render,
+        time_predict_s=t_pred,
+    )
+    return StudyResult(table, alignment, temporal, regions, timing, tum, metrics, figures, out_dir)
+
+
+def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+    """Registry entry point (``depth-study``): run the study, return the flat metrics."""
+    return run_study(config, out_dir).metrics
+
+
+def summary(res: StudyResult) -> str:
+    """A paragraph stating the measured numbers (for the notebook)."""
+    m = res.metrics
+    envs = ", ".join(f"env {i} {m[f'avg_abs_err_pct_env{i}']:.1f} %" for i in range(1, 6))
+    meths = {
+        k[6:-18]: v
+        for k, v in m.items()
+        if k.startswith("align_") and k.endswith("_abs_err_pct_mean")
+    }
+    order = sorted(meths, key=meths.get)
+    ks = sorted(int(k.split("_k")[1].split("_")[0]) for k in m if k.startswith("temporal_k"))
+    temporal = ", ".join(f"k={k}: {m[f'temporal_k{k}_abs_err_pct_mean']:.2f} %" for k in ks)
+    text = (
+        f"Study correction (merged-depth, {m['weights']}): mean absolute error {envs}; "
+        f"mean {m['avg_abs_err_pct_mean']:.1f} % against the simulated D415 "
+        f"({m['avg_abs_err_vs_gt_pct_mean']:.1f} % against exact ground truth); foreground "
+        f"{m['foreground_abs_err_pct_mean']:.1f} %, wall {m['wall_abs_err_pct_mean']:.1f} %, floor "
+        f"{m['floor_abs_err_pct_mean']:.1f} %. Alignment methods, best first: "
+        + ", ".join(f"{k} {meths[k]:.2f} %" for k in order)
+        + f". Temporal averaging before the correction: {temporal} (best k={m['temporal_best_k']},"
+        f" gain {m['temporal_gain_pct_points']:.2f} percentage points). Ensemble inference "
+        f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
+        f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
+    )
+    if "tum_abs_rel" in m:
+        text += (
+            f" Real TUM frames ({m['tum_n_frames']}), least squares in disparity: abs_rel "
+            f"{m['tum_abs_rel']:.3f}, delta1 {m['tum_delta1']:.3f}."
+        )
+    return text
+
+
+def published_table() -> Any:
+    """Study B's Table 3.1 as published (row 5's min/max are swapped in the report)."""
+    import pandas as pd
+
+    rows = [
+        (1, 17.73, 47.25, -80.18, 11.78, 11.78, 16.91),
+        (2, 19.68, 74.35, -67.53, 38.10, 7.39, 12.52),
+        (3, 32.61, 56.42, -53.93, 8.17, 10.50, 11.81),
+        (4, 25.34, 58.97, -49.55, 9.17, 5.96, 8.12),
+        (5, 26.16, 64.79, -46.21, 42.46, 10.86, 9.58),
+    ]
+    cols = [
+        "env",
+        "scale",
+        "shift_cm",
+        "min_err_pct",
+        "max_err_pct",
+        "avg_abs_err_pct",
+        "abs_err_std_pct",
+    ]
+    return pd.DataFrame(rows, columns=cols)
+
+
+def figure_paths(res: StudyResult) -> dict[str, Path]:
+    """The study's figures by file stem."""
+    return {p.stem: p for p in res.figures}

@@ -1,0 +1,402 @@
+"""Training of the built-in depth members on simulated rooms (``python -m labkit train-depth``).
+
+Data: frames rendered from :func:`labkit.sim.random_room` (split ``"train"``; never one of
+the five study environments) with random camera poses, at ``render_width x render_height``,
+cached as ``.npz`` under ``reports/cache/depth_train/`` (not committed). Targets are the exact
+ground-truth depth. Held-out metrics use rooms of the ``"test"`` split.
+
+Loss (MiDaS-style, in the member's output space: disparity ``1 / depth`` for
+``relative_disparity`` members, depth for ``relative_depth`` ones): target and prediction
+are compared after per-image standardisation:
+
+``L = mean((p' - t')^2) + grad_weight / K * sum_k mean(|grad_x R_k| + |grad_y R_k|)``
+
+with ``p'``, ``t'`` the prediction and target standardised per image (mean 0, std 1 over
+valid pixels: scale and shift invariant with a positive scale, as MiDaS's normalisation),
+and ``R_k`` the residual ``p' - t'`` subsampled by ``2^k``, k < K = ``grad_scales`` (the
+multi-scale gradient-matching term).
+
+Outputs per member: ``data/models/<name>.pt`` (``{"config", "state_dict"}``) and the model
+card ``data/models/<name>.json`` (data seed, frames, steps, loss curve, held-out metrics
+against a constant-depth baseline, training time, architecture, parameter count).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import platform
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config
+from labkit.errors import ConfigError
+
+__all__ = [
+    "CACHE_DIR",
+    "sample_pose",
+    "render_dataset",
+    "ssi_loss",
+    "train_member",
+    "evaluate",
+    "main",
+]
+
+CACHE_DIR = Path(__file__).resolve().parents[2] / "reports" / "cache" / "depth_train"
+
+
+# --------------------------------------------------------------------------------------------
+# Data
+# --------------------------------------------------------------------------------------------
+
+
+def sample_pose(scene, rng: np.random.Generator) -> np.ndarray:
+    """A random ``T_world_cam`` inside a random room: half facing the far wall like the study
+    (level, from 1-4.5 m), half anywhere with random yaw and a small pitch."""
+    from labkit.sim import look_at
+
+    sx, sy, H = scene.meta["size_m"]
+    X, Y = sx / 2, sy / 2
+    h = rng.uniform(0.3, min(1.6, H - 0.3))
+    if rng.uniform() < 0.5:
+        y = rng.uniform(-Y + 0.3, max(-Y + 0.35, Y - 1.0))
+        x = rng.uniform(-X * 0.5, X * 0.5)
+        target = (x + rng.uniform(-0.3, 0.3), Y, h + rng.uniform(-0.3, 0.1))
+        return look_at((x, y, h), target)
+    x, y = rng.uniform(-X + 0.3, X - 0.3), rng.uniform(-Y + 0.3, Y - 0.3)
+    yaw = rng.uniform(-math.pi, math.pi)
+    pitch = rng.uniform(-0.45, 0.15)
+    d = np.array(
+        [math.cos(yaw) * math.cos(pitch), math.sin(yaw) * math.cos(pitch), math.sin(pitch)]
+    )
+    return look_at((x, y, h), np.array([x, y, h]) + d)
+
+
+def _probe_rays(T: np.ndarray, n: int = 9, half_fov: float = 0.6):
+    """A coarse ``n x n`` fan of z-normalised rays of pose ``T`` (for pose rejection)."""
+    u = np.linspace(-half_fov, half_fov, n)
+    uu, vv = np.meshgrid(u, u * 0.75)
+    d = np.stack([uu.ravel(), vv.ravel(), np.ones(n * n)], 1) @ T[:3, :3].T
+    return T[:3, 3].astype(np.float32), d.astype(np.float32)
+
+
+def render_dataset(
+    n_rooms: int,
+    views_per_room: int,
+    seed: int,
+    split: str = "train",
+    size: tuple[int, int] = (256, 192),
+    cache_dir: Path | None = CACHE_DIR,
+) -> dict[str, np.ndarray]:
+    """Render (or load from the cache) frames of random rooms.
+
+    Returns
+    -------
+    dict: ``rgb`` (N, H, W, 3) uint8, ``depth`` (N, H, W) float32 metres (exact ground
+    truth, 0 = no surface), ``room`` (N,) int seeds
+    """
+    from labkit.camera import realsense_preset
+    from labkit.sim import DepthSensorConfig, d435_rgb, random_room, render_frame
+
+    key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v2"
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
+        if path.is_file():
+            with np.load(path) as z:
+                return {k: z[k] for k in z.files}
+    intr = realsense_preset("D435i", "depth", 640, 480).scaled(*size)
+    cfg = DepthSensorConfig(intrinsics=intr)
+    rgbs, depths, rooms = [], [], []
+    for i in range(n_rooms):
+        scene = random_room(seed + i, split=split)
+        rng = np.random.default_rng([seed + i, 77])
+        for _ in range(views_per_room):
+            for _attempt in range(20):  # not inside or against an object
+                T = sample_pose(scene, rng)
+                probe = scene.cast(*_probe_rays(T))
+                z = np.where(probe.hit, probe.t, 0.0)
+                if np.mean(z < 0.3) < 0.05 and np.median(z) > 0.6:
+                    break
+            ccfg = d435_rgb(
+                exposure=float(rng.uniform(0.7, 1.4)),
+                white_balance=tuple(rng.uniform(0.9, 1.1, 3)),
+            )
+            r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
+            rgbs.append(r.rgb)
+            depths.append(r.gt_depth)
+            rooms.append(seed + i)
+    data = {"rgb": np.stack(rgbs), "depth": np.stack(depths), "room": np.asarray(rooms)}
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        np.savez(path, **data)
+    return data
+
+
+def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str):
+    """Network inputs (N, 3, h, w) float32 and targets (N, h, w) float32 (0 = invalid)."""
+    import cv2
+
+    xs, ts = [], []
+    for rgb, depth in zip(data["rgb"], data["depth"], strict=True):
+        x = preprocess(rgb)[0]
+        h, w = x.shape[1:]
+        d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
+        if output_kind == "relative_disparity":
+            t = np.where(d > 0, 1.0 / np.maximum(d, 1e-3), 0.0)
+        else:
+            t = d
+        xs.append(x)
+        ts.append(t.astype(np.float32))
+    return np.stack(xs), np.stack(ts)
+
+
+# --------------------------------------------------------------------------------------------
+# Loss
+# --------------------------------------------------------------------------------------------
+
+
+def _standardise(x, m, n):
+    """Per-image ``(x - mean) / std`` over the valid pixels ``m`` (float mask, counts ``n``)."""
+    mu = (x * m).sum((1, 2)) / n
+    xc = (x - mu[:, None, None]) * m
+    sd = ((xc * xc).sum((1, 2)) / n).sqrt().clamp_min(1e-6)
+    return xc / sd[:, None, None]
+
+
+def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4):
+    """Scale-and-shift-invariant MSE plus multi-scale gradient matching.
+
+    Prediction and target are standardised per image over the valid pixels (mean 0, std 1:
+    a *positive* scale, so the sign of the output is fixed, unlike a free least-squares
+    fit), so the data term is ``mean((p' - t')^2) = 2 (1 - corr(p, t))``. The gradient term
+    is the mean absolute image gradient of the residual ``p' - t'`` at ``grad_scales``
+    scales (subsampled by 2 each).
+
+    Parameters
+    ----------
+    pred, target : (B, h, w) torch tensors (target in the member's output space)
+    mask : (B, h, w) bool tensor of valid target pixels
+
+    Returns
+    -------
+    scalar tensor
+    """
+    m = mask.float()
+    n = m.sum((1, 2)).clamp_min(1.0)
+    r = _standardise(pred, m, n) - _standardise(target, m, n)
+    loss = ((r * r).sum((1, 2)) / n).mean()
+    if grad_weight > 0:
+        g = 0.0
+        rk, mk = r, m
+        for _ in range(grad_scales):
+            gx = (rk[:, :, 1:] - rk[:, :, :-1]).abs() * (mk[:, :, 1:] * mk[:, :, :-1])
+            gy = (rk[:, 1:, :] - rk[:, :-1, :]).abs() * (mk[:, 1:, :] * mk[:, :-1, :])
+            g = g + (gx.sum() + gy.sum()) / mk.sum().clamp_min(1.0)
+            rk, mk = rk[:, ::2, ::2], mk[:, ::2, ::2]
+        loss = loss + grad_weight * g / grad_scales
+    return loss
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation
+# --------------------------------------------------------------------------------------------
+
+
+def evaluate(model, data: dict[str, np.ndarray]) -> dict[str, float]:
+    """Held-out metrics after per-image least-squares alignment in the output space.
+
+    Also the constant-depth baseline (best constant per image: its least-squares fit is the
+    mean depth), so the gain is visible. Keys: ``abs_rel``, ``rmse``, ``delta1``,
+    ``baseline_abs_rel``, ``baseline_rmse``, ``baseline_delta1``, ``n_frames``.
+    """
+    from labkit.depth.align import align_lsq_depth, align_lsq_disparity
+    from labkit.depth.metrics import depth_metrics
+
+    rows, base = [], []
+    for rgb, gt in zip(data["rgb"], data["depth"], strict=True):
+        pred = model.predict(rgb)
+        if model.output_kind == "relative_disparity":
+            corrected = align_lsq_disparity(pred, gt).apply(pred)
+        else:
+            corrected = align_lsq_depth(pred, gt).apply(pred)
+        rows.append(depth_metrics(corrected, gt))
+        const = np.full_like(gt, float(gt[gt > 0].mean()))
+        base.append(depth_metrics(const, gt))
+    out = {k: float(np.mean([r[k] for r in rows])) for k in ("abs_rel", "rmse", "delta1")}
+    out.update(
+        {
+            f"baseline_{k}": float(np.mean([r[k] for r in base]))
+            for k in ("abs_rel", "rmse", "delta1")
+        }
+    )
+    out["n_frames"] = len(rows)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# Training
+# --------------------------------------------------------------------------------------------
+
+
+def train_member(
+    name: str,
+    config: dict[str, Any],
+    model_dir: Path | str = MODEL_DIR,
+    train_data: dict[str, np.ndarray] | None = None,
+    heldout_data: dict[str, np.ndarray] | None = None,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """Train one built-in member, write its weights and model card; return the card."""
+    import torch
+
+    if name not in BUILTIN_MEMBERS:
+        raise ConfigError(f"--member {name!r}: choose one of {list(BUILTIN_MEMBERS)}")
+    torch.set_num_threads(int(config.get("threads", 2)))
+    torch.manual_seed(int(config.get("seed", 0)))
+    rng = np.random.default_rng(int(config.get("seed", 0)))
+    spec = dict(BUILTIN_MEMBERS[name], name=name)
+    size = (int(config["render_width"]), int(config["render_height"]))
+    t_render = time.perf_counter()
+    if train_data is None:
+        train_data = render_dataset(
+            config["n_rooms"], config["views_per_room"], config["data_seed"], "train", size
+        )
+    if heldout_data is None:
+        heldout_data = render_dataset(
+            config["heldout_rooms"], config["heldout_views"], config["heldout_seed"], "test", size
+        )
+    t_render = time.perf_counter() - t_render
+    model = model_from_config(spec)
+    net = model.net
+    X, T = _prepare(train_data, model.preprocess, model.output_kind)
+    X, T = torch.from_numpy(X), torch.from_numpy(T)
+    steps, bs = int(config["steps"]), int(config["batch_size"])
+    opt = torch.optim.AdamW(
+        net.parameters(), lr=float(config["lr"]), weight_decay=float(config["weight_decay"])
+    )
+    sched = torch.optim.lr_scheduler.OneCycleLR(
+        opt, max_lr=float(config["lr"]), total_steps=max(steps, 2), pct_start=0.15
+    )
+    curve, running = [], []
+    log_every = int(config.get("log_every", 25))
+    t0 = time.perf_counter()
+    net.train()
+    for step in range(1, steps + 1):
+        idx = torch.from_numpy(rng.integers(0, len(X), bs))
+        x, t = X[idx].clone(), T[idx]
+        # augmentation: horizontal flip, brightness / contrast jitter (in normalised space)
+        flip = torch.from_numpy(rng.uniform(size=bs) < 0.5)
+        x[flip] = x[flip].flip(-1)
+        t = torch.where(flip[:, None, None], t.flip(-1), t)
+        gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
+        bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
+        x = x * gain + bias
+        pred = net(x)[:, 0]
+        loss = ssi_loss(pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]))
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+        sched.step()
+        running.append(loss.item())
+        if step % log_every == 0 or step == steps:
+            curve.append([step, float(np.mean(running))])
+            running = []
+            if verbose:
+                el = time.perf_counter() - t0
+                print(
+                    f"{name}: step {step}/{steps} loss {curve[-1][1]:.4f} ({el:.0f} s)", flush=True
+                )
+    train_time = time.perf_counter() - t0
+    net.eval()
+    heldout = evaluate(model, heldout_data)
+    model_dir = Path(model_dir)
+    model_dir.mkdir(parents=True, exist_ok=True)
+    wpath = model_dir / f"{name}.pt"
+    torch.save({"config": spec, "state_dict": net.state_dict()}, wpath)
+    card = {
+        "name": name,
+        "architecture": spec["arch"],
+        "arch_kwargs": spec["arch_kwargs"],
+        "output_kind": spec["output_kind"],
+        "ensemble_role": spec["role"],
+        "preprocess": model.preprocess.to_dict(),
+        "n_params": model.n_params(),
+        "weights_file": wpath.name,
+        "weights_size_mb": round(wpath.stat().st_size / 2**20, 3),
+        "training_data": {
+            "generator": "labkit.sim.random_room(split='train'), random camera poses",
+            "data_seed": int(config["data_seed"]),
+            "n_rooms": int(config["n_rooms"]),
+            "views_per_room": int(config["views_per_room"]),
+            "n_frames": int(len(train_data["rgb"])),
+            "render_size": list(size),
+            "target": "exact ground-truth depth (sim gt_depth)",
+        },
+        "loss": (
+            "scale-and-shift-invariant MSE in "
+            + ("disparity" if spec["output_kind"] == "relative_disparity" else "depth")
+            + f" space + {config['grad_weight']} x {config['grad_scales']}-scale gradient matching"
+        ),
+        "steps": steps,
+        "batch_size": bs,
+        "lr": float(config["lr"]),
+        "loss_curve": curve,
+        "heldout": {
+            "generator": "labkit.sim.random_room(split='test')",
+            "seed": int(config["heldout_seed"]),
+            "n_rooms": int(config["heldout_rooms"]),
+            "views_per_room": int(config["heldout_views"]),
+            "alignment": "per-image least squares in the output space",
+            **heldout,
+        },
+        "train_time_s": round(train_time, 1),
+        "render_time_s": round(t_render, 1),
+        "threads": int(config.get("threads", 2)),
+        "quick": bool(config.get("quick", False)),
+        "torch": torch.__version__,
+        "machine": platform.machine() + " " + platform.processor(),
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    }
+    (model_dir / f"{name}.json").write_text(json.dumps(card, indent=1) + "\n")
+    if verbose:
+        print(
+            f"{name}: {card['n_params']} params, {card['weights_size_mb']} MB, "
+            f"{train_time:.0f} s; held-out abs_rel {heldout['abs_rel']:.3f} "
+            f"(constant baseline {heldout['baseline_abs_rel']:.3f}), delta1 {heldout['delta1']:.3f}"
+        )
+    return card
+
+
+def main(
+    member: str | None = None,
+    quick: bool = False,
+    model_dir: str | Path | None = None,
+    overrides: dict[str, Any] | None = None,
+) -> int:
+    """Train ``member`` (default: all three) with ``experiments/train_depth.toml``."""
+    from labkit.experiment import load_config
+
+    config = load_config("train-depth", overrides, quick=quick)
+    names = [member] if member else list(config["members"])
+    for n in names:
+        if n not in BUILTIN_MEMBERS:
+            raise ConfigError(f"--member {n!r}: choose one of {list(BUILTIN_MEMBERS)}")
+    out = Path(model_dir) if model_dir else MODEL_DIR
+    if quick and model_dir is None:
+        out = CACHE_DIR.parent / "depth_models_quick"  # never overwrite the shipped weights
+        print(f"QUICK: writing to {out} (the shipped weights in {MODEL_DIR} stay untouched)")
+    size = (int(config["render_width"]), int(config["render_height"]))
+    train = render_dataset(
+        config["n_rooms"], config["views_per_room"], config["data_seed"], "train", size
+    )
+    held = render_dataset(
+        config["heldout_rooms"], config["heldout_views"], config["heldout_seed"], "test", size
+    )
+    for n in names:
+        train_member(n, config, out, train, held)
+    return 0

@@ -1,0 +1,98 @@
+"""Each alignment method recovers a known scale and shift exactly on synthetic data."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from labkit.depth import align
+from labkit.errors import ConfigError
+
+
+@pytest.fixture
+def merged(rng):
+    return rng.uniform(0.5, 8.0, (24, 32)).astype(np.float64)
+
+
+def test_fit_line_recovers_slope_and_intercept_ignoring_invalid(merged):
+    real = 0.37 * merged + 0.81
+    real[:3] = 0.0  # invalid reference
+    real[5, 5] = np.nan
+    s, t = align.fit_line(merged, real)
+    assert s == pytest.approx(0.37, abs=1e-9)
+    assert t == pytest.approx(0.81, abs=1e-9)
+
+
+def test_study_correction_recovers_scale_and_per_frame_shift(rng):
+    scale = 0.21
+    shifts = [0.47, 0.52, 0.60, 0.41, 0.55, 0.66, 0.58]
+    preds, reals, walls = [], [], []
+    for shift in shifts:
+        p = rng.uniform(1.0, 9.0, (20, 30))
+        r = scale * p + shift
+        r[rng.uniform(size=r.shape) < 0.1] = 0.0  # holes, like the D415
+        w = np.zeros(r.shape, bool)
+        w[:6] = True  # "far wall" rows
+        preds.append(p)
+        reals.append(r)
+        walls.append(w)
+    als = align.align_study(preds, reals, walls, n_scale_frames=5)
+    for a, shift, p, r in zip(als, shifts, preds, reals, strict=True):
+        assert a.scale == pytest.approx(scale, abs=1e-9)
+        assert a.shift == pytest.approx(shift, abs=1e-9)
+        good = r > 0
+        np.testing.assert_allclose(a.apply(p)[good], r[good], atol=1e-5)
+
+
+def test_study_scale_averages_the_first_frames_only(rng):
+    p = rng.uniform(1, 5, (10, 10))
+    preds = [p] * 7
+    reals = [2.0 * p + 1] * 5 + [100.0 * p] * 2  # later frames must not count
+    assert align.study_scale(preds, reals, n_scale_frames=5) == pytest.approx(2.0)
+    reals = [1.0 * p, 3.0 * p] + [5.0 * p] * 5
+    assert align.study_scale(preds, reals, n_scale_frames=2) == pytest.approx(2.0)
+
+
+def test_lsq_depth_recovers_scale_and_shift(merged):
+    real = (1.7 * merged - 0.4).astype(np.float32)
+    a = align.align_lsq_depth(merged, real)
+    assert (a.scale, a.shift) == (pytest.approx(1.7, abs=1e-6), pytest.approx(-0.4, abs=1e-5))
+    np.testing.assert_allclose(a.apply(merged), real, rtol=1e-5)
+
+
+def test_lsq_disparity_recovers_scale_and_shift(rng):
+    disp = rng.uniform(0.1, 1.0, (24, 32))
+    real = 1.0 / (0.8 * disp + 0.15)
+    a = align.align_lsq_disparity(disp, real)
+    assert a.space == "disparity"
+    assert a.scale == pytest.approx(0.8, abs=1e-9)
+    assert a.shift == pytest.approx(0.15, abs=1e-9)
+    np.testing.assert_allclose(a.apply(disp), real, rtol=1e-5)
+
+
+def test_median_scaling_recovers_scale(merged):
+    real = 3.25 * merged
+    a = align.align_median(merged, real)
+    assert a.scale == pytest.approx(3.25, abs=1e-9) and a.shift == 0.0
+    np.testing.assert_allclose(a.apply(merged), real, rtol=1e-6)
+
+
+def test_temporal_average_is_a_causal_running_mean():
+    preds = [np.full((2, 2), float(i)) for i in range(5)]
+    out = align.temporal_average(preds, 3)
+    assert [float(o[0, 0]) for o in out] == [0.0, 0.5, 1.0, 2.0, 3.0]
+    assert align.temporal_average(preds, 1)[4][0, 0] == 4.0
+    # a static scene: averaging k identical predictions changes nothing, the fit stays exact
+    p = np.linspace(1, 5, 12).reshape(3, 4)
+    avg = align.temporal_average([p] * 4, 4)[-1]
+    a = align.align_lsq_depth(avg, 2 * p + 1)
+    assert (a.scale, a.shift) == (pytest.approx(2.0), pytest.approx(1.0))
+
+
+def test_errors_name_the_problem(merged):
+    with pytest.raises(ConfigError, match="valid pixels"):
+        align.fit_line(merged, np.zeros_like(merged))
+    with pytest.raises(ConfigError, match="far-wall"):
+        align.wall_shift(merged, merged, np.zeros(merged.shape, bool), 1.0)
+    with pytest.raises(ConfigError, match="k=0"):
+        align.temporal_average([merged], 0)

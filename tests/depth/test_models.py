@@ -1,0 +1,67 @@
+"""The shipped weights: load, declare their preprocessing, and beat a constant-depth baseline.
+
+Margin: on held-out simulated rooms (``random_room(split="test")``, seeds never used for
+training or for the model cards' held-out numbers), each member's abs_rel after per-image
+least-squares alignment must be at most 0.8 x the abs_rel of the best constant depth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+torch = pytest.importorskip("torch")
+
+from labkit.depth.ensemble import default_ensemble  # noqa: E402
+from labkit.depth.models import (  # noqa: E402
+    BUILTIN_MEMBERS,
+    DepthModel,
+    load_builtin,
+    model_card,
+    weights_path,
+)
+from labkit.depth.train import evaluate, render_dataset  # noqa: E402
+
+MARGIN = 0.8  # member abs_rel <= MARGIN * constant-baseline abs_rel
+
+
+@pytest.fixture(scope="module")
+def heldout():
+    torch.set_num_threads(2)
+    return render_dataset(3, 2, seed=7000, split="test", size=(160, 120), cache_dir=None)
+
+
+@pytest.mark.parametrize("name", list(BUILTIN_MEMBERS))
+def test_shipped_weights_load_and_have_a_card(name):
+    path = weights_path(name)
+    assert path.is_file(), f"{path} missing: python -m labkit train-depth --member {name}"
+    assert path.stat().st_size <= 10 * 2**20, f"{path} is over 10 MB"
+    m = load_builtin(name, threads=1)
+    assert isinstance(m, DepthModel)
+    assert m.output_kind == BUILTIN_MEMBERS[name]["output_kind"]
+    assert m.input_size == tuple(BUILTIN_MEMBERS[name]["preprocess"]["input_size"])
+    assert len(m.mean) == 3 and len(m.std) == 3 and m.keep_aspect is False
+    card = model_card(name)
+    for key in ("training_data", "steps", "loss_curve", "heldout", "train_time_s", "n_params"):
+        assert key in card, f"model card of {name} lacks {key!r}"
+    assert card["n_params"] == m.n_params()
+    assert card["quick"] is False, f"{name}: the shipped weights come from a QUICK run"
+    rgb = np.zeros((50, 70, 3), np.uint8)
+    out = m.predict(rgb)
+    assert out.shape == (50, 70) and out.dtype == np.float32
+
+
+@pytest.mark.parametrize("name", list(BUILTIN_MEMBERS))
+def test_shipped_weights_beat_constant_depth(name, heldout):
+    m = load_builtin(name, threads=2)
+    res = evaluate(m, heldout)
+    assert res["abs_rel"] <= MARGIN * res["baseline_abs_rel"], res
+    assert res["delta1"] > res["baseline_delta1"], res
+
+
+def test_default_ensemble_weights_by_role():
+    ens = default_ensemble(threads=1)
+    assert ens.weights == [5.0, 1.0, 1.0]
+    assert ens.members[0].output_kind == "relative_disparity"  # the MiDaS-like role
+    ens2 = default_ensemble(weights={"secondary_b": 0.0, "midas_like": 3.0}, threads=1)
+    assert ens2.weights == [3.0, 1.0, 0.0]

@@ -1,0 +1,85 @@
+"""The study runs end to end in QUICK mode and writes the promised keys and files."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+pytest.importorskip("torch")
+
+from labkit.depth.study import camera_poses  # noqa: E402
+from labkit.experiment import run_experiment  # noqa: E402
+
+
+def test_camera_moves_forward_at_the_study_speed():
+    T0 = np.eye(4)
+    T0[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # optical axis (z) along world +y
+    poses = camera_poses(T0, 20, 1 / 3, 0.15)
+    assert np.allclose(poses[-1][:3, 3], [0, 0.15 * 19 / 3, 0])
+    assert np.allclose(poses[1][:3, 3] - poses[0][:3, 3], [0, 0.05, 0])
+
+
+def test_study_quick(tmp_path):
+    import torch
+
+    torch.set_num_threads(2)
+    out = tmp_path / "run"
+    metrics = run_experiment("depth-study", out, quick=True, seed=0)
+    on_disk = json.loads((out / "metrics.json").read_text())
+    assert on_disk == pytest.approx(metrics) or set(on_disk) == set(metrics)
+    keys = (
+        [f"avg_abs_err_pct_env{i}" for i in range(1, 6)]
+        + [
+            "avg_abs_err_pct_mean",
+            "foreground_abs_err_pct_mean",
+            "align_study_abs_err_pct_mean",
+            "align_lsq_depth_abs_err_pct_mean",
+            "align_lsq_disparity_abs_err_pct_mean",
+            "align_median_abs_err_pct_mean",
+            "temporal_k1_abs_err_pct_mean",
+            "temporal_k3_abs_err_pct_mean",
+            "time_infer_ensemble_ms",
+        ]
+        + [
+            f"time_infer_{n}_ms"
+            for n in ("unet_s_256x192", "resnet_lite_160x120", "dilated_cnn_128x96")
+        ]
+    )
+    missing = [k for k in keys if k not in on_disk]
+    assert not missing, missing
+    for k in keys:
+        assert np.isfinite(on_disk[k]), k
+    from labkit import datasets
+
+    if datasets.available("tum_rgbd"):
+        assert 0 < on_disk["tum_abs_rel"] < 1 and 0 <= on_disk["tum_delta1"] <= 1
+    else:
+        assert "tum_abs_rel" not in on_disk
+    for name in ("table_3_1.csv", "alignment.csv", "temporal.csv", "timing.csv"):
+        assert (out / name).is_file(), name
+    pngs = sorted(p.name for p in out.glob("*.png"))
+    for name in (
+        "rgb_reference_prediction.png",
+        "scatter_fit.png",
+        "depth_curve.png",
+        "fit_lines_env1.png",
+        "error_grid_env1.png",
+        "point_clouds_env1.png",
+        "timing.png",
+    ):
+        assert name in pngs, name
+    import pandas as pd
+
+    table = pd.read_csv(out / "table_3_1.csv")
+    assert list(table["env"]) == [1, 2, 3, 4, 5]
+    for col in (
+        "scale",
+        "shift_cm",
+        "min_err_pct",
+        "max_err_pct",
+        "avg_abs_err_pct",
+        "abs_err_std_pct",
+    ):
+        assert col in table.columns
