@@ -15,7 +15,7 @@ import numpy as np
 
 from labkit.errors import ConfigError
 
-__all__ = ["IcpResult", "icp", "refine", "pose_graph", "correction_size"]
+__all__ = ["IcpResult", "icp", "refine", "project_to_yaw", "pose_graph", "correction_size"]
 
 log = logging.getLogger(__name__)
 
@@ -87,6 +87,31 @@ def icp(
     )
 
 
+def project_to_yaw(T: np.ndarray, pivot, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """The rotation about the vertical axis through ``pivot`` closest to ``T``'s rotation.
+
+    A pan head can only be wrong in its yaw: a refinement of a pan view is projected onto that
+    single degree of freedom (the yaw angle of ``T``'s rotation about ``up``; the only
+    translation is the one the rotation about the pivot implies).
+    """
+    from labkit.camera import rotation
+
+    up_v = np.asarray(up, dtype=np.float64)
+    up_v = up_v / np.linalg.norm(up_v)
+    R = np.asarray(T)[:3, :3]
+    e1 = np.cross(up_v, [1.0, 0, 0] if abs(up_v[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(up_v, e1)
+    v = R @ e1
+    yaw = math.atan2(v @ e2, v @ e1)
+    Rz = rotation(up_v, yaw)
+    c = np.asarray(pivot, dtype=np.float64)
+    out = np.eye(4)
+    out[:3, :3] = Rz
+    out[:3, 3] = c - Rz @ c
+    return out
+
+
 def refine(
     source,
     target,
@@ -98,6 +123,7 @@ def refine(
     min_fitness: float = 0.3,
     max_correction_m: float | None = None,
     max_correction_deg: float | None = None,
+    yaw_pivot=None,
     label: str = "",
 ) -> IcpResult:
     """Gated ICP: refine ``init`` (the pose of ``source`` in ``target``'s frame) and accept
@@ -110,6 +136,8 @@ def refine(
         return IcpResult(init, init, 0.0, float("inf"), False, "empty cloud")
     res = icp(source, target, init, threshold_m, max_iterations=max_iterations, method=method)
     T = np.asarray(res.transformation)
+    if yaw_pivot is not None:
+        T = project_to_yaw(T @ np.linalg.inv(init), yaw_pivot) @ init
     dt, dr = correction_size(init, T)
     reason = ""
     if res.fitness < min_fitness:

@@ -1,0 +1,657 @@
+"""Experiments 1-3 on the simulated rig: set-up from a config, metrics against ground truth,
+figures, and the studies of what Study A only guessed.
+
+``python -m labkit run figure-scan | room-scan | mobile-scan`` calls the ``run_*`` functions
+here with the values of ``experiments/<name>.toml``; the notebooks call the same building
+blocks stage by stage.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labkit import metrics, plots, scans
+from labkit.camera import Frame, realsense_preset
+from labkit.errors import ConfigError
+
+__all__ = [
+    "depth_config",
+    "make_figure_rig",
+    "make_room_rig",
+    "make_mobile_rig",
+    "figure_truth",
+    "figure_metrics",
+    "room_metrics",
+    "mobile_metrics",
+    "fragments",
+    "plot_views",
+    "render_clouds",
+    "run_figure_scan",
+    "run_room_scan",
+    "run_mobile_scan",
+    "figure_variants",
+    "room_step_study",
+    "static_vs_mobile",
+]
+
+
+# --------------------------------------------------------------------------------------------
+# Set-up
+# --------------------------------------------------------------------------------------------
+
+
+def depth_config(width: int = 640, height: int = 480, model: str = "D435i", **kw: Any):
+    """D4xx depth sensor config at any resolution (presets at 640/848 x 480, scaled below)."""
+    from labkit.sim.sensor import DepthSensorConfig
+
+    try:
+        intr = realsense_preset(model, "depth", width, height)
+    except ConfigError:
+        intr = realsense_preset(model, "depth", 640, 480).scaled(width, height)
+    return DepthSensorConfig(width=width, height=height, intrinsics=intr, model=model, **kw)
+
+
+def _scene(config: dict[str, Any]):
+    from labkit.sim import scenes
+
+    kind = config.get("object", config.get("scene", "figurine"))
+    seed = int(config.get("scene_seed", 0))
+    if kind == "figurine":
+        return scenes.figurine(seed)
+    if kind == "bunny":
+        return scenes.bunny()
+    if kind == "room":
+        return scenes.room(seed)
+    raise ConfigError(f"object/scene {kind!r}: use 'figurine', 'bunny' or 'room'")
+
+
+def make_figure_rig(config: dict[str, Any], scene=None):
+    """The simulated turntable rig of a figure-scan config (assumed and true geometry)."""
+    from labkit.devices.sim import SimRig
+    from labkit.rig import TurntableRig
+
+    rig = TurntableRig(
+        radius_m=config["radius_m"],
+        eccentricity_m=config["eccentricity_m"],
+        height_m=config["height_m"],
+        tilt_deg=config["tilt_deg"],
+    )
+    true_rig = TurntableRig(
+        radius_m=config["radius_m"] + config["radius_error_m"],
+        eccentricity_m=config["eccentricity_m"] + config["eccentricity_error_m"],
+        height_m=config["height_m"],
+        tilt_deg=config["tilt_deg"],
+    )
+    scene = scene if scene is not None else _scene(config)
+    return SimRig.turntable(
+        scene,
+        seed=config["seed"],
+        rig=rig,
+        true_rig=true_rig,
+        depth_config=depth_config(config["width"], config["height"]),
+    )
+
+
+def make_room_rig(config: dict[str, Any], scene=None):
+    from labkit.devices.sim import SimRig
+    from labkit.rig import PanRig
+
+    scene = scene if scene is not None else _scene({**config, "scene": "room"})
+    rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
+    return SimRig.pan(
+        scene,
+        seed=config["seed"],
+        rig=rig,
+        depth_config=depth_config(config["width"], config["height"]),
+    )
+
+
+def make_mobile_rig(config: dict[str, Any], scene=None):
+    from labkit.devices.sim import SimRig
+    from labkit.rig import RoverPanRig
+
+    scene = scene if scene is not None else _scene({**config, "scene": "room"})
+    rig = RoverPanRig(
+        bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
+    )
+    start = tuple(config["start"])
+    return SimRig.mobile(
+        scene,
+        seed=config["seed"],
+        rig=rig,
+        start=start,
+        depth_config=depth_config(config["width"], config["height"]),
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Ground truth and metrics
+# --------------------------------------------------------------------------------------------
+
+
+def figure_truth(
+    scene,
+    true_rig,
+    *,
+    n: int = 200_000,
+    seed: int = 0,
+    orbit_step_deg: float = 5,
+    crop_center=(0.0, 0.0, 0.103),
+    crop_size=(0.26, 0.26, 0.2),
+):
+    """Ground truth of the figure scan: the object and its support inside the crop box, as
+    far as a camera anywhere on the rig's circle could see it.
+
+    Returns
+    -------
+    samples : (M, 3) observable surface samples; mesh : the objects' mesh (for exact
+    point-to-surface distances); samples_all : every sample in the box (full surface)
+    """
+    ids = [o.object_id for o in scene.objects if o.region != "floor"]
+    orbit = [true_rig.T_world_cam(a)[:3, 3] for a in np.arange(0.0, 360.0, orbit_step_deg)]
+    pts, _, _ = scans.observable_samples(scene, orbit, n, seed, ids)
+    lo = np.asarray(crop_center) - 0.5 * np.asarray(crop_size)
+    hi = np.asarray(crop_center) + 0.5 * np.asarray(crop_size)
+    inside = np.all((pts >= lo) & (pts <= hi), axis=1)
+    all_pts, _, _ = scene.sample_surface(n, np.random.default_rng(seed), ids)
+    all_in = all_pts[np.all((all_pts >= lo) & (all_pts <= hi), axis=1)]
+    return pts[inside], scene.mesh(ids), all_in
+
+
+def fragments(cloud, eps_m: float = 0.004, min_points: int = 30) -> int:
+    """Number of connected pieces of a cloud (DBSCAN, ``eps_m``) with >= ``min_points``."""
+    import open3d as o3d
+
+    if len(cloud.points) == 0:
+        return 0
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        labels = np.asarray(cloud.cluster_dbscan(eps=eps_m, min_points=10))
+    labels = labels[labels >= 0]
+    if len(labels) == 0:
+        return 0
+    return int(np.sum(np.bincount(labels) >= min_points))
+
+
+def _times(result: scans.ScanResult) -> dict[str, float]:
+    out = {f"time_processing_{k}_s": float(v) for k, v in result.timer.times.items()}
+    out["time_processing_s"] = result.timer.total
+    if result.time_acquisition_sim_s is not None:
+        out["time_acquisition_sim_s"] = float(result.time_acquisition_sim_s)
+    return out
+
+
+def _pose_errors(result: scans.ScanResult) -> dict[str, float]:
+    if result.true_poses is None:
+        return {}
+    e_bel = np.linalg.norm(result.believed_poses[:, :3, 3] - result.true_poses[:, :3, 3], axis=1)
+    e_fin = np.linalg.norm(result.poses[:, :3, 3] - result.true_poses[:, :3, 3], axis=1)
+    return {
+        "pose_err_believed_mm": 1000 * float(e_bel.mean()),
+        "pose_err_final_mm": 1000 * float(e_fin.mean()),
+    }
+
+
+def figure_metrics(result: scans.ScanResult, truth, config: dict[str, Any]) -> dict[str, Any]:
+    """Accuracy/completeness/F-score of the cloud and mesh against the observable truth."""
+    samples, mesh, all_samples = truth
+    tau = config["tau_mm"] / 1000
+    m = metrics.reconstruction_metrics(result.cloud, samples, tau, gt_mesh=mesh)
+    full = metrics.reconstruction_metrics(result.cloud, all_samples, tau, gt_mesh=mesh)
+    m["completeness_full_surface_pct"] = full["completeness_pct"]
+    m["voxel_gap_pct"] = metrics.voxel_gap_pct(result.cloud, samples, config["voxel_gap_m"])
+    m["voxel_gap_m"] = config["voxel_gap_m"]
+    m["fragments"] = fragments(result.cloud, 2 * config["tau_mm"] / 1000)
+    if result.mesh is not None and len(result.mesh.triangles):
+        from labkit.meshing import mesh_points
+
+        mp = mesh_points(result.mesh, 100_000, config["seed"])
+        mm = metrics.reconstruction_metrics(mp, samples, tau, gt_mesh=mesh)
+        m.update(
+            {
+                "mesh_accuracy_mm": mm["accuracy_mm"],
+                "mesh_completeness_pct": mm["completeness_pct"],
+                "mesh_fscore": mm["fscore"],
+                "mesh_triangles": int(len(result.mesh.triangles)),
+            }
+        )
+    m["icp_accepted"] = int(sum(r.accepted for r in result.icp))
+    m["icp_rejected"] = int(sum(not r.accepted for r in result.icp))
+    return m | _pose_errors(result) | _times(result)
+
+
+def _plain_wall(scene, name: str, margin_m: float = 0.25):
+    """True plane (``n . x = offset``, n into the room) and the interior bounds of a wall."""
+    n, d = scene.planes[name]
+    n = np.asarray(n, dtype=np.float64)
+    offset = -float(d)
+    sx, sy, h = scene.meta["size_m"]
+    lo = np.array([-sx / 2 + margin_m, -sy / 2 + margin_m, margin_m])
+    hi = np.array([sx / 2 - margin_m, sy / 2 - margin_m, h - margin_m])
+    axis = int(np.argmax(np.abs(n)))
+    lo[axis], hi[axis] = -10.0, 10.0
+    return n, offset, (lo, hi)
+
+
+def room_metrics(
+    result: scans.ScanResult, scene, config: dict[str, Any], truth=None
+) -> dict[str, Any]:
+    """Room/mobile metrics: accuracy, completeness, F-score at 10 mm, 5 cm voxel gap, wall RMS
+    on the mesh and the cloud (to the true and to a fitted plane)."""
+    samples = (
+        truth
+        if truth is not None
+        else scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    )
+    tau = config["tau_mm"] / 1000
+    m = metrics.reconstruction_metrics(result.cloud, samples, tau, gt_mesh=scene.mesh())
+    m["voxel_gap_pct"] = metrics.voxel_gap_pct(result.cloud, samples, 0.05)
+    walls = scene.meta.get("plain_walls", [])
+    rms, rms_fit, rms_cloud, rms_cloud_fit = [], [], [], []
+    mesh_pts = None
+    if result.mesh is not None and len(result.mesh.triangles):
+        from labkit.meshing import mesh_points
+
+        mesh_pts = mesh_points(result.mesh, 400_000, config["seed"])
+    for w in walls:
+        n, off, bounds = _plain_wall(scene, w)
+        c = metrics.wall_rms(result.cloud, n, off, band_m=0.1, bounds=bounds)
+        m[f"wall_rms_cloud_{w}_mm"] = c["wall_rms_mm"]
+        rms_cloud.append(c["wall_rms_mm"])
+        rms_cloud_fit.append(c["wall_rms_fit_mm"])
+        if mesh_pts is not None:
+            r = metrics.wall_rms(mesh_pts, n, off, band_m=0.1, bounds=bounds)
+            m[f"wall_rms_{w}_mm"] = r["wall_rms_mm"]
+            rms.append(r["wall_rms_mm"])
+            rms_fit.append(r["wall_rms_fit_mm"])
+    if rms:
+        m["wall_rms_mm"] = float(np.nanmean(rms))
+        m["wall_rms_fit_mm"] = float(np.nanmean(rms_fit))
+    m["wall_rms_cloud_mm"] = float(np.nanmean(rms_cloud)) if rms_cloud else float("nan")
+    m["wall_rms_cloud_fit_mm"] = float(np.nanmean(rms_cloud_fit)) if rms_cloud else float("nan")
+    m["icp_accepted"] = int(sum(r.accepted for r in result.icp))
+    m["icp_rejected"] = int(sum(not r.accepted for r in result.icp))
+    return (
+        {k: v for k, v in m.items() if not (isinstance(v, float) and np.isnan(v))}
+        | _pose_errors(result)
+        | _times(result)
+    )
+
+
+def mobile_metrics(
+    result: scans.ScanResult, scene, config: dict[str, Any], truth=None
+) -> dict[str, Any]:
+    """Room metrics plus seams between stops, drift and how often ICP was invoked."""
+    m = room_metrics(result, scene, config, truth)
+    ex = result.extra
+    stops = len(ex["final_base"])
+    m["stops"] = stops
+    m["icp_invoked_fraction"] = float(np.mean(ex["icp_invoked"][1:])) if stops > 1 else 0.0
+    if ex["true_base"] is not None and stops > 1:
+        true_xy = ex["true_base"][:, :2, 3]
+        origin = true_xy[0]
+        odo = ex["odometry_base"][:, :2, 3]
+        fin = ex["final_base"][:, :2, 3]
+        # a common origin: every estimate starts at the true start
+        m["drift_odometry_mm_per_2m"] = metrics.drift_per_2m_mm(odo - odo[0] + origin, true_xy)
+        m["drift_registered_mm_per_2m"] = metrics.drift_per_2m_mm(fin - fin[0] + origin, true_xy)
+    seams = []
+    panos = result.clouds
+    for w in scene.meta.get("plain_walls", []):
+        n, off, bounds = _plain_wall(scene, w)
+        lo, hi = bounds
+        for j in range(1, stops):
+            a = metrics.as_points(panos[0])
+            b = metrics.as_points(panos[j])
+            a = a[np.all((a >= lo) & (a <= hi), axis=1)]
+            b = b[np.all((b >= lo) & (b <= hi), axis=1)]
+            g = metrics.seam_gap_mm(a, b, n, off, band_m=0.1)
+            if np.isfinite(g):
+                seams.append(g)
+    if seams:
+        m["seam_mm"] = float(np.median(seams))
+    return m
+
+
+# --------------------------------------------------------------------------------------------
+# Figures
+# --------------------------------------------------------------------------------------------
+
+
+def plot_views(frames: Sequence[Frame], path=None, max_views: int = 6, title: str = ""):
+    """Colour and depth of up to ``max_views`` frames, evenly picked, in two rows."""
+    import matplotlib.pyplot as plt
+
+    idx = np.unique(np.linspace(0, len(frames) - 1, min(max_views, len(frames))).astype(int))
+    fig, axes = plt.subplots(2, len(idx), figsize=(2.6 * len(idx), 4.4), squeeze=False)
+    for j, i in enumerate(idx):
+        f = frames[i]
+        if f.rgb is not None:
+            axes[0, j].imshow(f.rgb)
+        axes[1, j].imshow(plots.depth_colormap(f.depth))
+        angle = f.meta.get("servo_angle_deg")
+        label = f"#{i}" + (f", {angle:.0f} deg" if angle is not None else "")
+        axes[0, j].set_title(label, fontsize=9)
+        axes[1, j].set_title(f"{100 * (f.depth > 0).mean():.0f} % valid", fontsize=9)
+        for ax in axes[:, j]:
+            ax.set_axis_off()
+    if title:
+        fig.suptitle(title)
+    fig.tight_layout()
+    return plots.save(fig, path)
+
+
+def render_clouds(
+    clouds: Sequence[Any], path, *, view: str = "iso", title: str = "", point_size: float = 2.0
+):
+    """Render several clouds in one picture, one colour each (tab20), off screen."""
+    import matplotlib
+
+    pts, cols = [], []
+    cmap = matplotlib.colormaps["tab20"]
+    for k, c in enumerate(clouds):
+        p = metrics.as_points(c)
+        pts.append(p)
+        cols.append(np.tile(np.asarray(cmap(k % 20)[:3]), (len(p), 1)))
+    return plots.render_point_cloud(
+        np.concatenate(pts),
+        path,
+        colors=np.concatenate(cols),
+        view=view,
+        title=title,
+        point_size=point_size,
+    )
+
+
+def render_mesh(mesh, path, *, view: str = "iso", title: str = "") -> Path:
+    """Render a triangle mesh off screen (pyvista), shaded."""
+    import pyvista as pv
+
+    v = np.asarray(mesh.vertices)
+    f = np.asarray(mesh.triangles)
+    faces = np.c_[np.full(len(f), 3), f].ravel()
+    poly = pv.PolyData(v, faces)
+    p = pv.Plotter(off_screen=True, window_size=[900, 700])
+    p.set_background("white")
+    p.add_mesh(poly, color="lightsteelblue", smooth_shading=True)
+    if title:
+        p.add_text(title, font_size=10, color="black")
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    c, ext = 0.5 * (lo + hi), float((hi - lo).max())
+    if view == "top":
+        p.camera_position = [tuple(c + [0, 0, 2.2 * ext]), tuple(c), (0, 1, 0)]
+    else:
+        p.camera_position = [tuple(c + np.array([1.0, -1.0, 0.8]) * 1.3 * ext), tuple(c), (0, 0, 1)]
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    p.screenshot(str(out))
+    p.close()
+    return out
+
+
+def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str) -> None:
+    import matplotlib.pyplot as plt
+
+    from labkit import io
+
+    fig = plot_views(result.frames, out_dir / f"{name}_views.png")
+    plt.close(fig)
+    render_clouds(
+        result.clouds,
+        out_dir / f"{name}_clouds_per_view.png",
+        view=view,
+        title="one colour per view",
+    )
+    plots.render_point_cloud(
+        result.cloud, out_dir / f"{name}_fused.png", view=view, title="fused cloud"
+    )
+    io.write_point_cloud(out_dir / f"{name}_cloud.ply", result.cloud)
+    if result.mesh is not None and len(result.mesh.triangles):
+        render_mesh(result.mesh, out_dir / f"{name}_mesh.png", view=view, title="Poisson mesh")
+        io.write_mesh(out_dir / f"{name}.stl", result.mesh)
+        io.write_mesh(out_dir / f"{name}_mesh.ply", result.mesh)
+
+
+def _procedure_kwargs(config: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
+    return {k: config[k] for k in names if k in config}
+
+
+_FIGURE_KEYS = (
+    "stops",
+    "settle_s",
+    "crop_center",
+    "crop_size",
+    "normals_radius_m",
+    "normals_max_nn",
+    "sor_neighbors",
+    "sor_std_ratio",
+    "stride",
+    "icp",
+    "icp_threshold_m",
+    "icp_max_iterations",
+    "icp_min_fitness",
+    "icp_max_correction_m",
+    "icp_max_correction_deg",
+    "mesh",
+    "mesh_voxel_m",
+    "poisson_depth",
+    "density_quantile",
+    "smooth_iterations",
+)
+_ROOM_KEYS = (
+    "step_deg",
+    "settle_s",
+    "depth_max_m",
+    "stride",
+    "voxel_m",
+    "sor_neighbors",
+    "sor_std_ratio",
+    "normals_radius_m",
+    "normals_max_nn",
+    "icp",
+    "icp_voxel_m",
+    "icp_iterations",
+    "icp_min_fitness",
+    "icp_max_correction_m",
+    "icp_max_correction_deg",
+    "icp_against",
+    "icp_close_loop",
+    "mesh",
+    "poisson_depth",
+    "density_quantile",
+    "smooth_iterations",
+)
+_MOBILE_KEYS = (
+    "stops",
+    "hop_m",
+    "pan_stops",
+    "pan_step_deg",
+    "settle_s",
+    "depth_max_m",
+    "stride",
+    "voxel_m",
+    "sor_neighbors",
+    "sor_std_ratio",
+    "normals_radius_m",
+    "normals_max_nn",
+    "icp_gate_m",
+    "icp_threshold_m",
+    "icp_iterations",
+    "icp_voxel_m",
+    "icp_min_fitness",
+    "sector_icp",
+    "sector_icp_iterations",
+    "sector_icp_max_correction_deg",
+    "uncertainty_drift_per_m",
+    "uncertainty_heading_sigma_deg",
+    "uncertainty_lever_arm_m",
+    "uncertainty_heading",
+    "pose_graph",
+    "return_to_start",
+    "mesh",
+    "poisson_depth",
+    "density_quantile",
+    "smooth_iterations",
+)
+
+
+def figure_scan_sim(config: dict[str, Any], scene=None) -> tuple[scans.ScanResult, Any, Any]:
+    """Run the figure scan of a config on the simulated rig; returns result, rig, scene."""
+    sim = make_figure_rig(config, scene)
+    with sim:
+        result = scans.figure_scan(
+            sim.camera, sim.servo, sim.rig, **_procedure_kwargs(config, _FIGURE_KEYS)
+        )
+    return result, sim, sim.scene
+
+
+def run_figure_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+    """Experiment 1: the figure scan on the simulated rig, measured against ground truth."""
+    result, sim, scene = figure_scan_sim(config)
+    truth = figure_truth(
+        scene,
+        sim.camera.true_rig if hasattr(sim.camera, "true_rig") else sim.rig,
+        n=config["gt_samples"],
+        seed=config["seed"],
+        crop_center=config["crop_center"],
+        crop_size=config["crop_size"],
+    )
+    m = figure_metrics(result, truth, config)
+    _write_outputs(result, out_dir, "figure", "iso")
+    (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
+    return {"object": config["object"], **m}
+
+
+def room_scan_sim(config: dict[str, Any], scene=None):
+    sim = make_room_rig(config, scene)
+    with sim:
+        result = scans.room_scan(
+            sim.camera, sim.servo, sim.rig, **_procedure_kwargs(config, _ROOM_KEYS)
+        )
+    return result, sim, sim.scene
+
+
+def run_room_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+    """Experiment 2: the 360 deg room scan on the spot."""
+    result, _, scene = room_scan_sim(config)
+    m = room_metrics(result, scene, config)
+    _write_outputs(result, out_dir, "room", "top")
+    return {"step_deg": config["step_deg"], **m}
+
+
+def mobile_scan_sim(config: dict[str, Any], scene=None):
+    sim = make_mobile_rig(config, scene)
+    with sim:
+        result = scans.mobile_scan(
+            sim.camera, sim.servo, sim.rover, sim.rig, **_procedure_kwargs(config, _MOBILE_KEYS)
+        )
+    return result, sim, sim.scene
+
+
+def run_mobile_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+    """Experiment 3: hop and spin, measured against ground truth."""
+    result, _, scene = mobile_scan_sim(config)
+    m = mobile_metrics(result, scene, config)
+    _write_outputs(result, out_dir, "mobile", "top")
+    (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
+    return m
+
+
+# --------------------------------------------------------------------------------------------
+# The notebooks' studies
+# --------------------------------------------------------------------------------------------
+
+
+def figure_variants(config: dict[str, Any], variants: dict[str, dict[str, Any]]):
+    """Run the figure scan once per variant (config overrides) and tabulate the metrics."""
+    import pandas as pd
+
+    rows = {}
+    scene = _scene(config)
+    for name, over in variants.items():
+        cfg = {**config, **over}
+        result, sim, _ = figure_scan_sim(cfg, scene)
+        truth = figure_truth(
+            scene,
+            sim.camera.true_rig,
+            n=cfg["gt_samples"],
+            seed=cfg["seed"],
+            crop_center=cfg["crop_center"],
+            crop_size=cfg["crop_size"],
+        )
+        m = figure_metrics(result, truth, cfg)
+        rows[name] = {
+            k: m.get(k)
+            for k in (
+                "accuracy_mm",
+                "completeness_pct",
+                "fscore",
+                "fragments",
+                "points",
+                "pose_err_believed_mm",
+                "icp_accepted",
+                "icp_rejected",
+                "time_processing_s",
+            )
+        }
+    return pd.DataFrame(rows).T
+
+
+def room_step_study(config: dict[str, Any], steps: Sequence[float] = (10, 20, 30)):
+    """Completeness and voxel gap of the room scan against the pan step."""
+    import pandas as pd
+
+    from labkit.sim import scenes
+
+    scene = scenes.room(int(config.get("scene_seed", 0)))
+    truth = scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    rows = {}
+    for step in steps:
+        cfg = {**config, "step_deg": step, "mesh": False}
+        result, _, _ = room_scan_sim(cfg, scene)
+        m = room_metrics(result, scene, cfg, truth)
+        rows[f"{step:g} deg ({int(round(360 / step))} views)"] = {
+            k: m.get(k)
+            for k in (
+                "completeness_pct",
+                "voxel_gap_pct",
+                "accuracy_mm",
+                "fscore",
+                "points",
+                "time_acquisition_sim_s",
+            )
+        }
+    return pd.DataFrame(rows).T
+
+
+def static_vs_mobile(config: dict[str, Any], stops_list: Sequence[int] = (1, 2)):
+    """Voxel gap and point count of a static panorama (1 stop) against the mobile scan."""
+    import pandas as pd
+
+    from labkit.sim import scenes
+
+    scene = scenes.room(int(config.get("scene_seed", 0)))
+    truth = scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    rows = {}
+    for stops in stops_list:
+        cfg = {**config, "stops": stops, "mesh": False}
+        result, _, _ = mobile_scan_sim(cfg, scene)
+        m = mobile_metrics(result, scene, cfg, truth)
+        label = "static (1 stop)" if stops == 1 else f"mobile ({stops} stops)"
+        rows[label] = {
+            k: m.get(k)
+            for k in (
+                "voxel_gap_pct",
+                "completeness_pct",
+                "points",
+                "accuracy_mm",
+                "seam_mm",
+                "drift_odometry_mm_per_2m",
+                "drift_registered_mm_per_2m",
+            )
+        }
+    return pd.DataFrame(rows).T
