@@ -8,6 +8,7 @@ blocks stage by stage.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -21,6 +22,9 @@ from labkit.errors import ConfigError
 
 __all__ = [
     "depth_config",
+    "HardwareRig",
+    "open_devices",
+    "scan_kwargs",
     "make_figure_rig",
     "make_room_rig",
     "make_mobile_rig",
@@ -127,6 +131,94 @@ def make_mobile_rig(config: dict[str, Any], scene=None):
         start=start,
         depth_config=depth_config(config["width"], config["height"]),
     )
+
+
+@dataclasses.dataclass
+class HardwareRig:
+    """Real (or played-back) devices plus the rig geometry; the same attributes as SimRig.
+
+    ``scene`` is None: there is no ground truth, so the notebooks and experiments omit the
+    metrics that need it.
+    """
+
+    camera: Any
+    servo: Any
+    rig: Any
+    rover: Any = None
+    scene: Any = None
+
+    def close(self) -> None:
+        for dev in (self.camera, self.servo, self.rover):
+            if dev is not None:
+                dev.close()
+
+    def __enter__(self) -> HardwareRig:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_devices(
+    device: str,
+    experiment: str,
+    config: dict[str, Any],
+    *,
+    camera_serial: str | None = None,
+    bag: str | None = None,
+    servo_port: str | None = None,
+    rover_port: str | None = None,
+):
+    """The devices of a scan notebook, by one parameter.
+
+    Parameters
+    ----------
+    device : {"sim", "realsense", "bag"}
+        ``sim``: the digital twin (with ground truth); ``realsense``: a live camera (by
+        ``camera_serial`` or the only one) with the serial servo/rover on ``servo_port`` /
+        ``rover_port``; ``bag``: a recording (``bag``) played through the same camera class,
+        with the serial devices on their ports (or emulators' pseudo-terminals).
+    experiment : {"figure", "room", "mobile"}
+    """
+    from labkit.rig import PanRig, RoverPanRig, TurntableRig
+
+    makers = {"figure": make_figure_rig, "room": make_room_rig, "mobile": make_mobile_rig}
+    if experiment not in makers:
+        raise ConfigError(f"experiment={experiment!r}: use 'figure', 'room' or 'mobile'")
+    if device == "sim":
+        return makers[experiment](config)
+    if device not in ("realsense", "bag"):
+        raise ConfigError(f"device={device!r}: use 'sim', 'realsense' or 'bag'")
+    from labkit.devices import open_camera, open_rover, open_servo
+
+    if servo_port is None:
+        raise ConfigError("device='realsense'/'bag' needs servo_port= (python -m labkit devices)")
+    if experiment == "mobile" and rover_port is None:
+        raise ConfigError("the mobile scan needs rover_port= (python -m labkit devices)")
+    if device == "bag":
+        if bag is None:
+            raise ConfigError("device='bag' needs bag=<path of a .bag/.db3 recording>")
+        camera = open_camera("bag", path=bag)
+    else:
+        camera = open_camera(
+            "realsense", serial=camera_serial, width=config["width"], height=config["height"]
+        )
+    servo = open_servo("serial", port=servo_port)
+    rover = open_rover("serial", port=rover_port) if experiment == "mobile" else None
+    if experiment == "figure":
+        rig = TurntableRig(
+            radius_m=config["radius_m"],
+            eccentricity_m=config["eccentricity_m"],
+            height_m=config["height_m"],
+            tilt_deg=config["tilt_deg"],
+        )
+    elif experiment == "room":
+        rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
+    else:
+        rig = RoverPanRig(
+            bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
+        )
+    return HardwareRig(camera=camera, servo=servo, rig=rig, rover=rover)
 
 
 # --------------------------------------------------------------------------------------------
@@ -497,6 +589,12 @@ _MOBILE_KEYS = (
     "density_quantile",
     "smooth_iterations",
 )
+
+
+def scan_kwargs(config: dict[str, Any], experiment: str) -> dict[str, Any]:
+    """The keyword arguments of ``scans.<experiment>_scan`` that a config sets."""
+    keys = {"figure": _FIGURE_KEYS, "room": _ROOM_KEYS, "mobile": _MOBILE_KEYS}[experiment]
+    return _procedure_kwargs(config, keys)
 
 
 def figure_scan_sim(config: dict[str, Any], scene=None) -> tuple[scans.ScanResult, Any, Any]:

@@ -790,7 +790,6 @@ def mobile_scan(
     corrections = [np.eye(4) for _ in range(stops)]
     icp_results: list[registration.IcpResult] = []
     icp_invoked = [False] * stops
-    edges = []
     since = 0.0
     with timer.stage("icp"):
         for s in range(1, stops):

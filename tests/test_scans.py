@@ -1,0 +1,137 @@
+"""Scan procedures on the simulated rig: world transforms against the true poses, and every
+experiment end to end in QUICK mode."""
+
+import json
+
+import numpy as np
+import pytest
+
+from labkit import io, scan_experiments, scans
+from labkit.experiment import load_config, run_experiment
+from labkit.sim.actuators import SimServoModel
+
+PERFECT_SERVO = dict(angle_noise_std_deg=0.0, backlash_deg=0.0, speed_error_std=0.0)
+
+
+def _yaw_err_deg(A, B):
+    ya = np.degrees(np.arctan2(A[:, 1, 2], A[:, 0, 2]))
+    yb = np.degrees(np.arctan2(B[:, 1, 2], B[:, 0, 2]))
+    return np.abs((ya - yb + 180) % 360 - 180)
+
+
+def test_figure_scan_poses_match_the_truth_with_a_perfect_servo(tmp_path):
+    from labkit.devices.sim import SimRig
+    from labkit.rig import TurntableRig
+    from labkit.sim import scenes
+
+    rig = TurntableRig(tilt_deg=22.5)
+    sim = SimRig.turntable(
+        scenes.figurine(0),
+        seed=1,
+        rig=rig,
+        servo_model=SimServoModel(**PERFECT_SERVO),
+        depth_config=scan_experiments.depth_config(160, 120),
+    )
+    with io.CaptureWriter(tmp_path / "cap") as writer:
+        res = scans.figure_scan(sim.camera, sim.servo, sim.rig, stops=4, mesh=False, writer=writer)
+    np.testing.assert_allclose(res.believed_poses, res.true_poses, atol=1e-9)
+    # the stops are 90 deg apart on the 0.375 m circle (digital angle = 360 - servo angle)
+    pos = res.true_poses[:, :3, 3]
+    assert np.allclose(np.hypot(pos[:, 0], pos[:, 1]), np.hypot(0.375, 0.035), atol=1e-9)
+    assert len(list(io.read_capture(tmp_path / "cap"))) == 4
+    assert res.time_acquisition_sim_s >= 3 * 1.0  # three moves, 1 s settling each
+
+
+def test_servo_error_shows_in_believed_poses_and_yaw_icp_reduces_it():
+    # full-resolution noise (f = 390 px), every second pixel back-projected
+    cfg = load_config(
+        "room-scan",
+        quick=True,
+        overrides={
+            "step_deg": 45.0,
+            "mesh": False,
+            "icp": False,
+            "width": 640,
+            "height": 480,
+            "stride": 2,
+        },
+    )
+    plain, _, _ = scan_experiments.room_scan_sim(cfg)
+    err_plain = _yaw_err_deg(plain.believed_poses, plain.true_poses)
+    assert err_plain.max() > 1.0  # the timed servo's error accumulates
+    refined, _, _ = scan_experiments.room_scan_sim({**cfg, "icp": True})
+    err_ref = _yaw_err_deg(refined.poses, refined.true_poses)
+    assert err_ref.mean() < 0.6 * err_plain.mean()
+    # pure yaw: ICP never moves the camera off the pan axis
+    np.testing.assert_allclose(refined.poses[:, :3, 3], refined.true_poses[:, :3, 3], atol=1e-9)
+    assert all(r.fitness > 0 for r in refined.icp)
+
+
+@pytest.mark.parametrize(
+    "name,keys",
+    [
+        (
+            "figure-scan",
+            [
+                "accuracy_mm",
+                "completeness_pct",
+                "fscore",
+                "tau_mm",
+                "points",
+                "voxel_gap_pct",
+                "time_acquisition_sim_s",
+                "time_processing_s",
+                "time_processing_clouds_s",
+                "time_processing_mesh_s",
+            ],
+        ),
+        (
+            "room-scan",
+            [
+                "accuracy_mm",
+                "completeness_pct",
+                "fscore",
+                "tau_mm",
+                "points",
+                "voxel_gap_pct",
+                "wall_rms_mm",
+                "wall_rms_fit_mm",
+                "time_acquisition_sim_s",
+                "time_processing_s",
+            ],
+        ),
+        (
+            "mobile-scan",
+            [
+                "accuracy_mm",
+                "completeness_pct",
+                "fscore",
+                "voxel_gap_pct",
+                "wall_rms_mm",
+                "wall_rms_fit_mm",
+                "seam_mm",
+                "drift_odometry_mm_per_2m",
+                "drift_registered_mm_per_2m",
+                "icp_invoked_fraction",
+                "time_acquisition_sim_s",
+                "time_processing_s",
+            ],
+        ),
+    ],
+)
+def test_experiment_quick_end_to_end(name, keys, tmp_path):
+    m = run_experiment(name, tmp_path, quick=True, seed=0)
+    saved = json.loads((tmp_path / "metrics.json").read_text())
+    missing = [k for k in keys if k not in saved]
+    assert not missing, f"{name} metrics.json lacks {missing}"
+    assert saved["points"] > 1000 and 0 <= saved["completeness_pct"] <= 100
+    assert m["time_acquisition_sim_s"] > 0
+    stem = name.split("-")[0]
+    assert (tmp_path / f"{stem}_fused.png").stat().st_size > 0
+    if "tau_mm" in keys:
+        assert saved["tau_mm"] == (2.0 if name == "figure-scan" else 10.0)
+    if name == "figure-scan":
+        assert saved["accuracy_mm"] < 2.0  # exact geometry: sub-2 mm even at 320x240
+        stl = io.read_mesh(tmp_path / "figure.stl")
+        extent = stl.get_axis_aligned_bounding_box().get_extent()
+        assert 100 < extent.max() < 300  # millimetres
