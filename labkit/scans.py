@@ -114,6 +114,30 @@ class ScanResult:
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
 
 
+def _result(
+    frames, truths, poses, clouds, fused, mesh, icp_results, notes, timer, sim_time, extra=None
+) -> ScanResult:
+    """Assemble a ScanResult; true poses only when every frame has ground truth."""
+    believed = np.array([f.T_world_cam for f in frames])
+    true = None
+    if truths and all(g is not None for g in truths):
+        true = np.array([g.T_world_cam for g in truths])
+    return ScanResult(
+        frames,
+        clouds,
+        fused,
+        mesh,
+        np.asarray(poses),
+        believed,
+        true,
+        icp_results,
+        notes,
+        timer,
+        sim_time,
+        extra or {},
+    )
+
+
 def _sim_time(*devices: Any) -> float | None:
     """Simulated time of the devices that keep one (max: they share one clock), else None."""
     times = [d.sim_time_s for d in devices if d is not None and hasattr(d, "sim_time_s")]
@@ -428,17 +452,14 @@ def figure_scan(
                 density_quantile=density_quantile,
                 smooth_iterations=smooth_iterations,
             )
-    believed = np.array([f.T_world_cam for f in frames])
     poses = np.array([T @ f.T_world_cam for T, f in zip(corrections, frames, strict=True)])
-    true = np.array([g.T_world_cam for g in truths]) if all(g is not None for g in truths) else None
-    return ScanResult(
+    return _result(
         frames,
+        truths,
+        poses,
         clouds,
         fused,
         mesh_out,
-        poses,
-        believed,
-        true,
         icp_results,
         notes,
         timer,
@@ -576,17 +597,14 @@ def room_scan(
                 density_quantile=density_quantile,
                 smooth_iterations=smooth_iterations,
             )
-    believed = np.array([f.T_world_cam for f in frames])
     poses = np.array([T @ f.T_world_cam for T, f in zip(corrections, frames, strict=True)])
-    true = np.array([g.T_world_cam for g in truths]) if all(g is not None for g in truths) else None
-    return ScanResult(
+    return _result(
         frames,
+        truths,
+        poses,
         clouds,
         fused,
         mesh_out,
-        poses,
-        believed,
-        true,
         icp_results,
         notes,
         timer,
@@ -867,8 +885,6 @@ def mobile_scan(
                 density_quantile=density_quantile,
                 smooth_iterations=smooth_iterations,
             )
-    believed = np.array([f.T_world_cam for f in frames])
-    true = np.array([g.T_world_cam for g in truths]) if all(g is not None for g in truths) else None
     extra = {
         "stop_of_frame": np.array(stop_of_frame),
         "odometry_base": np.array(odo_base),
@@ -878,14 +894,13 @@ def mobile_scan(
         "icp_invoked": np.array(icp_invoked),
         "panoramas": panos,
     }
-    return ScanResult(
+    return _result(
         frames,
+        truths,
+        poses,
         clouds,
         fused,
         mesh_out,
-        poses,
-        believed,
-        true,
         icp_results,
         notes,
         timer,
