@@ -193,6 +193,8 @@ class _PlaybackReader:
                 sensor.open(profiles)
                 self._started.append(sensor)
                 sensor.start(self._on_frame)
+            self._seen_running = False
+            self._resumed_at = time.monotonic()
             self.device.resume()
         except BaseException:
             self.close()
@@ -209,8 +211,23 @@ class _PlaybackReader:
             except queue.Full:
                 continue
 
+    #: how long after resume() a "stopped" status may still mean "not started yet"
+    START_GRACE_S = 3.0
+
     def finished(self) -> bool:
-        return self.device.current_status() == self.rs.playback_status.stopped
+        """Whether the playback has run and stopped at the end of the file.
+
+        Right after ``resume()`` a loaded machine may still report "stopped" before the
+        reader thread has started; that is not the end unless a frame was seen, the status
+        was seen "playing", or ``START_GRACE_S`` passed.
+        """
+        status = self.device.current_status()
+        if status == self.rs.playback_status.playing:
+            self._seen_running = True
+            return False
+        if status != self.rs.playback_status.stopped:
+            return False
+        return self._seen_running or (time.monotonic() - self._resumed_at > self.START_GRACE_S)
 
     def next_frame(self, timeout_s: float) -> Any | None:
         """The next frame in file order; None at the end of the file.
@@ -222,7 +239,9 @@ class _PlaybackReader:
         deadline = time.monotonic() + timeout_s
         while True:
             try:
-                return self._queue.get(timeout=0.05)
+                frame = self._queue.get(timeout=0.05)
+                self._seen_running = True
+                return frame
             except queue.Empty:
                 pass
             if self.finished():
@@ -305,8 +324,10 @@ class _Pairer:
                     self._colors.pop(0)
                     if self._depths:
                         ct = c.get_timestamp()
-                        k = min(range(len(self._depths)),
-                                key=lambda j: abs(self._depths[j][1].get_timestamp() - ct))
+                        k = min(
+                            range(len(self._depths)),
+                            key=lambda j: abs(self._depths[j][1].get_timestamp() - ct),
+                        )
                         d = self._depths[k][1]
                         del self._depths[: k + 1]
                         return d, c
@@ -432,7 +453,7 @@ class RealSenseCamera:
         path: str | os.PathLike,
         *,
         calibration: str | os.PathLike | None = None,
-        timeout_s: float = 2.0,
+        timeout_s: float = 10.0,
     ) -> RealSenseCamera:
         """Play a recording (``.bag`` ROS1 or ``.db3`` ROS2) frame by frame, not in real time.
 
@@ -444,9 +465,7 @@ class RealSenseCamera:
         if not p.is_file():
             raise FileNotFoundError(f"{p}: no such recording")
         if p.suffix.lower() not in PLAYBACK_SUFFIXES:
-            raise ConfigError(
-                f"{p}: a RealSense recording is a .bag (ROS1) or .db3 (ROS2) file"
-            )
+            raise ConfigError(f"{p}: a RealSense recording is a .bag (ROS1) or .db3 (ROS2) file")
         self = cls.__new__(cls)
         self._init_state(timeout_s)
         self.source = str(p)
@@ -454,8 +473,13 @@ class RealSenseCamera:
         self._reader = reader
         try:
             self._pairer = _Pairer(reader, reader.color_profile is not None)
-            self._configure(reader.device, reader.depth_sensor, reader.depth_profile,
-                            reader.color_profile, calibration)
+            self._configure(
+                reader.device,
+                reader.depth_sensor,
+                reader.depth_profile,
+                reader.color_profile,
+                calibration,
+            )
             self.device_info["file"] = str(p)
         except BaseException:
             self.close()
@@ -508,8 +532,14 @@ class RealSenseCamera:
             )
         return str(serial)
 
-    def _configure(self, dev: Any, depth_sensor: Any, depth_sp: Any, color_sp: Any | None,
-                   calibration: str | os.PathLike | None) -> None:
+    def _configure(
+        self,
+        dev: Any,
+        depth_sensor: Any,
+        depth_sp: Any,
+        color_sp: Any | None,
+        calibration: str | os.PathLike | None,
+    ) -> None:
         rs = self._rs
         self.device_info = {
             "name": _info(dev, rs.camera_info.name),
@@ -552,8 +582,11 @@ class RealSenseCamera:
 
     def _start_imu(self, serial: str) -> None:
         rs = self._rs
-        dev = next(d for d in rs.context().query_devices()
-                   if d.get_info(rs.camera_info.serial_number) == serial)
+        dev = next(
+            d
+            for d in rs.context().query_devices()
+            if d.get_info(rs.camera_info.serial_number) == serial
+        )
         if not any(s.is_motion_sensor() for s in dev.query_sensors()):
             raise ConfigError(
                 f"enable_imu=True but {self.device_info.get('name', 'this camera')} ({serial}) "
@@ -574,7 +607,9 @@ class RealSenseCamera:
             key = "imu_accel" if accel else "imu_gyro"
             with self._imu_lock:
                 self._imu[key + ("_mps2" if accel else "_radps")] = [
-                    float(d.x), float(d.y), float(d.z)
+                    float(d.x),
+                    float(d.y),
+                    float(d.z),
                 ]
                 self._imu[key + "_timestamp_s"] = m.get_timestamp() / 1000.0
 
@@ -679,8 +714,13 @@ class RealSenseCamera:
             )
         meta.update(self.imu())
         self.frames_delivered += 1
-        return Frame(rgb=rgb, depth=depth, intrinsics=self.intrinsics,
-                     timestamp=float(ts) / 1000.0, meta=meta)
+        return Frame(
+            rgb=rgb,
+            depth=depth,
+            intrinsics=self.intrinsics,
+            timestamp=float(ts) / 1000.0,
+            meta=meta,
+        )
 
     def frames(self) -> Iterator[Frame]:
         """Yield frames until the recording ends (a live camera: until an error)."""
