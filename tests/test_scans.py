@@ -135,3 +135,15 @@ def test_experiment_quick_end_to_end(name, keys, tmp_path):
         stl = io.read_mesh(tmp_path / "figure.stl")
         extent = stl.get_axis_aligned_bounding_box().get_extent()
         assert 100 < extent.max() < 300  # millimetres
+
+
+def test_open_devices_names_what_is_missing():
+    from labkit.errors import ConfigError
+
+    cfg = load_config("figure-scan", quick=True)
+    with pytest.raises(ConfigError, match="servo_port"):
+        scan_experiments.open_devices("realsense", "figure", cfg)
+    with pytest.raises(ConfigError, match="'sim', 'realsense' or 'bag'"):
+        scan_experiments.open_devices("kinect", "figure", cfg)
+    with pytest.raises(ConfigError, match="needs bag="):
+        scan_experiments.open_devices("bag", "room", cfg, servo_port="/dev/null")
