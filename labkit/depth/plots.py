@@ -199,9 +199,17 @@ def timing_bars(table, path=None):
 
 
 def overlay_point_clouds(
-    reference: np.ndarray, corrected: np.ndarray, path: str | Path, title: str = ""
+    reference: np.ndarray,
+    corrected: np.ndarray,
+    path: str | Path,
+    title: str = "",
+    view: str = "iso",
 ) -> Path:
-    """Render two ``(N, 3)`` camera-frame clouds overlaid (reference blue, corrected red)."""
+    """Render two ``(N, 3)`` camera-frame clouds overlaid (reference blue, corrected red).
+
+    ``view``: "iso" (oblique, from above and the side, so depth errors show), "top" (bird's
+    eye: depth runs up the image) or "camera" (the camera's own view).
+    """
     from labkit.plots import render_point_cloud
 
     pts = np.concatenate([reference, corrected])

@@ -15,7 +15,7 @@ from labkit.experiment import run_experiment  # noqa: E402
 
 def test_camera_moves_forward_at_the_study_speed():
     T0 = np.eye(4)
-    T0[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # optical axis (z) along world +y
+    T0[:3, :3] = [[1, 0, 0], [0, 0, 1], [0, -1, 0]]  # optical axis (z) along world +y
     poses = camera_poses(T0, 20, 1 / 3, 0.15)
     assert np.allclose(poses[-1][:3, 3], [0, 0.15 * 19 / 3, 0])
     assert np.allclose(poses[1][:3, 3] - poses[0][:3, 3], [0, 0.05, 0])
