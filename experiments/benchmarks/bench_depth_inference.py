@@ -32,7 +32,7 @@ def _time(fn, runs: int) -> np.ndarray:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--runs", type=int, default=20)
-    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--threads", type=int, default=1)
     p.add_argument("--onnx", action="store_true", help="also time the ONNX exports")
     args = p.parse_args(argv)
 

@@ -203,20 +203,27 @@ def overlay_point_clouds(
     corrected: np.ndarray,
     path: str | Path,
     title: str = "",
-    view: str = "iso",
+    yaw_deg: float = 30.0,
+    pitch_deg: float = 15.0,
 ) -> Path:
     """Render two ``(N, 3)`` camera-frame clouds overlaid (reference blue, corrected red).
 
-    ``view``: "iso" (oblique, from above and the side, so depth errors show), "top" (bird's
-    eye: depth runs up the image) or "camera" (the camera's own view).
+    The clouds are turned by ``yaw_deg`` about the camera's vertical axis and ``pitch_deg``
+    about its horizontal axis (around the reference cloud's centre) and seen from behind
+    the camera, so depth errors show as offsets between the two colours.
     """
+    from labkit.camera import rot_x, rot_y
     from labkit.plots import render_point_cloud
 
-    pts = np.concatenate([reference, corrected])
+    ref = np.asarray(reference, dtype=np.float64)
+    cor = np.asarray(corrected, dtype=np.float64)
+    centre = np.median(ref, axis=0) if len(ref) else np.zeros(3)
+    R = rot_x(np.radians(-pitch_deg)) @ rot_y(np.radians(yaw_deg))
+    pts = (np.concatenate([ref, cor]) - centre) @ R.T + centre
     colors = np.concatenate(
         [
-            np.tile(np.array([[30, 90, 220]], np.uint8), (len(reference), 1)),
-            np.tile(np.array([[220, 50, 40]], np.uint8), (len(corrected), 1)),
+            np.tile(np.array([[30, 90, 220]], np.uint8), (len(ref), 1)),
+            np.tile(np.array([[220, 50, 40]], np.uint8), (len(cor), 1)),
         ]
     )
     return render_point_cloud(

@@ -39,6 +39,7 @@ __all__ = [
     "run_experiment",
     "time_models",
     "tum_evaluation",
+    "far_wall_mask",
     "summary",
     "published_table",
     "figure_paths",
@@ -102,6 +103,35 @@ def render_environment(scene, config: dict[str, Any], seed: int) -> list:
     )
     rng = np.random.default_rng([int(seed), int(scene.meta.get("environment", 0)), 4])
     return [render_frame(scene, T, rng, depth_config=dcfg, color_config=ccfg) for T in poses]
+
+
+def far_wall_mask(frame, scene, tol_m: float = 0.05) -> np.ndarray:
+    """Pixels whose true surface lies within ``tol_m`` of the far-wall plane.
+
+    The plane is ``scene.planes["far_wall"]``, so what is mounted flush on the wall (env 1's
+    wood panelling, 2 cm proud) counts as wall: the distance "known from localisation" is
+    the wall's, and the panel is where the wall is seen once the camera is close.
+
+    Parameters
+    ----------
+    frame : RenderResult (``gt_depth``, ``intrinsics``, ``T_world_cam``)
+    scene : Scene with ``planes["far_wall"]`` (else the ``far_wall_id`` object is used)
+
+    Returns
+    -------
+    (H, W) bool
+    """
+    from labkit.camera import pixel_rays
+
+    if "far_wall" not in scene.planes:
+        return frame.object_id == scene.meta["far_wall_id"]
+    n, off = scene.planes["far_wall"]
+    xy = pixel_rays(frame.intrinsics)
+    z = frame.gt_depth.astype(np.float64)
+    pts = np.concatenate([xy * z[..., None], z[..., None]], axis=-1)
+    T = frame.T_world_cam
+    world = pts @ T[:3, :3].T + T[:3, 3]
+    return (z > 0) & (np.abs(world @ np.asarray(n) + off) < tol_m)
 
 
 def _ensemble(config: dict[str, Any], normalisation: str | None = None):
@@ -245,7 +275,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         member_preds = [ens.predict_members(f.rgb) for f in frames]
         t_pred += time.perf_counter() - t0
         reals = [f.depth for f in frames]
-        walls = [f.object_id == scene.meta["far_wall_id"] for f in frames]
+        tol = float(config["wall_plane_tol_m"])
+        walls = [far_wall_mask(f, scene, tol) for f in frames]
         region_idx = [scene.region_map(f.object_id) for f in frames]
 
         def study_errors(preds, reals=reals, walls=walls):

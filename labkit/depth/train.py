@@ -276,6 +276,8 @@ def train_member(
     X, T = _prepare(train_data, model.preprocess, model.output_kind)
     X, T = torch.from_numpy(X), torch.from_numpy(T)
     steps, bs = int(config["steps"]), int(config["batch_size"])
+    if not config.get("quick", False):
+        steps = int(config.get("member_steps", {}).get(name, steps))
     opt = torch.optim.AdamW(
         net.parameters(), lr=float(config["lr"]), weight_decay=float(config["weight_decay"])
     )

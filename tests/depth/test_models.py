@@ -27,7 +27,7 @@ MARGIN = 0.8  # member abs_rel <= MARGIN * constant-baseline abs_rel
 
 @pytest.fixture(scope="module")
 def heldout():
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     return render_dataset(3, 2, seed=7000, split="test", size=(160, 120), cache_dir=None)
 
 
@@ -53,7 +53,7 @@ def test_shipped_weights_load_and_have_a_card(name):
 
 @pytest.mark.parametrize("name", list(BUILTIN_MEMBERS))
 def test_shipped_weights_beat_constant_depth(name, heldout):
-    m = load_builtin(name, threads=2)
+    m = load_builtin(name, threads=1)
     res = evaluate(m, heldout)
     assert res["abs_rel"] <= MARGIN * res["baseline_abs_rel"], res
     assert res["delta1"] > res["baseline_delta1"], res

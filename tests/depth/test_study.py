@@ -24,7 +24,7 @@ def test_camera_moves_forward_at_the_study_speed():
 def test_study_quick(tmp_path):
     import torch
 
-    torch.set_num_threads(2)
+    torch.set_num_threads(1)
     out = tmp_path / "run"
     metrics = run_experiment("depth-study", out, quick=True, seed=0)
     on_disk = json.loads((out / "metrics.json").read_text())
