@@ -211,7 +211,7 @@ def tum_evaluation(ensemble, frames: list[str]) -> Any:
         disp = ensemble.merge_disparity(preds)
         merged = ensemble.merge(preds)
         valid = f.depth > 0
-        a_disp = al.align_lsq_disparity(disp, f.depth, valid).apply(disp)
+        a_disp = al.align_lsq_disparity(disp, f.depth, valid, max_depth_m=10.0).apply(disp)
         a_dep = al.align_lsq_depth(merged, f.depth, valid).apply(merged)
         m1 = mt.depth_metrics(a_disp, f.depth)
         m2 = mt.depth_metrics(a_dep, f.depth)
@@ -376,6 +376,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             norm_errs[n].append(mt.error_stats(e)["abs_mean_pct"])
         # alignment methods on the main merged prediction
         disp = [ens.merge_disparity(p) for p in member_preds]
+        cap = float(config["max_depth_m"])
         for meth in config["align_methods"]:
             if meth == "study":
                 corr = corrected
@@ -383,7 +384,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 corr = [al.align_lsq_depth(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
             elif meth == "lsq_disparity":
                 corr = [
-                    al.align_lsq_disparity(p, r).apply(p) for p, r in zip(disp, reals, strict=True)
+                    al.align_lsq_disparity(p, r, max_depth_m=cap).apply(p)
+                    for p, r in zip(disp, reals, strict=True)
                 ]
             elif meth == "median":
                 corr = [al.align_median(p, r).apply(p) for p, r in zip(main, reals, strict=True)]

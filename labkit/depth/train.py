@@ -207,8 +207,12 @@ def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4)
 # --------------------------------------------------------------------------------------------
 
 
-def evaluate(model, data: dict[str, np.ndarray]) -> dict[str, float]:
+def evaluate(model, data: dict[str, np.ndarray], max_depth_m: float = 10.0) -> dict[str, float]:
     """Held-out metrics after per-image least-squares alignment in the output space.
+
+    Aligned depth is capped at ``max_depth_m`` (10 m indoors, as MiDaS evaluates on NYU): a
+    disparity fit can reach ~0 disparity at a few pixels, which would otherwise dominate
+    abs_rel.
 
     Also the constant-depth baseline (best constant per image: its least-squares fit is the
     mean depth), so the gain is visible. Keys: ``abs_rel``, ``rmse``, ``delta1``,
@@ -221,9 +225,9 @@ def evaluate(model, data: dict[str, np.ndarray]) -> dict[str, float]:
     for rgb, gt in zip(data["rgb"], data["depth"], strict=True):
         pred = model.predict(rgb)
         if model.output_kind == "relative_disparity":
-            corrected = align_lsq_disparity(pred, gt).apply(pred)
+            corrected = align_lsq_disparity(pred, gt, max_depth_m=max_depth_m).apply(pred)
         else:
-            corrected = align_lsq_depth(pred, gt).apply(pred)
+            corrected = np.clip(align_lsq_depth(pred, gt).apply(pred), 1e-3, max_depth_m)
         rows.append(depth_metrics(corrected, gt))
         const = np.full_like(gt, float(gt[gt > 0].mean()))
         base.append(depth_metrics(const, gt))
