@@ -15,7 +15,15 @@ import numpy as np
 
 from labkit.errors import ConfigError
 
-__all__ = ["IcpResult", "icp", "refine", "project_to_yaw", "pose_graph", "correction_size"]
+__all__ = [
+    "IcpResult",
+    "icp",
+    "refine",
+    "refine_multiscale",
+    "project_to_yaw",
+    "pose_graph",
+    "correction_size",
+]
 
 log = logging.getLogger(__name__)
 
@@ -217,3 +225,70 @@ def pose_graph(
             option,
         )
     return [np.asarray(n.pose) for n in graph.nodes]
+
+
+def refine_multiscale(
+    source,
+    target,
+    init: np.ndarray,
+    *,
+    levels: list[tuple[float, float, int]],
+    min_fitness: float = 0.3,
+    max_correction_m: float | None = None,
+    max_correction_deg: float | None = None,
+    yaw_pivot=None,
+    label: str = "",
+) -> IcpResult:
+    """Coarse-to-fine gated ICP: ``levels`` of ``(voxel_m, threshold_m, iterations)``.
+
+    Each level down-samples both clouds to ``voxel_m`` (normals re-estimated on the target at
+    2 voxels), starts from the previous level's pose and runs point-to-plane ICP. The gates
+    (``min_fitness`` at the first level, the correction bounds on the final pose against
+    ``init``) work as in :func:`refine`; the fitness and RMSE reported are the finest level's.
+    """
+    import open3d as o3d
+
+    if not levels:
+        raise ConfigError("refine_multiscale needs at least one (voxel_m, threshold_m, iters)")
+    init = np.asarray(init, dtype=np.float64)
+    current = init
+    results = []
+    for i, (voxel, thr, iters) in enumerate(levels):
+        src = source.voxel_down_sample(voxel)
+        tgt = target.voxel_down_sample(voxel)
+        tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(2 * voxel, 30))
+        res = refine(
+            src,
+            tgt,
+            current,
+            threshold_m=thr,
+            max_iterations=iters,
+            min_fitness=min_fitness if i == 0 else 0.0,
+            yaw_pivot=yaw_pivot,
+            label=f"{label} level {i}",
+        )
+        results.append(res)
+        if not res.accepted:
+            break
+        current = res.transformation
+    last = results[-1]
+    dt, dr = correction_size(init, current)
+    reason = "" if results[0].accepted else results[0].reason
+    if not reason and max_correction_m is not None and dt > max_correction_m:
+        reason = f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
+    elif not reason and max_correction_deg is not None and dr > max_correction_deg:
+        reason = f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    accepted = not reason
+    if not accepted:
+        log.warning("ICP refinement %s rejected: %s", label, reason)
+    return IcpResult(
+        current if accepted else init,
+        current,
+        last.fitness,
+        last.inlier_rmse,
+        accepted,
+        reason,
+        dt,
+        dr,
+        last.information,
+    )

@@ -682,6 +682,7 @@ def mobile_scan(
     icp_iterations: int = 50,
     icp_voxel_m: float = 0.05,
     icp_min_fitness: float = 0.5,
+    icp_fine_levels: int = 2,
     sector_icp: bool = True,
     sector_icp_iterations: int = 20,
     sector_icp_max_correction_deg: float = 8.0,
@@ -804,7 +805,9 @@ def mobile_scan(
             )
         )
 
-    # registration of the panoramas (after acquisition: the same decisions, one place)
+    # registration of the panoramas (after acquisition: the same decisions, one place): the
+    # study's ICP (0.1 m, 50 iterations on 5 cm voxels), then finer levels
+    levels = _icp_levels(icp_voxel_m, icp_threshold_m, icp_iterations, icp_fine_levels)
     corrections = [np.eye(4) for _ in range(stops)]
     icp_results: list[registration.IcpResult] = []
     icp_invoked = [False] * stops
@@ -825,15 +828,11 @@ def mobile_scan(
             target = o3d.geometry.PointCloud()
             for j in range(s):
                 target += o3d.geometry.PointCloud(panos[j]).transform(corrections[j])
-            target = target.voxel_down_sample(icp_voxel_m)
-            target.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(2 * icp_voxel_m, 30))
-            source = panos[s].voxel_down_sample(icp_voxel_m)
-            res = registration.refine(
-                source,
+            res = registration.refine_multiscale(
+                panos[s],
                 target,
                 np.eye(4),
-                threshold_m=icp_threshold_m,
-                max_iterations=icp_iterations,
+                levels=levels,
                 min_fitness=icp_min_fitness,
                 max_correction_m=3 * sigma,
                 max_correction_deg=3 * uncertainty_heading_sigma_deg + 1.0,
@@ -853,8 +852,7 @@ def mobile_scan(
                 panos,
                 corrections,
                 uncertainty,
-                icp_threshold_m,
-                icp_voxel_m,
+                levels,
                 icp_min_fitness,
                 notes,
             )
@@ -909,20 +907,23 @@ def mobile_scan(
     )
 
 
-def _stop_pose_graph(
-    odo_base, panos, corrections, uncertainty, threshold_m, voxel_m, min_fitness, notes
-):
+def _icp_levels(voxel_m: float, threshold_m: float, iterations: int, fine_levels: int):
+    """Coarse-to-fine ICP levels: the given one, then ``fine_levels`` at half the voxel and
+    0.4 x the threshold each (5 cm / 0.1 m -> 2.5 cm / 4 cm -> 1.25 cm / 1.6 cm)."""
+    levels = [(voxel_m, threshold_m, iterations)]
+    for _ in range(fine_levels):
+        v, t, _ = levels[-1]
+        levels.append((v / 2, t * 0.4, 30))
+    return levels
+
+
+def _stop_pose_graph(odo_base, panos, corrections, uncertainty, levels, min_fitness, notes):
     """Pose graph over the stops: odometry edges between neighbours, ICP edges between every
     pair of stops that overlap; returns optimised ``T_world_base`` per stop."""
     import open3d as o3d
 
     n = len(odo_base)
     init = [corrections[s] @ odo_base[s] for s in range(n)]
-    down = []
-    for p in panos:
-        d = p.voxel_down_sample(voxel_m)
-        d.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(2 * voxel_m, 30))
-        down.append(d)
     edges = []
     for s in range(1, n):
         T_rel = invert(odo_base[s - 1]) @ odo_base[s]
@@ -933,14 +934,13 @@ def _stop_pose_graph(
         for j in range(i + 1, n):
             # panorama j in the frame of panorama i: points of j (world, odometry placement)
             # mapped by the current estimate
-            src = o3d.geometry.PointCloud(down[j]).transform(init[j] @ invert(odo_base[j]))
-            tgt = o3d.geometry.PointCloud(down[i]).transform(init[i] @ invert(odo_base[i]))
-            res = registration.refine(
+            src = o3d.geometry.PointCloud(panos[j]).transform(init[j] @ invert(odo_base[j]))
+            tgt = o3d.geometry.PointCloud(panos[i]).transform(init[i] @ invert(odo_base[i]))
+            res = registration.refine_multiscale(
                 src,
                 tgt,
                 np.eye(4),
-                threshold_m=threshold_m,
-                max_iterations=30,
+                levels=levels,
                 min_fitness=min_fitness,
                 max_correction_m=0.1,
                 max_correction_deg=5.0,
@@ -952,7 +952,7 @@ def _stop_pose_graph(
             # T_world_base_j' = res.T @ init_j  ->  T_i_j = init_i^-1 @ res.T @ init_j
             T_ij = invert(init[i]) @ res.transformation @ init[j]
             edges.append((i, j, T_ij, res.information, True))
-    return registration.pose_graph(init, edges, max_correspondence_m=threshold_m)
+    return registration.pose_graph(init, edges, max_correspondence_m=levels[0][1])
 
 
 # --------------------------------------------------------------------------------------------

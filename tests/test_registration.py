@@ -78,3 +78,26 @@ def test_poisson_mesh_of_a_sphere(rng):
     assert d.mean() < 0.001
     with pytest.raises(Exception, match="normals"):
         meshing.poisson_mesh(o3d.geometry.PointCloud(pcd.points))
+
+
+def test_multiscale_icp_refines_beyond_the_coarse_level(rng):
+    clean = _room_corner(rng, 60_000)
+    noisy = np.asarray(clean.points) + rng.normal(0, 0.005, (len(clean.points), 3))
+    target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(noisy))
+    true = C.make_pose(C.rot_z(np.radians(1.5)), [0.03, -0.02, 0.01])
+    src_pts = np.asarray(clean.points) + rng.normal(0, 0.005, (len(clean.points), 3))
+    source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts)).transform(
+        np.linalg.inv(true)
+    )
+    levels = [(0.05, 0.1, 50), (0.025, 0.04, 30), (0.0125, 0.016, 30)]
+    res = registration.refine_multiscale(
+        source, target, np.eye(4), levels=levels, max_correction_m=0.1
+    )
+    assert res.accepted, res.reason
+    dt, dr = registration.correction_size(true, res.transformation)
+    assert dt < 0.002 and dr < 0.1
+    bad = registration.refine_multiscale(
+        source, target, np.eye(4), levels=levels, max_correction_m=0.01
+    )
+    assert not bad.accepted and "translation jump" in bad.reason
+    np.testing.assert_array_equal(bad.transformation, np.eye(4))
