@@ -508,102 +508,27 @@ def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str
         io.write_mesh(out_dir / f"{name}_mesh.ply", result.mesh)
 
 
-def _procedure_kwargs(config: dict[str, Any], names: Sequence[str]) -> dict[str, Any]:
-    return {k: config[k] for k in names if k in config}
-
-
-_FIGURE_KEYS = (
-    "stops",
-    "settle_s",
-    "crop_center",
-    "crop_size",
-    "normals_radius_m",
-    "normals_max_nn",
-    "sor_neighbors",
-    "sor_std_ratio",
-    "stride",
-    "icp",
-    "icp_threshold_m",
-    "icp_max_iterations",
-    "icp_min_fitness",
-    "icp_max_correction_m",
-    "icp_max_correction_deg",
-    "mesh",
-    "mesh_voxel_m",
-    "poisson_depth",
-    "density_quantile",
-    "smooth_iterations",
-)
-_ROOM_KEYS = (
-    "step_deg",
-    "settle_s",
-    "depth_max_m",
-    "stride",
-    "voxel_m",
-    "sor_neighbors",
-    "sor_std_ratio",
-    "normals_radius_m",
-    "normals_max_nn",
-    "icp",
-    "icp_voxel_m",
-    "icp_iterations",
-    "icp_min_fitness",
-    "icp_max_correction_m",
-    "icp_max_correction_deg",
-    "icp_against",
-    "icp_close_loop",
-    "mesh",
-    "poisson_depth",
-    "density_quantile",
-    "smooth_iterations",
-)
-_MOBILE_KEYS = (
-    "stops",
-    "hop_m",
-    "pan_stops",
-    "pan_step_deg",
-    "settle_s",
-    "depth_max_m",
-    "stride",
-    "voxel_m",
-    "sor_neighbors",
-    "sor_std_ratio",
-    "normals_radius_m",
-    "normals_max_nn",
-    "icp_gate_m",
-    "icp_threshold_m",
-    "icp_iterations",
-    "icp_voxel_m",
-    "icp_min_fitness",
-    "sector_icp",
-    "sector_icp_iterations",
-    "sector_icp_max_correction_deg",
-    "uncertainty_drift_per_m",
-    "uncertainty_heading_sigma_deg",
-    "uncertainty_lever_arm_m",
-    "uncertainty_heading",
-    "pose_graph",
-    "return_to_start",
-    "mesh",
-    "poisson_depth",
-    "density_quantile",
-    "smooth_iterations",
-)
-
-
 def scan_kwargs(config: dict[str, Any], experiment: str) -> dict[str, Any]:
-    """The keyword arguments of ``scans.<experiment>_scan`` that a config sets."""
-    keys = {"figure": _FIGURE_KEYS, "room": _ROOM_KEYS, "mobile": _MOBILE_KEYS}[experiment]
-    return _procedure_kwargs(config, keys)
+    """The keyword arguments of ``scans.<experiment>_scan`` that a config sets (every config
+    key named like one of the procedure's keyword parameters)."""
+    import inspect
+
+    func = {"figure": scans.figure_scan, "room": scans.room_scan, "mobile": scans.mobile_scan}[
+        experiment
+    ]
+    params = inspect.signature(func).parameters
+    return {
+        k: config[k]
+        for k, p in params.items()
+        if k in config and p.kind is inspect.Parameter.KEYWORD_ONLY
+    }
 
 
 def figure_scan_sim(config: dict[str, Any], scene=None) -> tuple[scans.ScanResult, Any, Any]:
     """Run the figure scan of a config on the simulated rig; returns result, rig, scene."""
     sim = make_figure_rig(config, scene)
     with sim:
-        result = scans.figure_scan(
-            sim.camera, sim.servo, sim.rig, **_procedure_kwargs(config, _FIGURE_KEYS)
-        )
+        result = scans.figure_scan(sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "figure"))
     return result, sim, sim.scene
 
 
@@ -627,9 +552,7 @@ def run_figure_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
 def room_scan_sim(config: dict[str, Any], scene=None):
     sim = make_room_rig(config, scene)
     with sim:
-        result = scans.room_scan(
-            sim.camera, sim.servo, sim.rig, **_procedure_kwargs(config, _ROOM_KEYS)
-        )
+        result = scans.room_scan(sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "room"))
     return result, sim, sim.scene
 
 
@@ -645,7 +568,7 @@ def mobile_scan_sim(config: dict[str, Any], scene=None):
     sim = make_mobile_rig(config, scene)
     with sim:
         result = scans.mobile_scan(
-            sim.camera, sim.servo, sim.rover, sim.rig, **_procedure_kwargs(config, _MOBILE_KEYS)
+            sim.camera, sim.servo, sim.rover, sim.rig, **scan_kwargs(config, "mobile")
         )
     return result, sim, sim.scene
 

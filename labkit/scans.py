@@ -688,6 +688,7 @@ def mobile_scan(
     sector_icp_max_correction_deg: float = 8.0,
     uncertainty_drift_per_m: float = 0.0175,
     uncertainty_heading_sigma_deg: float = 0.87,
+    uncertainty_pan_sigma_deg: float = 2.0,
     uncertainty_lever_arm_m: float = 1.5,
     uncertainty_heading: bool = True,
     pose_graph: bool = True,
@@ -704,6 +705,7 @@ def mobile_scan(
     panorama is placed by the rover's odometry (the rig's 35 mm bracket offset included in
     ``rig``, :class:`labkit.rig.RoverPanRig`). When the odometric uncertainty accumulated
     since the last registered stop exceeds ``icp_gate_m`` (20 mm), the panorama is refined
+    (coarse to fine, ``icp_fine_levels`` below the study's level)
     by point-to-plane ICP (``icp_threshold_m`` 0.1 m, ``icp_iterations`` 50) against the map
     so far, gated by fitness and by 3 sigma of that uncertainty. With ``pose_graph`` the stop
     poses are then optimised over odometry edges and every accepted ICP edge, so that a
@@ -808,6 +810,11 @@ def mobile_scan(
     # registration of the panoramas (after acquisition: the same decisions, one place): the
     # study's ICP (0.1 m, 50 iterations on 5 cm voxels), then finer levels
     levels = _icp_levels(icp_voxel_m, icp_threshold_m, icp_iterations, icp_fine_levels)
+    # gates: 3 sigma of the yaw a panorama can be off (rover heading and the pan servo's own
+    # accumulated angle, which the sector ICP cannot see) and of the position it implies
+    yaw_sigma_deg = math.hypot(uncertainty_heading_sigma_deg, uncertainty_pan_sigma_deg)
+    max_deg = 3 * yaw_sigma_deg + 1.0
+    pan_lever = uncertainty_lever_arm_m * math.radians(uncertainty_pan_sigma_deg)
     corrections = [np.eye(4) for _ in range(stops)]
     icp_results: list[registration.IcpResult] = []
     icp_invoked = [False] * stops
@@ -834,8 +841,8 @@ def mobile_scan(
                 np.eye(4),
                 levels=levels,
                 min_fitness=icp_min_fitness,
-                max_correction_m=3 * sigma,
-                max_correction_deg=3 * uncertainty_heading_sigma_deg + 1.0,
+                max_correction_m=3 * math.hypot(sigma, pan_lever),
+                max_correction_deg=max_deg,
                 label=f"stop {s}",
             )
             icp_results.append(res)
@@ -855,6 +862,7 @@ def mobile_scan(
                 levels,
                 icp_min_fitness,
                 notes,
+                max_deg,
             )
     # re-place every frame with its stop's final base pose
     poses = []
@@ -917,7 +925,16 @@ def _icp_levels(voxel_m: float, threshold_m: float, iterations: int, fine_levels
     return levels
 
 
-def _stop_pose_graph(odo_base, panos, corrections, uncertainty, levels, min_fitness, notes):
+def _stop_pose_graph(
+    odo_base,
+    panos,
+    corrections,
+    uncertainty,
+    levels,
+    min_fitness,
+    notes,
+    max_correction_deg: float = 5.0,
+):
     """Pose graph over the stops: odometry edges between neighbours, ICP edges between every
     pair of stops that overlap; returns optimised ``T_world_base`` per stop."""
     import open3d as o3d
@@ -943,7 +960,7 @@ def _stop_pose_graph(odo_base, panos, corrections, uncertainty, levels, min_fitn
                 levels=levels,
                 min_fitness=min_fitness,
                 max_correction_m=0.1,
-                max_correction_deg=5.0,
+                max_correction_deg=max_correction_deg,
                 label=f"edge {i}-{j}",
             )
             if not res.accepted:
