@@ -537,7 +537,7 @@ def run_figure_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     result, sim, scene = figure_scan_sim(config)
     truth = figure_truth(
         scene,
-        sim.camera.true_rig if hasattr(sim.camera, "true_rig") else sim.rig,
+        sim.camera.true_rig,
         n=config["gt_samples"],
         seed=config["seed"],
         crop_center=config["crop_center"],

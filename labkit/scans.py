@@ -330,6 +330,24 @@ def register_sequential(
     return corrections, results
 
 
+def _refine_views(clouds, enabled: bool, timer: Timer, what: str, **icp_kw):
+    """Optional :func:`register_sequential` of per-view clouds, timed as the "icp" stage.
+
+    Returns the (transformed) clouds, the corrections, the ICP results and a note per
+    rejected refinement ("<what> k: ICP rejected (...)").
+    """
+    corrections = [np.eye(4)] * len(clouds)
+    if not enabled or len(clouds) < 2:
+        return clouds, corrections, [], []
+    with timer.stage("icp"):
+        corrections, results = register_sequential(clouds, **icp_kw)
+    notes = [
+        f"{what} {k}: ICP rejected ({r.reason})" for k, r in enumerate(results, 1) if not r.accepted
+    ]
+    clouds = [c.transform(T) for c, T in zip(clouds, corrections, strict=True)]
+    return clouds, corrections, results, notes
+
+
 def mesh_cloud(
     pcd,
     *,
@@ -417,23 +435,17 @@ def figure_scan(
             )
             for f in frames
         ]
-    notes: list[str] = []
-    icp_results: list[registration.IcpResult] = []
-    corrections = [np.eye(4)] * len(clouds)
-    if icp and len(clouds) > 1:
-        with timer.stage("icp"):
-            corrections, icp_results = register_sequential(
-                clouds,
-                threshold_m=icp_threshold_m,
-                max_iterations=icp_max_iterations,
-                min_fitness=icp_min_fitness,
-                max_correction_m=icp_max_correction_m,
-                max_correction_deg=icp_max_correction_deg,
-            )
-        for k, r in enumerate(icp_results, start=1):
-            if not r.accepted:
-                notes.append(f"view {k}: ICP rejected ({r.reason})")
-        clouds = [c.transform(T) for c, T in zip(clouds, corrections, strict=True)]
+    clouds, corrections, icp_results, notes = _refine_views(
+        clouds,
+        icp,
+        timer,
+        "view",
+        threshold_m=icp_threshold_m,
+        max_iterations=icp_max_iterations,
+        min_fitness=icp_min_fitness,
+        max_correction_m=icp_max_correction_m,
+        max_correction_deg=icp_max_correction_deg,
+    )
     with timer.stage("fusion"):
         import open3d as o3d
 
@@ -560,29 +572,21 @@ def room_scan(
             sor_neighbors=sor_neighbors,
             sor_std_ratio=sor_std_ratio,
         )
-    notes: list[str] = []
-    icp_results: list[registration.IcpResult] = []
-    corrections = [np.eye(4)] * len(clouds)
-    if icp and len(clouds) > 1:
-        with timer.stage("icp"):
-            corrections, icp_results = register_sequential(
-                clouds,
-                threshold_m=2 * icp_voxel_m,
-                max_iterations=icp_iterations,
-                min_fitness=icp_min_fitness,
-                max_correction_m=icp_max_correction_m,
-                max_correction_deg=icp_max_correction_deg,
-                against=icp_against,
-                voxel_m=icp_voxel_m,
-                yaw_pivot=pan_axis,
-                close_loop=icp_close_loop,
-            )
-        notes += [
-            f"sector {k}: ICP rejected ({r.reason})"
-            for k, r in enumerate(icp_results, 1)
-            if not r.accepted
-        ]
-        clouds = [c.transform(T) for c, T in zip(clouds, corrections, strict=True)]
+    clouds, corrections, icp_results, notes = _refine_views(
+        clouds,
+        icp,
+        timer,
+        "sector",
+        threshold_m=2 * icp_voxel_m,
+        max_iterations=icp_iterations,
+        min_fitness=icp_min_fitness,
+        max_correction_m=icp_max_correction_m,
+        max_correction_deg=icp_max_correction_deg,
+        against=icp_against,
+        voxel_m=icp_voxel_m,
+        yaw_pivot=pan_axis,
+        close_loop=icp_close_loop,
+    )
     centre = np.asarray(frames[0].T_world_cam)[:3, 3]
     with timer.stage("fusion"):
         fused = _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, [centre])
