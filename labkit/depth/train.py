@@ -39,7 +39,9 @@ from labkit.errors import ConfigError
 __all__ = [
     "CACHE_DIR",
     "sample_pose",
+    "vignette_pose",
     "render_dataset",
+    "training_frames",
     "ssi_loss",
     "train_member",
     "evaluate",
@@ -84,6 +86,20 @@ def _probe_rays(T: np.ndarray, n: int = 9, half_fov: float = 0.6):
     return T[:3, 3].astype(np.float32), d.astype(np.float32)
 
 
+def vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
+    """The start camera of a :func:`labkit.sim.random_vignette`, moved forward by up to
+    ``far_wall_distance_m - 1.2`` m (as a drone approaching the wall) and yawed by up to
+    +-0.15 rad."""
+    T = np.array(scene.meta["T_world_cam_start"], dtype=np.float64)
+    fwd = T[:3, 2] * np.array([1.0, 1.0, 0.0])
+    fwd /= max(np.linalg.norm(fwd), 1e-9)
+    T[:3, 3] += fwd * rng.uniform(0.0, max(0.0, float(scene.meta["far_wall_distance_m"]) - 1.2))
+    a = float(rng.uniform(-0.15, 0.15))
+    Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
+    T[:3, :3] = Rz @ T[:3, :3]
+    return T
+
+
 def render_dataset(
     n_rooms: int,
     views_per_room: int,
@@ -91,18 +107,27 @@ def render_dataset(
     split: str = "train",
     size: tuple[int, int] = (256, 192),
     cache_dir: Path | None = CACHE_DIR,
+    n_vignettes: int = 0,
+    vignette_views: int = 2,
 ) -> dict[str, np.ndarray]:
-    """Render (or load from the cache) frames of random rooms.
+    """Render (or load from the cache) frames of random rooms and wall-facing vignettes.
+
+    ``n_rooms`` :func:`labkit.sim.random_room` scenes (seeds ``seed + i``) seen from
+    ``views_per_room`` random poses each (:func:`sample_pose`), then ``n_vignettes``
+    :func:`labkit.sim.random_vignette` scenes (seeds ``seed + i``) from ``vignette_views``
+    poses each (:func:`vignette_pose`).
 
     Returns
     -------
     dict: ``rgb`` (N, H, W, 3) uint8, ``depth`` (N, H, W) float32 metres (exact ground
-    truth, 0 = no surface), ``room`` (N,) int seeds
+    truth, 0 = no surface), ``room`` (N,) int seeds (vignettes: ``-1 - seed``)
     """
     from labkit.camera import realsense_preset
-    from labkit.sim import DepthSensorConfig, d435_rgb, random_room, render_frame
+    from labkit.sim import DepthSensorConfig, d435_rgb, random_room, random_vignette, render_frame
 
     key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v2"
+    if n_vignettes:
+        key += f"-vig{n_vignettes}x{vignette_views}"
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
@@ -112,6 +137,17 @@ def render_dataset(
     intr = realsense_preset("D435i", "depth", 640, 480).scaled(*size)
     cfg = DepthSensorConfig(intrinsics=intr)
     rgbs, depths, rooms = [], [], []
+
+    def shoot(scene, T, rng, room_id):
+        ccfg = d435_rgb(
+            exposure=float(rng.uniform(0.7, 1.4)),
+            white_balance=tuple(rng.uniform(0.9, 1.1, 3)),
+        )
+        r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
+        rgbs.append(r.rgb)
+        depths.append(r.gt_depth)
+        rooms.append(room_id)
+
     for i in range(n_rooms):
         scene = random_room(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 77])
@@ -122,19 +158,49 @@ def render_dataset(
                 z = np.where(probe.hit, probe.t, 0.0)
                 if np.mean(z < 0.3) < 0.05 and np.median(z) > 0.6:
                     break
-            ccfg = d435_rgb(
-                exposure=float(rng.uniform(0.7, 1.4)),
-                white_balance=tuple(rng.uniform(0.9, 1.1, 3)),
-            )
-            r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
-            rgbs.append(r.rgb)
-            depths.append(r.gt_depth)
-            rooms.append(seed + i)
+            shoot(scene, T, rng, seed + i)
+    for i in range(n_vignettes):
+        scene = random_vignette(seed + i, split=split)
+        rng = np.random.default_rng([seed + i, 78])
+        for _ in range(vignette_views):
+            for _attempt in range(20):
+                T = vignette_pose(scene, rng)
+                probe = scene.cast(*_probe_rays(T))
+                z = np.where(probe.hit, probe.t, 0.0)
+                if np.mean(z < 0.3) < 0.05:
+                    break
+            shoot(scene, T, rng, -1 - (seed + i))
     data = {"rgb": np.stack(rgbs), "depth": np.stack(depths), "room": np.asarray(rooms)}
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, **data)
     return data
+
+
+def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, np.ndarray]:
+    """The training (``split="train"``) or held-out (``"test"``) frames of a train-depth
+    config: its random rooms, then its vignettes, each set cached on its own."""
+    size = (int(config["render_width"]), int(config["render_height"]))
+    if split == "train":
+        rooms, views = int(config["n_rooms"]), int(config["views_per_room"])
+        vig, vviews = int(config.get("n_vignettes", 0)), int(config.get("vignette_views", 2))
+        seed = int(config["data_seed"])
+    elif split == "test":
+        rooms, views = int(config["heldout_rooms"]), int(config["heldout_views"])
+        vig = int(config.get("heldout_vignettes", 0))
+        vviews = int(config.get("heldout_vignette_views", 1))
+        seed = int(config["heldout_seed"])
+    else:
+        raise ConfigError(f"training_frames: split={split!r}; choose 'train' or 'test'")
+    parts = []
+    if rooms and views:
+        parts.append(render_dataset(rooms, views, seed, split, size))
+    if vig and vviews:
+        parts.append(render_dataset(0, 0, seed, split, size, n_vignettes=vig,
+                                    vignette_views=vviews))
+    if not parts:
+        raise ConfigError(f"train-depth: no {split} frames; set n_rooms or n_vignettes above 0")
+    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
 def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str):
@@ -267,13 +333,9 @@ def train_member(
     size = (int(config["render_width"]), int(config["render_height"]))
     t_render = time.perf_counter()
     if train_data is None:
-        train_data = render_dataset(
-            config["n_rooms"], config["views_per_room"], config["data_seed"], "train", size
-        )
+        train_data = training_frames(config, "train")
     if heldout_data is None:
-        heldout_data = render_dataset(
-            config["heldout_rooms"], config["heldout_views"], config["heldout_seed"], "test", size
-        )
+        heldout_data = training_frames(config, "test")
     t_render = time.perf_counter() - t_render
     model = model_from_config(spec)
     net = model.net
@@ -282,6 +344,7 @@ def train_member(
     steps, bs = int(config["steps"]), int(config["batch_size"])
     if not config.get("quick", False):
         steps = int(config.get("member_steps", {}).get(name, steps))
+        bs = int(config.get("member_batch_size", {}).get(name, bs))
     opt = torch.optim.AdamW(
         net.parameters(), lr=float(config["lr"]), weight_decay=float(config["weight_decay"])
     )
@@ -320,6 +383,12 @@ def train_member(
     train_time = time.perf_counter() - t0
     net.eval()
     heldout = evaluate(model, heldout_data)
+    is_vig = np.asarray(heldout_data["room"]) < 0
+    heldout_split = {}
+    for label, sel in (("rooms", ~is_vig), ("vignettes", is_vig)):
+        if sel.any():
+            sub = {k: np.asarray(v)[sel] for k, v in heldout_data.items()}
+            heldout_split[label] = evaluate(model, sub)
     model_dir = Path(model_dir)
     model_dir.mkdir(parents=True, exist_ok=True)
     wpath = model_dir / f"{name}.pt"
@@ -335,10 +404,15 @@ def train_member(
         "weights_file": wpath.name,
         "weights_size_mb": round(wpath.stat().st_size / 2**20, 3),
         "training_data": {
-            "generator": "labkit.sim.random_room(split='train'), random camera poses",
+            "generator": (
+                "labkit.sim.random_room(split='train') from random poses (sample_pose) and "
+                "labkit.sim.random_vignette(split='train') from vignette_pose"
+            ),
             "data_seed": int(config["data_seed"]),
             "n_rooms": int(config["n_rooms"]),
             "views_per_room": int(config["views_per_room"]),
+            "n_vignettes": int(config.get("n_vignettes", 0)),
+            "vignette_views": int(config.get("vignette_views", 0)),
             "n_frames": int(len(train_data["rgb"])),
             "render_size": list(size),
             "target": "exact ground-truth depth (sim gt_depth)",
@@ -353,12 +427,15 @@ def train_member(
         "lr": float(config["lr"]),
         "loss_curve": curve,
         "heldout": {
-            "generator": "labkit.sim.random_room(split='test')",
+            "generator": "labkit.sim.random_room(split='test') and random_vignette(split='test')",
             "seed": int(config["heldout_seed"]),
             "n_rooms": int(config["heldout_rooms"]),
             "views_per_room": int(config["heldout_views"]),
+            "n_vignettes": int(config.get("heldout_vignettes", 0)),
+            "vignette_views": int(config.get("heldout_vignette_views", 0)),
             "alignment": "per-image least squares in the output space",
             **heldout,
+            "by_kind": heldout_split,
         },
         "train_time_s": round(train_time, 1),
         "render_time_s": round(t_render, 1),
@@ -396,13 +473,8 @@ def main(
     if quick and model_dir is None:
         out = CACHE_DIR.parent / "depth_models_quick"  # never overwrite the shipped weights
         print(f"QUICK: writing to {out} (the shipped weights in {MODEL_DIR} stay untouched)")
-    size = (int(config["render_width"]), int(config["render_height"]))
-    train = render_dataset(
-        config["n_rooms"], config["views_per_room"], config["data_seed"], "train", size
-    )
-    held = render_dataset(
-        config["heldout_rooms"], config["heldout_views"], config["heldout_seed"], "test", size
-    )
+    train = training_frames(config, "train")
+    held = training_frames(config, "test")
     for n in names:
         train_member(n, config, out, train, held)
     return 0

@@ -35,6 +35,7 @@ from labkit.sim.scenes import (
     look_at,
     random_room,
     random_rooms,
+    random_vignette,
     room,
 )
 from labkit.sim.sensor import (
@@ -69,6 +70,7 @@ __all__ = [
     "look_at",
     "random_room",
     "random_rooms",
+    "random_vignette",
     "room",
     "INVALID_CODES",
     "ColorCameraConfig",

@@ -8,6 +8,8 @@
   wall ~2 m ahead of a start pose.
 - :func:`random_room` / :func:`random_rooms`: further random rooms for training and held-out
   tests, disjoint from the five study environments.
+- :func:`random_vignette`: a random wall-facing composition (a far wall 1.2-4.5 m ahead,
+  objects standing between it and the camera) for training and held-out tests.
 
 World frame: z up, floor at z = 0, metres. ``scene.planes[name] = (n, d)`` with
 ``n @ p + d = 0`` on the plane and ``n`` pointing into free space.
@@ -33,6 +35,7 @@ __all__ = [
     "depth_environments",
     "random_room",
     "random_rooms",
+    "random_vignette",
     "look_at",
 ]
 
@@ -45,6 +48,7 @@ CROP_BOX_MAX = np.array([0.13, 0.13, 0.2])
 _SALT_ENV = 0x5EED_E7
 _SALT_TRAIN = 0x7A1_2
 _SALT_TEST = 0x7E57_3
+_SALT_VIGNETTE = 0x71_6E77
 
 
 def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -660,3 +664,147 @@ def random_rooms(n: int, seed: int = 0, split: str = "train") -> Iterator[Scene]
     """Yield ``n`` random rooms ``random_room(seed + i, split)`` for i in 0..n-1."""
     for i in range(int(n)):
         yield random_room(int(seed) + i, split=split)
+
+
+def _rand_material(rng: np.random.Generator, name: str, textured_p: float = 0.5) -> Material:
+    """A random palette colour, optionally textured; now and then dark or shiny."""
+    c1 = tuple(np.clip(np.asarray(_PALETTE[rng.integers(len(_PALETTE))]) *
+                       rng.uniform(0.5, 1.1, 3), 0, 1))
+    if rng.uniform() < 0.35:  # saturated object colours (cushions, bins, bags)
+        c1 = tuple(np.clip(rng.uniform(0.05, 0.95, 3), 0, 1))
+    tex = ["checker", "tiles", "wood", "noise", "stripes"][rng.integers(5)] \
+        if rng.uniform() < textured_p else None
+    c2 = tuple(np.clip(np.asarray(c1) * rng.uniform(0.3, 0.8), 0, 1))
+    surf = "textureless" if tex is None else "matte"
+    r = rng.uniform()
+    if r < 0.06:
+        surf = "dark"
+        c1 = tuple(np.asarray(c1) * 0.15)
+    elif r < 0.12:
+        surf = "shiny"
+    return Material(name, c1, surface=surf, texture=tex, albedo2=c2,
+                    texture_scale_m=float(rng.uniform(0.03, 0.4)),
+                    seed=int(rng.integers(1 << 30)))
+
+
+def random_vignette(seed: int, split: str = "train") -> Scene:
+    """A random wall-facing composition for training and held-out tests of depth models.
+
+    A room whose far wall stands 1.2-4.5 m ahead of a start camera (height 0.3-1.5 m,
+    looking roughly along +y), with 1-7 objects in the camera's view between them: boxes,
+    upright and lying cylinders, spheres resting on the floor or on other objects, a
+    low table, sofa-like blocks against the wall, and now and then a panel flush on the
+    wall or an object coloured like what stands behind it (low contrast). The stream is
+    ``default_rng([seed, split salt, vignette salt])``, disjoint from the study environments'
+    and from :func:`random_room`'s.
+
+    ``meta["T_world_cam_start"]`` is the start camera; ``meta["far_wall_distance_m"]`` the
+    distance from it to the far-wall plane ``planes["far_wall"]``.
+    """
+    if split not in ("train", "test"):
+        raise ConfigError(f"random_vignette: split={split!r}; choose 'train' or 'test'")
+    salt = _SALT_TRAIN if split == "train" else _SALT_TEST
+    rng = np.random.default_rng([int(seed), salt, _SALT_VIGNETTE])
+    D = float(rng.uniform(1.2, 4.5))  # far wall, metres ahead of the camera
+    X = float(rng.uniform(1.2, 2.8))  # half width
+    H = float(rng.uniform(2.3, 3.0))
+    back = -float(rng.uniform(0.5, 2.0))
+    sc = Scene(name=f"random_vignette_{split}_{seed}", ambient=float(rng.uniform(0.2, 0.4)))
+    t = 0.1
+    wall = _rand_material(rng, "far_wall", 0.25)
+    sc.add(box_minmax((-X, D, 0), (X, D + t, H)), "far_wall", wall, region="wall")
+    side = _rand_material(rng, "side_walls", 0.25) if rng.uniform() < 0.5 else wall
+    sc.add(box_minmax((-X - t, back, 0), (-X, D + t, H)), "wall_west", side, region="wall")
+    sc.add(box_minmax((X, back, 0), (X + t, D + t, H)), "wall_east", side, region="wall")
+    sc.add(box_minmax((-X - t, back - t, 0), (X + t, back, H)), "wall_back", side, region="wall")
+    sc.add(box_minmax((-X, back, -t), (X, D, 0)), "floor", _rand_material(rng, "floor", 0.85),
+           region="floor")
+    sc.add(box_minmax((-X, back, H), (X, D, H + t)), "ceiling",
+           Material("ceiling", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
+    panel = None
+    if rng.uniform() < 0.4:  # panelling or a poster flush on the far wall
+        pw, ph = rng.uniform(0.6, 2 * X - 0.2), rng.uniform(0.5, 1.6)
+        px, pz = rng.uniform(-X + pw / 2, X - pw / 2), rng.uniform(0.0, 0.8)
+        panel = _rand_material(rng, "wall_panel", 0.8)
+        sc.add(box_minmax((px - pw / 2, D - 0.02, pz), (px + pw / 2, D, pz + ph)), "wall_panel",
+               panel, region="wall")
+    h = float(rng.uniform(0.3, 1.5))
+    tops: list[tuple[float, float, float, float]] = []  # (x, y, z_top, half size) to stack on
+    n = int(rng.integers(1, 8))
+    for k in range(n):
+        y = float(rng.uniform(0.5, D - 0.1))
+        half_fov = 0.6 * y  # about the D4xx colour camera's half field of view
+        x = float(np.clip(rng.uniform(-half_fov, half_fov), -X + 0.3, X - 0.3))
+        mat = _rand_material(rng, f"obj_{k}")
+        if rng.uniform() < 0.12:  # low contrast: coloured like the wall (or its panel)
+            like = panel if panel is not None and rng.uniform() < 0.5 else wall
+            mat = Material(f"obj_{k}", tuple(np.round(like.mean_albedo(), 3)))
+        kind = rng.choice(["box", "box", "cylinder", "sphere", "lying", "table", "sofa"])
+        if kind == "sofa":  # a low block with a back, against the far wall
+            w, dpt = rng.uniform(0.8, 2.0), rng.uniform(0.5, 0.9)
+            sh = rng.uniform(0.3, 0.5)
+            sc.add(box((w, dpt, sh), (x, D - dpt / 2, sh / 2)), f"sofa_seat_{k}", mat)
+            sc.add(box((w, 0.2, sh + 0.4), (x, D - 0.1, (sh + 0.4) / 2)), f"sofa_back_{k}", mat)
+            tops.append((x, D - dpt / 2 - 0.05, sh, 0.25))
+        elif kind == "table":
+            w, dpt, th = rng.uniform(0.4, 1.2), rng.uniform(0.4, 0.8), rng.uniform(0.4, 0.8)
+            sc.add(box((w, dpt, 0.04), (x, y, th - 0.02)), f"table_top_{k}", mat)
+            for sx in (-1, 1):
+                for sy in (-1, 1):
+                    sc.add(box((0.04, 0.04, th - 0.04),
+                               (x + sx * (w / 2 - 0.03), y + sy * (dpt / 2 - 0.03),
+                                (th - 0.04) / 2)), f"table_leg_{k}_{sx}_{sy}", mat)
+            tops.append((x, y, th, min(w, dpt) / 2))
+        elif kind == "box":
+            size = rng.uniform([0.1, 0.1, 0.08], [0.9, 0.7, 1.0])
+            z0 = 0.0
+            if tops and rng.uniform() < 0.3:
+                x, y, z0, hs = tops[int(rng.integers(len(tops)))]
+                size[:2] = np.minimum(size[:2], 2 * hs)
+            sc.add(box(size, (x, y, z0 + size[2] / 2), yaw_rad=float(rng.uniform(-0.8, 0.8))),
+                   f"box_{k}", mat)
+            tops.append((x, y, z0 + size[2], float(min(size[:2])) / 2))
+        elif kind == "cylinder":
+            r, hh = float(rng.uniform(0.03, 0.3)), float(rng.uniform(0.1, 1.2))
+            z0 = 0.0
+            if tops and rng.uniform() < 0.3:
+                x, y, z0, hs = tops[int(rng.integers(len(tops)))]
+                r = min(r, hs)
+            sc.add(cylinder(r, hh, (x, y, z0), 32), f"cylinder_{k}", mat)
+            tops.append((x, y, z0 + hh, r))
+        elif kind == "sphere":
+            r = float(rng.uniform(0.06, 0.3))
+            z0 = 0.0
+            if tops and rng.uniform() < 0.5:
+                x, y, z0, hs = tops[int(rng.integers(len(tops)))]
+            sc.add(_sphere(r, (x, y, z0 + r)), f"sphere_{k}", mat)
+        else:  # a lying cylinder (a bag, a roll), rounded ends
+            r, ln = float(rng.uniform(0.06, 0.25)), float(rng.uniform(0.2, 1.0))
+            a = float(rng.uniform(-0.6, 0.6))
+            d = np.array([math.cos(a), math.sin(a), 0.0]) * ln / 2
+            c = np.array([x, y, r])
+            sc.add(rod(c - d, c + d, r, 32), f"lying_{k}", mat)
+            if rng.uniform() < 0.5:
+                sc.add(_sphere(r, c - d), f"lying_end_a_{k}", mat)
+                sc.add(_sphere(r, c + d), f"lying_end_b_{k}", mat)
+    sc.lights = [Light("point", (float(rng.uniform(-X / 2, X / 2)), D * rng.uniform(0.3, 0.7),
+                                 H - 0.15), intensity=float(rng.uniform(1.2, 2.8)))]
+    if rng.uniform() < 0.7:
+        sc.lights.append(Light("point", (float(rng.uniform(-0.6, 0.6)), back * 0.5,
+                                         float(rng.uniform(0.8, 1.8))),
+                               intensity=float(rng.uniform(0.3, 1.0)), cast_shadows=False))
+    sc.planes = {"far_wall": _plane((0, -1, 0), (0, D, 0)), "floor": _plane((0, 0, 1), (0, 0, 0))}
+    yaw = float(rng.uniform(-0.3, 0.3))
+    pitch = float(rng.uniform(-0.3, 0.08))
+    d = np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch),
+                  math.sin(pitch)])
+    sc.meta.update(
+        T_world_cam_start=look_at((0.0, 0.0, h), np.array([0.0, 0.0, h]) + d),
+        far_wall_id=sc.object("far_wall").object_id,
+        far_wall_distance_m=D,
+        size_m=(2 * X, D - back, H),
+        interior_box=(np.array([-X, back, 0.0]), np.array([X, D, H])),
+        split=split,
+        seed=int(seed),
+    )
+    return sc

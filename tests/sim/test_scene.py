@@ -16,6 +16,7 @@ from labkit.sim import (
     depth_environments,
     figurine,
     random_room,
+    random_vignette,
     render_frame,
     room,
 )
@@ -174,6 +175,34 @@ def test_random_rooms_are_disjoint_from_the_study():
     assert random_room(3).fingerprint() == train[3]
     with pytest.raises(ConfigError):
         random_room(0, split="val")
+
+
+def test_random_vignettes_face_a_wall_with_objects_in_view():
+    study = {sc.fingerprint() for sc in depth_environments(0)}
+    rooms = {random_room(i).fingerprint() for i in range(8)}
+    train = [random_vignette(i) for i in range(8)]
+    test = [random_vignette(i, split="test") for i in range(8)]
+    fps = [sc.fingerprint() for sc in train + test]
+    assert len(set(fps)) == 16 and not (set(fps) & study) and not (set(fps) & rooms)
+    assert random_vignette(5).fingerprint() == fps[5]
+    with pytest.raises(ConfigError, match="split"):
+        random_vignette(0, split="val")
+    with_foreground = 0
+    for sc in train:
+        T = sc.meta["T_world_cam_start"]
+        n, off = sc.planes["far_wall"]
+        assert 1.2 <= sc.meta["far_wall_distance_m"] <= 4.5
+        # the far-wall plane lies far_wall_distance_m ahead of the camera centre
+        assert abs((np.asarray(n) @ T[:3, 3] + off) - sc.meta["far_wall_distance_m"]) < 1e-9
+        r = render_frame(sc, T, 0, SMALL)
+        regions = sc.region_map(r.object_id)
+        wall = r.object_id == sc.object("far_wall").object_id
+        assert wall.mean() > 0.1, sc.name  # the far wall is in view
+        if (regions == 3).mean() > 0.01:
+            with_foreground += 1
+        fg_depth = r.gt_depth[(regions == 3) & (r.gt_depth > 0)]
+        assert np.all(fg_depth < sc.meta["far_wall_distance_m"] / np.cos(0.8) + 0.1)
+    assert with_foreground >= 6  # objects stand between the camera and the wall
 
 
 def test_scenes_pickle_and_copy():
