@@ -40,6 +40,8 @@ __all__ = [
     "time_models",
     "tum_evaluation",
     "far_wall_mask",
+    "oracle_prediction",
+    "ORACLES",
     "summary",
     "published_table",
     "figure_paths",
@@ -236,6 +238,34 @@ def _cloud(depth: np.ndarray, intr, stride: int = 4) -> np.ndarray:
     return pts[np.isfinite(pts).all(1)]
 
 
+#: the oracles of :func:`oracle_prediction`
+ORACLES = ("depth", "disparity")
+
+
+def oracle_prediction(
+    gt_depth: np.ndarray, kind: str, normalisation: str = "merged_depth", common_max_m: float = 10.0
+) -> np.ndarray:
+    """A perfect member's merged output: the exact depth (``kind="depth"``) or its inverse
+    (``"disparity"``) put through the ensemble normalisation ``normalisation`` as its only
+    member (no surface: the farthest depth of the frame).
+
+    With ``"disparity"`` and the merged-depth normalisation the result is the linearly
+    flipped inverse depth, which is not affine in depth: the study's linear correction then
+    errs even on a perfect prediction. The two oracles measure the floor of the method.
+    """
+    from labkit.depth.ensemble import combine
+
+    if kind not in ORACLES:
+        raise ConfigError(f"oracle kind {kind!r}; choose one of {ORACLES}")
+    g = np.asarray(gt_depth, dtype=np.float32)
+    valid = g > 0
+    far = float(g[valid].max()) if valid.any() else 10.0
+    g = np.where(valid, g, far).astype(np.float32)
+    if kind == "depth":
+        return combine([g], ["relative_depth"], [1.0], normalisation, common_max_m, 0)
+    return combine([1.0 / g], ["relative_disparity"], [1.0], normalisation, common_max_m, 0)
+
+
 def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     """Run the whole study; see the module docstring for what is written."""
     import pandas as pd
@@ -265,6 +295,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     method_errs = {m: [] for m in config["align_methods"]}
     temporal_errs = {int(k): [] for k in config["temporal_k"]}
     fg_errs, gt_errs = [], []
+    # the method's floor: the study's correction applied to a perfect relative prediction
+    oracle_errs = {k: {"all": [], "foreground": []} for k in ORACLES}
     t_render = t_pred = 0.0
     for scene in envs:
         env = int(scene.meta["environment"])
@@ -374,6 +406,24 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         for n, preds in merged.items():
             e = np.concatenate([g["err_pct"] for g in study_errors(preds)[2]])
             norm_errs[n].append(mt.error_stats(e)["abs_mean_pct"])
+        # oracles: exact depth as a perfect relative-depth or relative-disparity member
+        fg_idx = REGIONS.index("foreground")
+        for kind, od in oracle_errs.items():
+            preds = [
+                oracle_prediction(f.gt_depth, kind, ens.normalisation, ens.common_max_m)
+                for f in frames
+            ]
+            og = study_errors(preds)[1]
+            e = [mt.grid_errors(r, c, step)["err_pct"] for r, c in zip(reals, og, strict=True)]
+            od["all"].append(mt.error_stats(np.concatenate(e))["abs_mean_pct"])
+            e = np.concatenate(
+                [
+                    mt.grid_errors(r, c, step, mask=ri == fg_idx)["err_pct"]
+                    for r, c, ri in zip(reals, og, region_idx, strict=True)
+                ]
+            )
+            if e.size:
+                od["foreground"].append(mt.error_stats(e)["abs_mean_pct"])
         # alignment methods on the main merged prediction
         disp = [ens.merge_disparity(p) for p in member_preds]
         cap = float(config["max_depth_m"])
@@ -465,6 +515,19 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 "name": n,
                 **{f"env{i + 1}": x for i, x in enumerate(v)},
                 "mean": float(np.mean(v)),
+            }
+        )
+    for kind, od in oracle_errs.items():
+        metrics[f"oracle_{kind}_abs_err_pct_mean"] = float(np.mean(od["all"]))
+        metrics[f"oracle_{kind}_foreground_abs_err_pct_mean"] = (
+            float(np.mean(od["foreground"])) if od["foreground"] else -1.0
+        )
+        a_rows.append(
+            {
+                "kind": "oracle: exact relative prediction, study correction",
+                "name": f"oracle_{kind}",
+                **{f"env{i + 1}": x for i, x in enumerate(od["all"])},
+                "mean": float(np.mean(od["all"])),
             }
         )
     alignment = pd.DataFrame(a_rows)

@@ -9,7 +9,9 @@ import pytest
 
 pytest.importorskip("torch")
 
-from labkit.depth.study import camera_poses  # noqa: E402
+from labkit.depth import align as al  # noqa: E402
+from labkit.depth.study import camera_poses, oracle_prediction  # noqa: E402
+from labkit.errors import ConfigError  # noqa: E402
 from labkit.experiment import run_experiment  # noqa: E402
 
 
@@ -19,6 +21,25 @@ def test_camera_moves_forward_at_the_study_speed():
     poses = camera_poses(T0, 20, 1 / 3, 0.15)
     assert np.allclose(poses[-1][:3, 3], [0, 0.15 * 19 / 3, 0])
     assert np.allclose(poses[1][:3, 3] - poses[0][:3, 3], [0, 0.05, 0])
+
+
+def test_oracles_bound_the_study_correction():
+    """A perfect relative-depth member is corrected exactly; a perfect disparity member,
+    flipped linearly as merged-depth does, is not (the method's own floor)."""
+    h, w = 48, 64
+    depth = np.full((h, w), 3.0, np.float32)  # far wall
+    depth[30:, 10:30] = 1.0  # a box in front of it
+    depth[35:, 40:60] = 1.8
+    wall = depth == 3.0
+    errs = {}
+    for kind in ("depth", "disparity"):
+        pred = oracle_prediction(depth, kind)
+        a = al.align_study([pred], [depth], [wall], 1)[0]
+        errs[kind] = np.abs(a.apply(pred) - depth) / depth
+    assert errs["depth"].max() < 1e-5
+    assert errs["disparity"].max() > 0.1  # the flip bends the line: objects land too far
+    with pytest.raises(ConfigError, match="oracle kind"):
+        oracle_prediction(depth, "normals")
 
 
 def test_study_quick(tmp_path):
@@ -41,6 +62,9 @@ def test_study_quick(tmp_path):
             "temporal_k1_abs_err_pct_mean",
             "temporal_k3_abs_err_pct_mean",
             "time_infer_ensemble_ms",
+            "oracle_depth_abs_err_pct_mean",
+            "oracle_disparity_abs_err_pct_mean",
+            "oracle_disparity_foreground_abs_err_pct_mean",
         ]
         + [
             f"time_infer_{n}_ms"
@@ -51,6 +75,9 @@ def test_study_quick(tmp_path):
     assert not missing, missing
     for k in keys:
         assert np.isfinite(on_disk[k]), k
+    # exact depth through the study's correction is nearly perfect (reference noise only)
+    assert on_disk["oracle_depth_abs_err_pct_mean"] < 5.0
+    assert on_disk["oracle_depth_abs_err_pct_mean"] < on_disk["oracle_disparity_abs_err_pct_mean"]
     from labkit import datasets
 
     if datasets.available("tum_rgbd"):
