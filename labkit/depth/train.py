@@ -88,12 +88,12 @@ def _probe_rays(T: np.ndarray, n: int = 9, half_fov: float = 0.6):
 
 def vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
     """The start camera of a :func:`labkit.sim.random_vignette`, moved forward by up to
-    ``far_wall_distance_m - 1.2`` m (as a drone approaching the wall) and yawed by up to
-    +-0.15 rad."""
+    ``far_wall_distance_m - 0.6`` m (as a drone approaching the wall, until the wall fills
+    the view) and yawed by up to +-0.15 rad."""
     T = np.array(scene.meta["T_world_cam_start"], dtype=np.float64)
     fwd = T[:3, 2] * np.array([1.0, 1.0, 0.0])
     fwd /= max(np.linalg.norm(fwd), 1e-9)
-    T[:3, 3] += fwd * rng.uniform(0.0, max(0.0, float(scene.meta["far_wall_distance_m"]) - 1.2))
+    T[:3, 3] += fwd * rng.uniform(0.0, max(0.0, float(scene.meta["far_wall_distance_m"]) - 0.6))
     a = float(rng.uniform(-0.15, 0.15))
     Rz = np.array([[math.cos(a), -math.sin(a), 0], [math.sin(a), math.cos(a), 0], [0, 0, 1]])
     T[:3, :3] = Rz @ T[:3, :3]
@@ -127,7 +127,7 @@ def render_dataset(
 
     key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v2"
     if n_vignettes:
-        key += f"-vig{n_vignettes}x{vignette_views}"
+        key += f"-vig{n_vignettes}x{vignette_views}p2"
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"

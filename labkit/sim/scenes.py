@@ -8,7 +8,7 @@
   wall ~2 m ahead of a start pose.
 - :func:`random_room` / :func:`random_rooms`: further random rooms for training and held-out
   tests, disjoint from the five study environments.
-- :func:`random_vignette`: a random wall-facing composition (a far wall 1.2-4.5 m ahead,
+- :func:`random_vignette`: a random wall-facing composition (a far wall 1.0-4.0 m ahead,
   objects standing between it and the camera) for training and held-out tests.
 
 World frame: z up, floor at z = 0, metres. ``scene.planes[name] = (n, d)`` with
@@ -690,7 +690,7 @@ def _rand_material(rng: np.random.Generator, name: str, textured_p: float = 0.5)
 def random_vignette(seed: int, split: str = "train") -> Scene:
     """A random wall-facing composition for training and held-out tests of depth models.
 
-    A room whose far wall stands 1.2-4.5 m ahead of a start camera (height 0.3-1.5 m,
+    A room whose far wall stands 1.0-4.0 m ahead of a start camera (height 0.3-1.5 m,
     looking roughly along +y), with 1-7 objects in the camera's view between them: boxes,
     upright and lying cylinders, spheres resting on the floor or on other objects, a
     low table, sofa-like blocks against the wall, and now and then a panel flush on the
@@ -705,7 +705,7 @@ def random_vignette(seed: int, split: str = "train") -> Scene:
         raise ConfigError(f"random_vignette: split={split!r}; choose 'train' or 'test'")
     salt = _SALT_TRAIN if split == "train" else _SALT_TEST
     rng = np.random.default_rng([int(seed), salt, _SALT_VIGNETTE])
-    D = float(rng.uniform(1.2, 4.5))  # far wall, metres ahead of the camera
+    D = float(rng.uniform(1.0, 4.0))  # far wall, metres ahead of the camera
     X = float(rng.uniform(1.2, 2.8))  # half width
     H = float(rng.uniform(2.3, 3.0))
     back = -float(rng.uniform(0.5, 2.0))

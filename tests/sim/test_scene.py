@@ -191,7 +191,7 @@ def test_random_vignettes_face_a_wall_with_objects_in_view():
     for sc in train:
         T = sc.meta["T_world_cam_start"]
         n, off = sc.planes["far_wall"]
-        assert 1.2 <= sc.meta["far_wall_distance_m"] <= 4.5
+        assert 1.0 <= sc.meta["far_wall_distance_m"] <= 4.0
         # the far-wall plane lies far_wall_distance_m ahead of the camera centre
         assert abs((np.asarray(n) @ T[:3, 3] + off) - sc.meta["far_wall_distance_m"]) < 1e-9
         r = render_frame(sc, T, 0, SMALL)
