@@ -16,7 +16,13 @@ Alternatives, for comparison (each returns an :class:`Alignment`):
   evaluate (the prediction must be disparity-like, larger = nearer);
 - :func:`align_median`: per-frame median scaling (no shift), as Monodepth2 evaluates;
 - :func:`temporal_average`: the study's future work, averaging the prediction over the last
-  ``k`` frames before correcting it.
+  ``k`` frames before correcting it;
+- ``"study_rma"`` (:func:`align_study` with ``scale_estimator="rma"``): the study's
+  correction with the reduced-major-axis scale ``sign(r) * std(real) / std(merged)``
+  instead of the polyfit slope. Regressing real depth on a prediction with errors
+  uncorrelated to depth shrinks the polyfit slope by ``r^2`` (regression dilution), which
+  pulls near objects towards the wall; the RMA slope is the polyfit slope divided by ``r``,
+  shrunk by ``r`` only.
 
 All fits use only *valid* pixels: finite prediction, finite real depth ``> 0``, and the
 optional mask.
@@ -36,6 +42,8 @@ __all__ = [
     "Alignment",
     "valid_mask",
     "fit_line",
+    "SCALE_ESTIMATORS",
+    "rma_slope",
     "study_scale",
     "wall_shift",
     "align_study",
@@ -45,7 +53,8 @@ __all__ = [
     "temporal_average",
 ]
 
-ALIGN_METHODS = ("study", "lsq_depth", "lsq_disparity", "median")
+ALIGN_METHODS = ("study", "study_rma", "lsq_depth", "lsq_disparity", "median")
+SCALE_ESTIMATORS = ("polyfit", "rma")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -119,19 +128,39 @@ def fit_line(
     return float(slope), float(intercept)
 
 
+def rma_slope(pred: np.ndarray, real: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Reduced-major-axis slope ``sign(corr) * std(real) / std(pred)`` over valid pixels."""
+    m = valid_mask(pred, real, mask)
+    _need(m, 2, "rma_slope")
+    p = np.asarray(pred, np.float64)[m]
+    r = np.asarray(real, np.float64)[m]
+    sp = float(p.std())
+    if sp < 1e-12:
+        raise ConfigError("rma_slope: the prediction is constant over the valid pixels")
+    c = float(np.corrcoef(p, r)[0, 1]) if r.std() > 0 else 1.0
+    return float(np.sign(c) or 1.0) * float(r.std()) / sp
+
+
 def study_scale(
     preds: Sequence[np.ndarray],
     reals: Sequence[np.ndarray],
     n_scale_frames: int = 5,
     masks: Sequence[np.ndarray | None] | None = None,
+    estimator: str = "polyfit",
 ) -> float:
-    """The study's scale: the mean polyfit slope over the first ``n_scale_frames`` frames."""
+    """The study's scale: the mean polyfit slope over the first ``n_scale_frames`` frames
+    (``estimator="rma"``: the mean reduced-major-axis slope, :func:`rma_slope`, which
+    regression dilution shrinks by ``r`` instead of ``r^2``)."""
+    if estimator not in SCALE_ESTIMATORS:
+        raise ConfigError(f"scale estimator {estimator!r}; choose one of {SCALE_ESTIMATORS}")
     if n_scale_frames < 1:
         raise ConfigError(f"n_scale_frames={n_scale_frames}: must be >= 1")
     if len(preds) != len(reals) or not preds:
         raise ConfigError(f"study_scale: {len(preds)} predictions for {len(reals)} references")
     n = min(n_scale_frames, len(preds))
     masks = masks or [None] * len(preds)
+    if estimator == "rma":
+        return float(np.mean([rma_slope(preds[i], reals[i], masks[i]) for i in range(n)]))
     return float(np.mean([fit_line(preds[i], reals[i], masks[i])[0] for i in range(n)]))
 
 
@@ -149,6 +178,7 @@ def align_study(
     reals: Sequence[np.ndarray],
     wall_masks: Sequence[np.ndarray],
     n_scale_frames: int = 5,
+    scale_estimator: str = "polyfit",
 ) -> list[Alignment]:
     """The study's correction for every frame of one environment.
 
@@ -158,6 +188,7 @@ def align_study(
     reals : list of (H, W) float32 reference depth, metres, 0 = invalid
     wall_masks : list of (H, W) bool, far-wall pixels
     n_scale_frames : int, default 5
+    scale_estimator : {"polyfit", "rma"}, default "polyfit" (the study's)
 
     Returns
     -------
@@ -165,7 +196,7 @@ def align_study(
     """
     if not (len(preds) == len(reals) == len(wall_masks)):
         raise ConfigError("align_study: preds, reals and wall_masks need one entry per frame")
-    scale = study_scale(preds, reals, n_scale_frames)
+    scale = study_scale(preds, reals, n_scale_frames, estimator=scale_estimator)
     return [
         Alignment(scale, wall_shift(p, r, w, scale))
         for p, r, w in zip(preds, reals, wall_masks, strict=True)

@@ -430,6 +430,9 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         for meth in config["align_methods"]:
             if meth == "study":
                 corr = corrected
+            elif meth == "study_rma":
+                als_rma = al.align_study(main, reals, walls, n_sf, scale_estimator="rma")
+                corr = [a.apply(p) for a, p in zip(als_rma, main, strict=True)]
             elif meth == "lsq_depth":
                 corr = [al.align_lsq_depth(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
             elif meth == "lsq_disparity":

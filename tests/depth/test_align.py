@@ -53,6 +53,27 @@ def test_study_scale_averages_the_first_frames_only(rng):
     assert align.study_scale(preds, reals, n_scale_frames=2) == pytest.approx(2.0)
 
 
+def test_rma_scale_undoes_the_regression_dilution_of_polyfit(rng):
+    """Noise in the prediction shrinks the polyfit slope by r^2 and the reduced-major-axis
+    slope by r only (both exact on noise-free data)."""
+    true = rng.uniform(0.5, 2.5, 200_000)  # metres
+    signal = (true - 0.3) / 0.2  # a perfect prediction: real = 0.2 x signal + 0.3
+    pred = signal + rng.normal(0.0, signal.std(), signal.size)  # corr 1 / sqrt(2)
+    real = true.reshape(400, 500)
+    pred = pred.reshape(400, 500)
+    polyfit = align.study_scale([pred], [real], 1)
+    rma = align.study_scale([pred], [real], 1, estimator="rma")
+    assert polyfit == pytest.approx(0.2 * 0.5, rel=0.02)  # shrunk by r^2 = 1/2
+    assert rma == pytest.approx(0.2 / np.sqrt(2.0), rel=0.02)  # shrunk by r only
+    clean = signal.reshape(400, 500)
+    assert align.rma_slope(clean, real) == pytest.approx(0.2, rel=1e-9)
+    assert align.rma_slope(-clean, real) == pytest.approx(-0.2, rel=1e-9)
+    with pytest.raises(ConfigError, match="estimator"):
+        align.study_scale([pred], [real], 1, estimator="median")
+    with pytest.raises(ConfigError, match="constant"):
+        align.rma_slope(np.ones_like(real), real)
+
+
 def test_lsq_depth_recovers_scale_and_shift(merged):
     real = (1.7 * merged - 0.4).astype(np.float32)
     a = align.align_lsq_depth(merged, real)

@@ -56,6 +56,7 @@ def test_study_quick(tmp_path):
             "avg_abs_err_pct_mean",
             "foreground_abs_err_pct_mean",
             "align_study_abs_err_pct_mean",
+            "align_study_rma_abs_err_pct_mean",
             "align_lsq_depth_abs_err_pct_mean",
             "align_lsq_disparity_abs_err_pct_mean",
             "align_median_abs_err_pct_mean",
