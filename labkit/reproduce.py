@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import os
 import time
 from pathlib import Path
 
@@ -60,6 +61,12 @@ def execute(
 
     out_dir.mkdir(parents=True, exist_ok=True)
     out_notebook.parent.mkdir(parents=True, exist_ok=True)
+    # the kernel runs in the notebook's folder: a relative LABKIT_DATA must not change meaning
+    roots = os.environ.get("LABKIT_DATA", "")
+    if roots:
+        os.environ["LABKIT_DATA"] = os.pathsep.join(
+            str(Path(p).expanduser().resolve()) for p in roots.split(os.pathsep) if p
+        )
     t0 = time.perf_counter()
     status, message = "ok", ""
     try:

@@ -380,7 +380,7 @@ def _torch_modules():
 BUILTIN_MEMBERS: dict[str, dict[str, Any]] = {
     "unet_s_256x192": {
         "arch": "unet_s",
-        "arch_kwargs": {"widths": [24, 40, 64, 96, 128]},
+        "arch_kwargs": {"widths": [16, 24, 32, 48, 64]},
         "preprocess": {"input_size": [256, 192], "multiple_of": 32},
         "output_kind": "relative_disparity",
         "role": "midas_like",

@@ -45,6 +45,10 @@ def test_shipped_weights_load_and_have_a_card(name):
     for key in ("training_data", "steps", "loss_curve", "heldout", "train_time_s", "n_params"):
         assert key in card, f"model card of {name} lacks {key!r}"
     assert card["n_params"] == m.n_params()
+    # train-depth rebuilds what is shipped: the same architecture as BUILTIN_MEMBERS
+    assert card["arch_kwargs"] == BUILTIN_MEMBERS[name]["arch_kwargs"], (
+        f"{name}: shipped {card['arch_kwargs']}, BUILTIN_MEMBERS {BUILTIN_MEMBERS[name]}"
+    )
     assert card["quick"] is False, f"{name}: the shipped weights come from a QUICK run"
     rgb = np.zeros((50, 70, 3), np.uint8)
     out = m.predict(rgb)

@@ -50,3 +50,32 @@ def test_notebook_executes_quick(path: Path, tmp_path: Path):
         ]
         pytest.fail(f"{path.name}: {res.message}\n" + "\n".join(tb))
     assert res.figures >= 1, f"{path.name} wrote no PNG figure into OUT_DIR"
+
+
+def test_a_relative_data_root_keeps_its_meaning_in_the_kernel(tmp_path, monkeypatch):
+    """The kernel runs in the notebook's folder; LABKIT_DATA=./rel must still find ./rel."""
+    import nbformat
+
+    (tmp_path / "roots" / "mine").mkdir(parents=True)
+    (tmp_path / "nbs").mkdir()
+    nb = nbformat.v4.new_notebook()
+    params = nbformat.v4.new_code_cell('QUICK = True\nOUT_DIR = "out"\nSEED = 0')
+    params.metadata["tags"] = ["parameters"]
+    nb.cells = [
+        params,
+        nbformat.v4.new_code_cell(
+            "from pathlib import Path\nfrom labkit import datasets\n"
+            "root = datasets.data_roots()[0]\n"
+            "Path(OUT_DIR).mkdir(parents=True, exist_ok=True)\n"
+            "Path(OUT_DIR, 'root.txt').write_text(str(root))\n"
+            "assert root.is_dir(), root"
+        ),
+    ]
+    path = tmp_path / "nbs" / "99_env.ipynb"
+    nbformat.write(nb, path)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("LABKIT_DATA", os.path.join("roots", "mine"))
+    out = tmp_path / "figures"
+    res = reproduce.execute(path, tmp_path / "ran.ipynb", out, quick=True)
+    assert res.status == "ok", res.message
+    assert Path((out / "root.txt").read_text()) == (tmp_path / "roots" / "mine").resolve()
