@@ -572,6 +572,39 @@ _PALETTE = [
 ]
 
 
+_TEXTURES = ("checker", "tiles", "wood", "noise", "stripes")
+#: the material draws of random_room (kept as they were: its stream must not change)
+_ROOM_MATERIALS = dict(gain_lo=0.6, saturated_p=0.0, dark_p=0.08, dark_gain=0.1,
+                       shiny_p=0.07, scale_lo_m=0.05)
+#: random_vignette's: saturated object colours, a little less dark and shiny, finer textures
+_VIGNETTE_MATERIALS = dict(gain_lo=0.5, saturated_p=0.35, dark_p=0.06, dark_gain=0.15,
+                           shiny_p=0.06, scale_lo_m=0.03)
+
+
+def _rand_material(rng: np.random.Generator, name: str, textured_p: float, *, gain_lo: float,
+                   saturated_p: float, dark_p: float, dark_gain: float, shiny_p: float,
+                   scale_lo_m: float) -> Material:
+    """A random palette colour (times ``gain_lo..1.1``; with probability ``saturated_p`` any
+    saturated colour instead), textured with probability ``textured_p``, dark with
+    probability ``dark_p`` (albedo times ``dark_gain``) or else shiny with ``shiny_p``."""
+    c1 = tuple(np.clip(np.asarray(_PALETTE[rng.integers(len(_PALETTE))]) *
+                       rng.uniform(gain_lo, 1.1, 3), 0, 1))
+    if saturated_p and rng.uniform() < saturated_p:  # cushions, bins, bags
+        c1 = tuple(np.clip(rng.uniform(0.05, 0.95, 3), 0, 1))
+    tex = _TEXTURES[rng.integers(len(_TEXTURES))] if rng.uniform() < textured_p else None
+    c2 = tuple(np.clip(np.asarray(c1) * rng.uniform(0.3, 0.8), 0, 1))
+    surf = "textureless" if tex is None else "matte"
+    r = rng.uniform()
+    if r < dark_p:
+        surf = "dark"
+        c1 = tuple(np.asarray(c1) * dark_gain)
+    elif r < dark_p + shiny_p:
+        surf = "shiny"
+    return Material(name, c1, surface=surf, texture=tex, albedo2=c2,
+                    texture_scale_m=float(rng.uniform(scale_lo_m, 0.4)),
+                    seed=int(rng.integers(1 << 30)))
+
+
 def random_room(seed: int, split: str = "train", n_objects: int | None = None) -> Scene:
     """A random furnished room for training or held-out testing of depth models.
 
@@ -598,21 +631,7 @@ def random_room(seed: int, split: str = "train", n_objects: int | None = None) -
     sc = Scene(name=f"random_room_{split}_{seed}", ambient=float(rng.uniform(0.15, 0.4)))
 
     def rand_mat(name: str, textured_p: float = 0.5) -> Material:
-        c1 = tuple(np.clip(np.asarray(_PALETTE[rng.integers(len(_PALETTE))]) *
-                           rng.uniform(0.6, 1.1, 3), 0, 1))
-        tex = [None, "checker", "tiles", "wood", "noise", "stripes"][rng.integers(1, 6)] \
-            if rng.uniform() < textured_p else None
-        c2 = tuple(np.clip(np.asarray(c1) * rng.uniform(0.3, 0.8), 0, 1))
-        surf = "textureless" if tex is None else "matte"
-        r = rng.uniform()
-        if r < 0.08:
-            surf = "dark"
-            c1 = tuple(np.asarray(c1) * 0.1)
-        elif r < 0.15:
-            surf = "shiny"
-        return Material(name, c1, surface=surf, texture=tex, albedo2=c2,
-                        texture_scale_m=float(rng.uniform(0.05, 0.4)),
-                        seed=int(rng.integers(1 << 30)))
+        return _rand_material(rng, name, textured_p, **_ROOM_MATERIALS)
 
     t = 0.1
     sc.add(box_minmax((-X - t, -Y - t, -t), (X + t, Y + t, 0)), "floor", rand_mat("floor", 0.9),
@@ -666,25 +685,6 @@ def random_rooms(n: int, seed: int = 0, split: str = "train") -> Iterator[Scene]
         yield random_room(int(seed) + i, split=split)
 
 
-def _rand_material(rng: np.random.Generator, name: str, textured_p: float = 0.5) -> Material:
-    """A random palette colour, optionally textured; now and then dark or shiny."""
-    c1 = tuple(np.clip(np.asarray(_PALETTE[rng.integers(len(_PALETTE))]) *
-                       rng.uniform(0.5, 1.1, 3), 0, 1))
-    if rng.uniform() < 0.35:  # saturated object colours (cushions, bins, bags)
-        c1 = tuple(np.clip(rng.uniform(0.05, 0.95, 3), 0, 1))
-    tex = ["checker", "tiles", "wood", "noise", "stripes"][rng.integers(5)] \
-        if rng.uniform() < textured_p else None
-    c2 = tuple(np.clip(np.asarray(c1) * rng.uniform(0.3, 0.8), 0, 1))
-    surf = "textureless" if tex is None else "matte"
-    r = rng.uniform()
-    if r < 0.06:
-        surf = "dark"
-        c1 = tuple(np.asarray(c1) * 0.15)
-    elif r < 0.12:
-        surf = "shiny"
-    return Material(name, c1, surface=surf, texture=tex, albedo2=c2,
-                    texture_scale_m=float(rng.uniform(0.03, 0.4)),
-                    seed=int(rng.integers(1 << 30)))
 
 
 def random_vignette(seed: int, split: str = "train") -> Scene:
@@ -710,14 +710,18 @@ def random_vignette(seed: int, split: str = "train") -> Scene:
     H = float(rng.uniform(2.3, 3.0))
     back = -float(rng.uniform(0.5, 2.0))
     sc = Scene(name=f"random_vignette_{split}_{seed}", ambient=float(rng.uniform(0.2, 0.4)))
+
+    def rand_mat(name: str, textured_p: float) -> Material:
+        return _rand_material(rng, name, textured_p, **_VIGNETTE_MATERIALS)
+
     t = 0.1
-    wall = _rand_material(rng, "far_wall", 0.25)
+    wall = rand_mat("far_wall", 0.25)
     sc.add(box_minmax((-X, D, 0), (X, D + t, H)), "far_wall", wall, region="wall")
-    side = _rand_material(rng, "side_walls", 0.25) if rng.uniform() < 0.5 else wall
+    side = rand_mat("side_walls", 0.25) if rng.uniform() < 0.5 else wall
     sc.add(box_minmax((-X - t, back, 0), (-X, D + t, H)), "wall_west", side, region="wall")
     sc.add(box_minmax((X, back, 0), (X + t, D + t, H)), "wall_east", side, region="wall")
     sc.add(box_minmax((-X - t, back - t, 0), (X + t, back, H)), "wall_back", side, region="wall")
-    sc.add(box_minmax((-X, back, -t), (X, D, 0)), "floor", _rand_material(rng, "floor", 0.85),
+    sc.add(box_minmax((-X, back, -t), (X, D, 0)), "floor", rand_mat("floor", 0.85),
            region="floor")
     sc.add(box_minmax((-X, back, H), (X, D, H + t)), "ceiling",
            Material("ceiling", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
@@ -725,7 +729,7 @@ def random_vignette(seed: int, split: str = "train") -> Scene:
     if rng.uniform() < 0.4:  # panelling or a poster flush on the far wall
         pw, ph = rng.uniform(0.6, 2 * X - 0.2), rng.uniform(0.5, 1.6)
         px, pz = rng.uniform(-X + pw / 2, X - pw / 2), rng.uniform(0.0, 0.8)
-        panel = _rand_material(rng, "wall_panel", 0.8)
+        panel = rand_mat("wall_panel", 0.8)
         sc.add(box_minmax((px - pw / 2, D - 0.02, pz), (px + pw / 2, D, pz + ph)), "wall_panel",
                panel, region="wall")
     h = float(rng.uniform(0.3, 1.5))
@@ -735,7 +739,7 @@ def random_vignette(seed: int, split: str = "train") -> Scene:
         y = float(rng.uniform(0.5, D - 0.1))
         half_fov = 0.6 * y  # about the D4xx colour camera's half field of view
         x = float(np.clip(rng.uniform(-half_fov, half_fov), -X + 0.3, X - 0.3))
-        mat = _rand_material(rng, f"obj_{k}")
+        mat = rand_mat(f"obj_{k}", 0.5)
         if rng.uniform() < 0.12:  # low contrast: coloured like the wall (or its panel)
             like = panel if panel is not None and rng.uniform() < 0.5 else wall
             mat = Material(f"obj_{k}", tuple(np.round(like.mean_albedo(), 3)))
