@@ -266,6 +266,37 @@ def oracle_prediction(
     return combine([1.0 / g], ["relative_disparity"], [1.0], normalisation, common_max_m, 0)
 
 
+def _pooled_stats(refs, corrected, step_px: int, masks=None) -> dict[str, Any]:
+    """:func:`labkit.depth.metrics.error_stats` of the grid errors of all frames pooled
+    (``masks``: one per frame, or None)."""
+    masks = [None] * len(refs) if masks is None else masks
+    e = [
+        mt.grid_errors(r, c, step_px, mask=m)["err_pct"]
+        for r, c, m in zip(refs, corrected, masks, strict=True)
+    ]
+    return mt.error_stats(np.concatenate(e))
+
+
+def _region_row(env: int, region: str, s: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "env": env,
+        "region": region,
+        "avg_abs_err_pct": s["abs_mean_pct"],
+        "abs_err_std_pct": s["abs_std_pct"],
+        "mean_err_pct": s["mean_pct"],
+        "n_points": s["n"],
+    }
+
+
+def _comparison_row(kind: str, name: str, per_env) -> dict[str, Any]:
+    return {
+        "kind": kind,
+        "name": name,
+        **{f"env{i + 1}": x for i, x in enumerate(per_env)},
+        "mean": float(np.mean(per_env)),
+    }
+
+
 def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     """Run the whole study; see the module docstring for what is written."""
     import pandas as pd
@@ -311,26 +342,20 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         walls = [far_wall_mask(f, scene, tol) for f in frames]
         region_idx = [scene.region_map(f.object_id) for f in frames]
 
-        def study_errors(preds, reals=reals, walls=walls):
+        def study_correction(preds, reals=reals, walls=walls):
             als = al.align_study(preds, reals, walls, n_sf)
-            corr = [a.apply(p) for a, p in zip(als, preds, strict=True)]
-            errs = [mt.grid_errors(r, c, step) for r, c in zip(reals, corr, strict=True)]
-            return als, corr, errs
+            return als, [a.apply(p) for a, p in zip(als, preds, strict=True)]
+
+        def pooled(corr, masks=None, refs=reals, grid=step):
+            return _pooled_stats(refs, corr, grid, masks)
 
         merged = {n: [ens.merge(p, n) for p in member_preds] for n in config["normalisations"]}
         main = merged.get(str(config["normalisation"])) or [ens.merge(p) for p in member_preds]
-        als, corrected, grids = study_errors(main)
-        e_all = np.concatenate([g["err_pct"] for g in grids])
-        st = mt.error_stats(e_all)
+        als, corrected = study_correction(main)
+        st = pooled(corrected)
         shifts = np.array([a.shift for a in als])
         # the same corrected maps against the exact ground truth
-        e_gt = np.concatenate(
-            [
-                mt.grid_errors(f.gt_depth, c, step)["err_pct"]
-                for f, c in zip(frames, corrected, strict=True)
-            ]
-        )
-        st_gt = mt.error_stats(e_gt)
+        st_gt = pooled(corrected, refs=[f.gt_depth for f in frames])
         gt_errs.append(st_gt["abs_mean_pct"])
         dense = [mt.depth_metrics(c, r) for c, r in zip(corrected, reals, strict=True)]
         table_rows.append(
@@ -361,51 +386,20 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         # regions (wall, floor, foreground) on the same grid
         for reg in ("wall", "floor", "foreground"):
             ridx = REGIONS.index(reg)
-            e = np.concatenate(
-                [
-                    mt.grid_errors(r, c, step, mask=ri == ridx)["err_pct"]
-                    for r, c, ri in zip(reals, corrected, region_idx, strict=True)
-                ]
-            )
-            s = mt.error_stats(e)
-            region_rows.append(
-                {
-                    "env": env,
-                    "region": reg,
-                    "avg_abs_err_pct": s["abs_mean_pct"],
-                    "abs_err_std_pct": s["abs_std_pct"],
-                    "mean_err_pct": s["mean_pct"],
-                    "n_points": s["n"],
-                }
-            )
+            s = pooled(corrected, [ri == ridx for ri in region_idx])
+            region_rows.append(_region_row(env, reg, s))
             metrics[f"{reg}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
             if reg == "foreground" and s["n"]:
                 fg_errs.append(s["abs_mean_pct"])
         trap = scene.meta.get("trap_object")
         if trap:
             tid = scene.object(trap).object_id
-            e = np.concatenate(
-                [
-                    mt.grid_errors(r, c, max(step // 5, 2), mask=f.object_id == tid)["err_pct"]
-                    for r, c, f in zip(reals, corrected, frames, strict=True)
-                ]
-            )
-            s = mt.error_stats(e)
+            s = pooled(corrected, [f.object_id == tid for f in frames], grid=max(step // 5, 2))
             metrics[f"trap_{trap}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
-            region_rows.append(
-                {
-                    "env": env,
-                    "region": f"trap: {trap}",
-                    "avg_abs_err_pct": s["abs_mean_pct"],
-                    "abs_err_std_pct": s["abs_std_pct"],
-                    "mean_err_pct": s["mean_pct"],
-                    "n_points": s["n"],
-                }
-            )
+            region_rows.append(_region_row(env, f"trap: {trap}", s))
         # normalisations, each with the study's correction
         for n, preds in merged.items():
-            e = np.concatenate([g["err_pct"] for g in study_errors(preds)[2]])
-            norm_errs[n].append(mt.error_stats(e)["abs_mean_pct"])
+            norm_errs[n].append(pooled(study_correction(preds)[1])["abs_mean_pct"])
         # oracles: exact depth as a perfect relative-depth or relative-disparity member
         fg_idx = REGIONS.index("foreground")
         for kind, od in oracle_errs.items():
@@ -413,17 +407,11 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 oracle_prediction(f.gt_depth, kind, ens.normalisation, ens.common_max_m)
                 for f in frames
             ]
-            og = study_errors(preds)[1]
-            e = [mt.grid_errors(r, c, step)["err_pct"] for r, c in zip(reals, og, strict=True)]
-            od["all"].append(mt.error_stats(np.concatenate(e))["abs_mean_pct"])
-            e = np.concatenate(
-                [
-                    mt.grid_errors(r, c, step, mask=ri == fg_idx)["err_pct"]
-                    for r, c, ri in zip(reals, og, region_idx, strict=True)
-                ]
-            )
-            if e.size:
-                od["foreground"].append(mt.error_stats(e)["abs_mean_pct"])
+            og = study_correction(preds)[1]
+            od["all"].append(pooled(og)["abs_mean_pct"])
+            s = pooled(og, [ri == fg_idx for ri in region_idx])
+            if s["n"]:
+                od["foreground"].append(s["abs_mean_pct"])
         # alignment methods on the main merged prediction
         disp = [ens.merge_disparity(p) for p in member_preds]
         cap = float(config["max_depth_m"])
@@ -446,16 +434,11 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 raise ConfigError(
                     f"align_methods: unknown {meth!r}; choose from {al.ALIGN_METHODS}"
                 )
-            e = np.concatenate(
-                [mt.grid_errors(r, c, step)["err_pct"] for r, c in zip(reals, corr, strict=True)]
-            )
-            method_errs[meth].append(mt.error_stats(e)["abs_mean_pct"])
+            method_errs[meth].append(pooled(corr)["abs_mean_pct"])
         # temporal averaging of the merged prediction, then the study's correction
         for k in temporal_errs:
-            e = np.concatenate(
-                [g["err_pct"] for g in study_errors(al.temporal_average(main, k))[2]]
-            )
-            temporal_errs[k].append(mt.error_stats(e)["abs_mean_pct"])
+            corr = study_correction(al.temporal_average(main, k))[1]
+            temporal_errs[k].append(pooled(corr)["abs_mean_pct"])
 
         # ---- figures of this environment
         f0 = frames[fig_frame]
@@ -475,7 +458,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 for i in range(min(len(frames), 6))
             ]
         p = out_dir / f"error_grid_env{env}.png"
-        dp.error_grid(f0.rgb, grids[fig_frame], p, title=f"env {env}, frame {fig_frame}:")
+        grid0 = mt.grid_errors(f0.depth, corrected[fig_frame], step)
+        dp.error_grid(f0.rgb, grid0, p, title=f"env {env}, frame {fig_frame}:")
         figures.append(p)
         if env in [int(e) for e in config["point_cloud_envs"]]:
             p = out_dir / f"point_clouds_env{env}.png"
@@ -502,36 +486,19 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     a_rows = []
     for meth, v in method_errs.items():
         metrics[f"align_{meth}_abs_err_pct_mean"] = float(np.mean(v))
-        a_rows.append(
-            {
-                "kind": "alignment",
-                "name": meth,
-                **{f"env{i + 1}": x for i, x in enumerate(v)},
-                "mean": float(np.mean(v)),
-            }
-        )
+        a_rows.append(_comparison_row("alignment", meth, v))
     for n, v in norm_errs.items():
         metrics[f"norm_{n}_abs_err_pct_mean"] = float(np.mean(v))
-        a_rows.append(
-            {
-                "kind": "normalisation (study correction)",
-                "name": n,
-                **{f"env{i + 1}": x for i, x in enumerate(v)},
-                "mean": float(np.mean(v)),
-            }
-        )
+        a_rows.append(_comparison_row("normalisation (study correction)", n, v))
     for kind, od in oracle_errs.items():
         metrics[f"oracle_{kind}_abs_err_pct_mean"] = float(np.mean(od["all"]))
         metrics[f"oracle_{kind}_foreground_abs_err_pct_mean"] = (
             float(np.mean(od["foreground"])) if od["foreground"] else -1.0
         )
         a_rows.append(
-            {
-                "kind": "oracle: exact relative prediction, study correction",
-                "name": f"oracle_{kind}",
-                **{f"env{i + 1}": x for i, x in enumerate(od["all"])},
-                "mean": float(np.mean(od["all"])),
-            }
+            _comparison_row(
+                "oracle: exact relative prediction, study correction", f"oracle_{kind}", od["all"]
+            )
         )
     alignment = pd.DataFrame(a_rows)
     best = min(method_errs, key=lambda m: np.mean(method_errs[m]))
