@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
+from typing import Any
 
 import numpy as np
 
 from labkit.camera import Frame
 from labkit.errors import ConfigError
 
-__all__ = ["fuse_point_clouds", "tsdf_fuse", "cloud_distance"]
+__all__ = ["fuse_point_clouds", "merge_clouds", "tsdf_fuse", "cloud_distance"]
 
 
 def fuse_point_clouds(
@@ -47,6 +48,17 @@ def fuse_point_clouds(
     if voxel_size:
         merged = merged.voxel_down_sample(voxel_size)
     return merged
+
+
+def merge_clouds(clouds: Iterable[Any], voxel_m: float | None = None):
+    """Concatenate Open3D point clouds (points, colours, normals) into a new one, voxel
+    down-sampled to ``voxel_m`` metres when given."""
+    import open3d as o3d
+
+    merged = o3d.geometry.PointCloud()
+    for c in clouds:
+        merged += c
+    return merged.voxel_down_sample(voxel_m) if voxel_m else merged
 
 
 def tsdf_fuse(

@@ -261,8 +261,6 @@ def register_sequential(
     """
     import copy
 
-    import open3d as o3d
-
     if against not in ("accumulated", "previous"):
         raise ConfigError(f"against={against!r}: use 'accumulated' or 'previous'")
     corrections = [np.eye(4)]
@@ -270,9 +268,7 @@ def register_sequential(
     refined = [clouds[0]]
     for k in range(1, len(clouds)):
         if against == "accumulated":
-            target = o3d.geometry.PointCloud()
-            for c in refined:
-                target += c
+            target = fusion.merge_clouds(refined)
         else:
             target = refined[-1]
         if voxel_m:
@@ -447,11 +443,7 @@ def figure_scan(
         max_correction_deg=icp_max_correction_deg,
     )
     with timer.stage("fusion"):
-        import open3d as o3d
-
-        fused = o3d.geometry.PointCloud()
-        for c in clouds:
-            fused += c
+        fused = fusion.merge_clouds(clouds)
     mesh_out = None
     if mesh and len(fused.points) >= 100:
         with timer.stage("mesh"):
@@ -622,11 +614,7 @@ def _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, viewp
     import open3d as o3d
     from scipy.spatial import cKDTree
 
-    fused = o3d.geometry.PointCloud()
-    for c in clouds:
-        fused += c
-    if voxel_m:
-        fused = fused.voxel_down_sample(voxel_m)
+    fused = fusion.merge_clouds(clouds, voxel_m)
     fused.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(normals_radius_m, normals_max_nn))
     pts = np.asarray(fused.points)
     n = np.asarray(fused.normals)
@@ -797,10 +785,7 @@ def mobile_scan(
         else:
             sector_corr += [np.eye(4)] * len(cl)
         with timer.stage("clouds"):
-            pano = o3d.geometry.PointCloud()
-            for c in cl:
-                pano += c
-            panos.append(pano.voxel_down_sample(voxel_m) if voxel_m else pano)
+            panos.append(fusion.merge_clouds(cl, voxel_m))
         uncertainty.append(
             odometric_uncertainty_m(
                 since_fix,
