@@ -100,6 +100,19 @@ def vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
     return T
 
 
+def _clear_pose(scene, rng: np.random.Generator, sample, min_median_m: float | None):
+    """A pose from ``sample(scene, rng)`` that is not inside or against an object: under 5 %
+    of a coarse ray fan closer than 0.3 m (and, given ``min_median_m``, a median range above
+    it); the 20th try is taken as it is."""
+    for _attempt in range(20):
+        T = sample(scene, rng)
+        probe = scene.cast(*_probe_rays(T))
+        z = np.where(probe.hit, probe.t, 0.0)
+        if np.mean(z < 0.3) < 0.05 and (min_median_m is None or np.median(z) > min_median_m):
+            break
+    return T
+
+
 def render_dataset(
     n_rooms: int,
     views_per_room: int,
@@ -152,24 +165,12 @@ def render_dataset(
         scene = random_room(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 77])
         for _ in range(views_per_room):
-            for _attempt in range(20):  # not inside or against an object
-                T = sample_pose(scene, rng)
-                probe = scene.cast(*_probe_rays(T))
-                z = np.where(probe.hit, probe.t, 0.0)
-                if np.mean(z < 0.3) < 0.05 and np.median(z) > 0.6:
-                    break
-            shoot(scene, T, rng, seed + i)
+            shoot(scene, _clear_pose(scene, rng, sample_pose, 0.6), rng, seed + i)
     for i in range(n_vignettes):
         scene = random_vignette(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 78])
         for _ in range(vignette_views):
-            for _attempt in range(20):
-                T = vignette_pose(scene, rng)
-                probe = scene.cast(*_probe_rays(T))
-                z = np.where(probe.hit, probe.t, 0.0)
-                if np.mean(z < 0.3) < 0.05:
-                    break
-            shoot(scene, T, rng, -1 - (seed + i))
+            shoot(scene, _clear_pose(scene, rng, vignette_pose, None), rng, -1 - (seed + i))
     data = {"rgb": np.stack(rgbs), "depth": np.stack(depths), "room": np.asarray(rooms)}
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
