@@ -590,7 +590,7 @@ def summary(res: StudyResult) -> str:
     m = res.metrics
     envs = ", ".join(f"env {i} {m[f'avg_abs_err_pct_env{i}']:.1f} %" for i in range(1, 6))
     meths = {
-        k[6:-18]: v
+        k.removeprefix("align_").removesuffix("_abs_err_pct_mean"): v
         for k, v in m.items()
         if k.startswith("align_") and k.endswith("_abs_err_pct_mean")
     }

@@ -76,6 +76,13 @@ def test_study_quick(tmp_path):
     assert not missing, missing
     for k in keys:
         assert np.isfinite(on_disk[k]), k
+    # the notebook's summary names every alignment method in full
+    from labkit.depth.study import StudyResult, summary
+
+    text = summary(StudyResult(*([None] * 6), on_disk, [], out))
+    for meth in ("study", "study_rma", "lsq_depth", "lsq_disparity", "median"):
+        value = on_disk[f"align_{meth}_abs_err_pct_mean"]
+        assert f"{meth} {value:.2f} %" in text, (meth, text)
     # exact depth through the study's correction is nearly perfect (reference noise only)
     assert on_disk["oracle_depth_abs_err_pct_mean"] < 5.0
     assert on_disk["oracle_depth_abs_err_pct_mean"] < on_disk["oracle_disparity_abs_err_pct_mean"]
