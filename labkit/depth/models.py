@@ -301,14 +301,29 @@ def _torch_modules():
     def up_to(x, ref):
         return F.interpolate(x, size=ref.shape[-2:], mode="bilinear", align_corners=False)
 
+    def with_coords(x):
+        """``x`` with two more channels: the pixel's column and row, each mapped to [-1, 1].
+
+        With the row a net can tie depth to image height (a level camera sees the floor's
+        disparity grow linearly below the horizon), which plain convolutions find only through
+        padding artefacts.
+        """
+        n, _, h, w = x.shape
+        ys = torch.arange(h, dtype=x.dtype, device=x.device) * (2.0 / max(h - 1, 1)) - 1.0
+        xs = torch.arange(w, dtype=x.dtype, device=x.device) * (2.0 / max(w - 1, 1)) - 1.0
+        yy = ys.view(1, 1, h, 1).expand(n, 1, h, w)
+        xx = xs.view(1, 1, 1, w).expand(n, 1, h, w)
+        return torch.cat([x, xx, yy], 1)
+
     class UNetS(nn.Module):
         """Encoder 1/2..1/32 (channels ``widths``), decoder with concatenated skips."""
 
-        def __init__(self, widths=(16, 24, 32, 48, 64)):
+        def __init__(self, widths=(16, 24, 32, 48, 64), coords=False):
             super().__init__()
             w = list(widths)
+            self.coords = bool(coords)
             self.enc = nn.ModuleList(
-                [conv_bn(3, w[0], 2)]
+                [conv_bn(5 if self.coords else 3, w[0], 2)]
                 + [
                     nn.Sequential(conv_bn(w[i - 1], w[i], 2), conv_bn(w[i], w[i]))
                     for i in range(1, len(w))
@@ -321,7 +336,7 @@ def _torch_modules():
 
         def forward(self, x):
             feats = []
-            h = x
+            h = with_coords(x) if self.coords else x
             for e in self.enc:
                 h = e(h)
                 feats.append(h)
@@ -333,10 +348,11 @@ def _torch_modules():
     class ResNetLite(nn.Module):
         """Residual encoder to 1/8 (two blocks per stage), FPN-style additive decoder."""
 
-        def __init__(self, widths=(24, 32, 64, 96)):
+        def __init__(self, widths=(24, 32, 64, 96), coords=False):
             super().__init__()
             w = list(widths)
-            self.stem = conv_bn(3, w[0], 2)  # 1/2
+            self.coords = bool(coords)
+            self.stem = conv_bn(5 if self.coords else 3, w[0], 2)  # 1/2
             self.s1 = nn.Sequential(ResBlock(w[0], w[1], 2), ResBlock(w[1], w[1]))  # 1/4
             self.s2 = nn.Sequential(ResBlock(w[1], w[2], 2), ResBlock(w[2], w[2]))  # 1/8
             self.s3 = nn.Sequential(ResBlock(w[2], w[3], 1, 2), ResBlock(w[3], w[3], 1, 4))
@@ -348,7 +364,7 @@ def _torch_modules():
             self.head = nn.Conv2d(32, 1, 3, 1, 1)
 
         def forward(self, x):
-            f0 = self.stem(x)
+            f0 = self.stem(with_coords(x) if self.coords else x)
             f1 = self.s1(f0)
             f3 = self.s3(self.s2(f1))
             p = self.lat2(f3)
@@ -359,16 +375,18 @@ def _torch_modules():
     class DilatedCNN(nn.Module):
         """Stride-4 stem, a trunk of dilated residual convs at 1/4, then 4x upsampling."""
 
-        def __init__(self, width=40, dilations=(1, 2, 4, 8, 1)):
+        def __init__(self, width=40, dilations=(1, 2, 4, 8, 1), coords=False):
             super().__init__()
-            self.stem = nn.Sequential(conv_bn(3, 24, 2), conv_bn(24, width, 2))
+            self.coords = bool(coords)
+            self.stem = nn.Sequential(conv_bn(5 if self.coords else 3, 24, 2),
+                                      conv_bn(24, width, 2))
             self.trunk = nn.Sequential(*[ResBlock(width, width, 1, d) for d in dilations])
             self.fine = conv_bn(3, 8)  # full-resolution edge cue
             self.head = nn.Sequential(conv_bn(width + 8, 16), nn.Conv2d(16, 1, 1))
             self.pool = nn.AvgPool2d(2)
 
         def forward(self, x):
-            h = self.trunk(self.stem(x))
+            h = self.trunk(self.stem(with_coords(x) if self.coords else x))
             fine = self.pool(self.fine(x))  # 1/2
             h = torch.cat([up_to(h, fine), fine], 1)
             return up_to(self.head(h), x)

@@ -13,8 +13,9 @@ sampled every ``grid_step_px`` = 50 px.
 
 Outputs in ``out_dir``: ``table_3_1.csv`` (the study's Table 3.1 analogue), ``alignment.csv``
 (methods and normalisations compared), ``temporal.csv``, ``regions.csv``, ``timing.csv``,
-``tum.csv`` (when the TUM frames are in a data root), the figures (PNG) and the metrics
-returned to ``metrics.json``.
+``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv`` (the same
+protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`), the
+figures (PNG) and the metrics returned to ``metrics.json``.
 """
 
 from __future__ import annotations
@@ -42,6 +43,7 @@ __all__ = [
     "far_wall_mask",
     "oracle_prediction",
     "ORACLES",
+    "heldout_sequences",
     "summary",
     "published_table",
     "figure_paths",
@@ -61,6 +63,7 @@ class StudyResult:
     metrics: dict[str, Any]
     figures: list[Path]
     out_dir: Path
+    heldout: Any = None  # the protocol on held-out random scenes (heldout_sequences)
 
 
 def load_config(quick: bool = False, seed: int = 0, **overrides) -> dict[str, Any]:
@@ -295,6 +298,91 @@ def _comparison_row(kind: str, name: str, per_env) -> dict[str, Any]:
         **{f"env{i + 1}": x for i, x in enumerate(per_env)},
         "mean": float(np.mean(per_env)),
     }
+
+
+def heldout_sequences(
+    ensemble,
+    config: dict[str, Any],
+    n_scenes: int = 20,
+    seed: int = 7000,
+    min_wall_m: float = 0.6,
+    min_fg_points: int = 10,
+) -> Any:
+    """The study's protocol on held-out random scenes: is the five-environment result typical?
+
+    Each of ``n_scenes`` :func:`labkit.sim.random_vignette` scenes (split ``"test"``, seeds
+    ``seed + i``; disjoint from the training scenes and from the study environments) is
+    filmed as a study environment is: from its start pose, moving forward at ``speed_mps``,
+    ``n_frames`` frames ``frame_dt_s`` apart (fewer where the far wall would come nearer than
+    ``min_wall_m``, but at least ``n_scale_frames``), with the config's sensor and size. The
+    ensemble's merged prediction gets the study's correction; errors are pooled on the
+    ``grid_step_px`` grid against the noisy reference, over all pixels and over foreground
+    objects. Scenes where the far wall is hidden in some frame (no shift possible) are
+    skipped and the next seed taken (``df.attrs["skipped_scenes"]``). Used to pick members
+    without looking at the study environments.
+
+    Returns
+    -------
+    pandas.DataFrame, one row per scene: ``scene``, ``wall_m``, ``n_frames``,
+    ``avg_abs_err_pct``, ``foreground_abs_err_pct`` (NaN with under ``min_fg_points``
+    foreground grid points),
+    ``fg_fraction``; ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and
+    ``foreground_abs_err_pct_mean`` (over scenes with foreground), the medians
+    ``*_median`` and ``skipped_scenes``.
+    """
+    import pandas as pd
+
+    from labkit.sim import REGIONS, random_vignette
+
+    if n_scenes < 1:
+        raise ConfigError(f"heldout_sequences: n_scenes={n_scenes}; need at least 1")
+    n_sf = int(config["n_scale_frames"])
+    step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
+    fg_idx = REGIONS.index("foreground")
+    rows, skipped = [], []
+    i = -1
+    while len(rows) < int(n_scenes) and i < 5 * int(n_scenes):
+        i += 1
+        scene = random_vignette(int(seed) + i, "test")
+        wall = float(scene.meta["far_wall_distance_m"])
+        fit = int((wall - min_wall_m) / step_m) + 1 if wall > min_wall_m else 0
+        n = max(n_sf, min(int(config["n_frames"]), fit))
+        frames = render_environment(scene, {**config, "n_frames": n}, int(seed) + i)
+        reals = [f.depth for f in frames]
+        walls = [far_wall_mask(f, scene, float(config["wall_plane_tol_m"])) for f in frames]
+        if min(int(((r > 0) & w).sum()) for r, w in zip(reals, walls, strict=True)) < 20:
+            skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as in
+            continue  # the study, which needs the wall in view
+        preds = [ensemble.predict(f.rgb) for f in frames]
+        als = al.align_study(preds, reals, walls, n_sf)
+        corr = [a.apply(p) for a, p in zip(als, preds, strict=True)]
+        grid = int(config["grid_step_px"])
+        fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
+        s_all = _pooled_stats(reals, corr, grid)
+        s_fg = _pooled_stats(reals, corr, grid, fg)
+        rows.append(
+            {
+                "scene": int(seed) + i,
+                "wall_m": wall,
+                "n_frames": n,
+                "avg_abs_err_pct": s_all["abs_mean_pct"],
+                "foreground_abs_err_pct": (
+                    s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
+                ),
+                "fg_fraction": float(np.mean([m.mean() for m in fg])),
+            }
+        )
+    df = pd.DataFrame(rows)
+    df.attrs["skipped_scenes"] = skipped
+    df.attrs["avg_abs_err_pct_mean"] = float(df.avg_abs_err_pct.mean())
+    fgv = df.foreground_abs_err_pct.dropna()
+    df.attrs["foreground_abs_err_pct_mean"] = float(fgv.mean()) if len(fgv) else float("nan")
+    # the per-scene errors are heavy-tailed (a scene whose scale fails scores 100-300 %)
+    df.attrs["avg_abs_err_pct_median"] = float(df.avg_abs_err_pct.median())
+    df.attrs["foreground_abs_err_pct_median"] = (
+        float(fgv.median()) if len(fgv) else float("nan")
+    )
+    return df
 
 
 def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
@@ -538,6 +626,18 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         else "cpu; GPU present but not timed"
     )
 
+    # ---- the same protocol on held-out random scenes (is the five-environment result typical?)
+    heldout = None
+    if int(config.get("heldout_scenes", 0)) > 0:
+        heldout = heldout_sequences(
+            ens, config, int(config["heldout_scenes"]), int(config["heldout_seed"])
+        )
+        for k, v in heldout.attrs.items():
+            if k != "skipped_scenes":
+                metrics[f"heldout_{k}"] = v
+        metrics["heldout_n_scenes"] = len(heldout)
+        heldout.to_csv(out_dir / "heldout_scenes.csv", index=False)
+
     # ---- real TUM frames
     tum = tum_evaluation(ens, list(config["tum_frames"]))
     if len(tum):
@@ -577,7 +677,9 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         time_render_s=t_render,
         time_predict_s=t_pred,
     )
-    return StudyResult(table, alignment, temporal, regions, timing, tum, metrics, figures, out_dir)
+    return StudyResult(
+        table, alignment, temporal, regions, timing, tum, metrics, figures, out_dir, heldout
+    )
 
 
 def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
@@ -609,6 +711,14 @@ def summary(res: StudyResult) -> str:
         f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
         f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
     )
+    if "heldout_n_scenes" in m:
+        text += (
+            f" The same protocol on {m['heldout_n_scenes']} held-out random scenes: median "
+            f"{m['heldout_avg_abs_err_pct_median']:.1f} % (mean "
+            f"{m['heldout_avg_abs_err_pct_mean']:.1f} %), foreground median "
+            f"{m['heldout_foreground_abs_err_pct_median']:.1f} % (mean "
+            f"{m['heldout_foreground_abs_err_pct_mean']:.1f} %)."
+        )
     if "tum_abs_rel" in m:
         text += (
             f" Real TUM frames ({m['tum_n_frames']}), least squares in disparity: abs_rel "

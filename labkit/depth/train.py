@@ -1,9 +1,17 @@
 """Training of the built-in depth members on simulated rooms (``python -m labkit train-depth``).
 
-Data: frames rendered from :func:`labkit.sim.random_room` (split ``"train"``; never one of
-the five study environments) with random camera poses, at ``render_width x render_height``,
-cached as ``.npz`` under ``reports/cache/depth_train/`` (not committed). Targets are the exact
-ground-truth depth. Held-out metrics use rooms of the ``"test"`` split.
+Data: frames rendered from :func:`labkit.sim.random_room` (random camera poses) and
+:func:`labkit.sim.random_vignette` (wall-facing scenes, seen approaching the wall and, for
+``n_level_vignettes`` further scenes, level and square to it), all of split ``"train"`` and
+never one of the five study environments, at ``render_width x render_height``, cached as
+``.npz`` under ``reports/cache/depth_train/`` (not committed). Targets are the exact
+ground-truth depth. Held-out metrics use rooms and vignettes of the ``"test"`` split.
+
+Precision: with ``precision = "bf16"`` the forward pass is autocast to bfloat16 where the CPU
+has native kernels (weights, optimiser and loss stay float32), and ``channels_last`` stores
+activations NHWC; together about 1.9x faster on this CPU. A non-finite loss stops the run
+with an error (oneDNN's bf16 channels-last backward of the dilated net gives NaN gradients,
+hence ``member_channels_last``). Inference is float32.
 
 Loss (MiDaS-style, in the member's output space: disparity ``1 / depth`` for
 ``relative_disparity`` members, depth for ``relative_depth`` ones): target and prediction
@@ -40,9 +48,13 @@ __all__ = [
     "CACHE_DIR",
     "sample_pose",
     "vignette_pose",
+    "level_vignette_pose",
+    "VIGNETTE_POSES",
     "render_dataset",
     "training_frames",
     "ssi_loss",
+    "PRECISIONS",
+    "training_precision",
     "train_member",
     "evaluate",
     "main",
@@ -100,6 +112,26 @@ def vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
     return T
 
 
+def level_vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
+    """A study-like view of a :func:`labkit.sim.random_vignette`: from the start camera's
+    position, nearly level (pitch -0.06..+0.03 rad) and nearly square to the far wall (yaw
+    +-0.1 rad), moved forward by up to ``far_wall_distance_m - 0.6`` m, as the study's camera
+    approaches its wall."""
+    from labkit.sim import look_at
+
+    T = np.array(scene.meta["T_world_cam_start"], dtype=np.float64)
+    c = T[:3, 3] + np.array([0.0, 1.0, 0.0]) * rng.uniform(
+        0.0, max(0.0, float(scene.meta["far_wall_distance_m"]) - 0.6)
+    )
+    yaw, pitch = float(rng.uniform(-0.1, 0.1)), float(rng.uniform(-0.06, 0.03))
+    d = np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch),
+                  math.sin(pitch)])
+    return look_at(c, c + d)
+
+
+VIGNETTE_POSES = {"approach": vignette_pose, "level": level_vignette_pose}
+
+
 def _clear_pose(scene, rng: np.random.Generator, sample, min_median_m: float | None):
     """A pose from ``sample(scene, rng)`` that is not inside or against an object: under 5 %
     of a coarse ray fan closer than 0.3 m (and, given ``min_median_m``, a median range above
@@ -122,13 +154,15 @@ def render_dataset(
     cache_dir: Path | None = CACHE_DIR,
     n_vignettes: int = 0,
     vignette_views: int = 2,
+    vignette_pose_kind: str = "approach",
 ) -> dict[str, np.ndarray]:
     """Render (or load from the cache) frames of random rooms and wall-facing vignettes.
 
     ``n_rooms`` :func:`labkit.sim.random_room` scenes (seeds ``seed + i``) seen from
     ``views_per_room`` random poses each (:func:`sample_pose`), then ``n_vignettes``
     :func:`labkit.sim.random_vignette` scenes (seeds ``seed + i``) from ``vignette_views``
-    poses each (:func:`vignette_pose`).
+    poses each (``vignette_pose_kind``: ``"approach"`` = :func:`vignette_pose`, ``"level"``
+    = :func:`level_vignette_pose`).
 
     Returns
     -------
@@ -138,9 +172,15 @@ def render_dataset(
     from labkit.camera import realsense_preset
     from labkit.sim import DepthSensorConfig, d435_rgb, random_room, random_vignette, render_frame
 
+    if vignette_pose_kind not in VIGNETTE_POSES:
+        raise ConfigError(
+            f"vignette_pose_kind={vignette_pose_kind!r}; choose one of {sorted(VIGNETTE_POSES)}"
+        )
     key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v2"
     if n_vignettes:
         key += f"-vig{n_vignettes}x{vignette_views}p2"
+        if vignette_pose_kind != "approach":
+            key += f"-{vignette_pose_kind}"
     path = None
     if cache_dir is not None:
         path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
@@ -170,7 +210,8 @@ def render_dataset(
         scene = random_vignette(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 78])
         for _ in range(vignette_views):
-            shoot(scene, _clear_pose(scene, rng, vignette_pose, None), rng, -1 - (seed + i))
+            T = _clear_pose(scene, rng, VIGNETTE_POSES[vignette_pose_kind], None)
+            shoot(scene, T, rng, -1 - (seed + i))
     data = {"rgb": np.stack(rgbs), "depth": np.stack(depths), "room": np.asarray(rooms)}
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -199,27 +240,38 @@ def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, n
     if vig and vviews:
         parts.append(render_dataset(0, 0, seed, split, size, n_vignettes=vig,
                                     vignette_views=vviews))
+    level = int(config.get("n_level_vignettes", 0)) if split == "train" else 0
+    # study-like level views of further vignettes (seeds after the approach ones), rendered
+    # in chunks so that two processes can fill the cache side by side
+    chunk = int(config.get("level_chunk", 400))
+    for start in range(0, level, chunk):
+        parts.append(render_dataset(0, 0, seed + vig + start, split, size,
+                                    n_vignettes=min(chunk, level - start),
+                                    vignette_views=vviews, vignette_pose_kind="level"))
     if not parts:
         raise ConfigError(f"train-depth: no {split} frames; set n_rooms or n_vignettes above 0")
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
-def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str):
-    """Network inputs (N, 3, h, w) float32 and targets (N, h, w) float32 (0 = invalid)."""
+def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np.float32):
+    """Network inputs (N, 3, h, w) ``dtype`` and targets (N, h, w) float32 (0 = invalid)."""
     import cv2
 
-    xs, ts = [], []
-    for rgb, depth in zip(data["rgb"], data["depth"], strict=True):
+    X = T = None
+    for i, (rgb, depth) in enumerate(zip(data["rgb"], data["depth"], strict=True)):
         x = preprocess(rgb)[0]
         h, w = x.shape[1:]
+        if X is None:  # filled in place: no float32 copy of the whole set next to it
+            X = np.empty((len(data["rgb"]), 3, h, w), dtype)
+            T = np.empty((len(data["rgb"]), h, w), np.float32)
         d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if output_kind == "relative_disparity":
             t = np.where(d > 0, 1.0 / np.maximum(d, 1e-3), 0.0)
         else:
             t = d
-        xs.append(x)
-        ts.append(t.astype(np.float32))
-    return np.stack(xs), np.stack(ts)
+        X[i] = x
+        T[i] = t
+    return X, T
 
 
 # --------------------------------------------------------------------------------------------
@@ -314,6 +366,28 @@ def evaluate(model, data: dict[str, np.ndarray], max_depth_m: float = 10.0) -> d
 # --------------------------------------------------------------------------------------------
 
 
+PRECISIONS = ("fp32", "bf16")
+
+
+def training_precision(precision: str) -> str:
+    """The precision training runs in: ``"bf16"`` (autocast of the forward pass to bfloat16,
+    weights, optimiser and loss in float32) where this CPU has native bfloat16 kernels
+    (oneDNN on AVX512-BF16 / AMX, about 1.9x faster here), else ``"fp32"``.
+    Inference always runs in float32."""
+    import torch
+
+    if precision not in PRECISIONS:
+        raise ConfigError(f"train-depth: precision={precision!r}; choose one of {PRECISIONS}")
+    if precision == "bf16":
+        try:
+            ok = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+        except (AttributeError, RuntimeError):
+            ok = False
+        if not ok:
+            return "fp32"
+    return precision
+
+
 def train_member(
     name: str,
     config: dict[str, Any],
@@ -340,8 +414,16 @@ def train_member(
     t_render = time.perf_counter() - t_render
     model = model_from_config(spec)
     net = model.net
-    X, T = _prepare(train_data, model.preprocess, model.output_kind)
+    # inputs kept in float16 (half the memory of 10k frames; normalised values in about
+    # [-2.2, 2.7] keep 3 significant digits), cast back to float32 per batch
+    X, T = _prepare(train_data, model.preprocess, model.output_kind, np.float16)
     X, T = torch.from_numpy(X), torch.from_numpy(T)
+    precision = training_precision(str(config.get("precision", "fp32")))
+    channels_last = bool(
+        config.get("member_channels_last", {}).get(name, config.get("channels_last", False))
+    )
+    if channels_last:
+        net = net.to(memory_format=torch.channels_last)
     steps, bs = int(config["steps"]), int(config["batch_size"])
     if not config.get("quick", False):
         steps = int(config.get("member_steps", {}).get(name, steps))
@@ -358,7 +440,7 @@ def train_member(
     net.train()
     for step in range(1, steps + 1):
         idx = torch.from_numpy(rng.integers(0, len(X), bs))
-        x, t = X[idx].clone(), T[idx]
+        x, t = X[idx].float(), T[idx]
         # augmentation: horizontal flip, brightness / contrast jitter (in normalised space)
         flip = torch.from_numpy(rng.uniform(size=bs) < 0.5)
         x[flip] = x[flip].flip(-1)
@@ -366,13 +448,24 @@ def train_member(
         gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
         bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
         x = x * gain + bias
-        pred = net(x)[:, 0]
+        if channels_last:
+            x = x.contiguous(memory_format=torch.channels_last)
+        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+            pred = net(x)[:, 0]
+        pred = pred.float()  # the loss in float32
         loss = ssi_loss(pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]))
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         running.append(loss.item())
+        if not math.isfinite(running[-1]):
+            raise ConfigError(
+                f"train-depth: member {name!r} diverged at step {step} (loss {running[-1]}) "
+                f"with precision={precision!r}, channels_last={channels_last}; retrain with "
+                "--set precision=fp32 or channels_last=false (oneDNN's bf16 channels-last "
+                "backward of dilated convolutions gives non-finite gradients), or a lower lr"
+            )
         if step % log_every == 0 or step == steps:
             curve.append([step, float(np.mean(running))])
             running = []
@@ -382,6 +475,7 @@ def train_member(
                     f"{name}: step {step}/{steps} loss {curve[-1][1]:.4f} ({el:.0f} s)", flush=True
                 )
     train_time = time.perf_counter() - t0
+    net = net.to(memory_format=torch.contiguous_format)
     net.eval()
     heldout = evaluate(model, heldout_data)
     is_vig = np.asarray(heldout_data["room"]) < 0
@@ -407,13 +501,15 @@ def train_member(
         "training_data": {
             "generator": (
                 "labkit.sim.random_room(split='train') from random poses (sample_pose) and "
-                "labkit.sim.random_vignette(split='train') from vignette_pose"
+                "labkit.sim.random_vignette(split='train') from vignette_pose and "
+                "level_vignette_pose"
             ),
             "data_seed": int(config["data_seed"]),
             "n_rooms": int(config["n_rooms"]),
             "views_per_room": int(config["views_per_room"]),
             "n_vignettes": int(config.get("n_vignettes", 0)),
             "vignette_views": int(config.get("vignette_views", 0)),
+            "n_level_vignettes": int(config.get("n_level_vignettes", 0)),
             "n_frames": int(len(train_data["rgb"])),
             "render_size": list(size),
             "target": "exact ground-truth depth (sim gt_depth)",
@@ -426,6 +522,8 @@ def train_member(
         "steps": steps,
         "batch_size": bs,
         "lr": float(config["lr"]),
+        "precision": precision,
+        "channels_last": channels_last,
         "loss_curve": curve,
         "heldout": {
             "generator": "labkit.sim.random_room(split='test') and random_vignette(split='test')",

@@ -86,12 +86,18 @@ def test_study_quick(tmp_path):
     # exact depth through the study's correction is nearly perfect (reference noise only)
     assert on_disk["oracle_depth_abs_err_pct_mean"] < 5.0
     assert on_disk["oracle_depth_abs_err_pct_mean"] < on_disk["oracle_disparity_abs_err_pct_mean"]
+    import pandas as pd
+
     from labkit import datasets
 
     if datasets.available("tum_rgbd"):
         assert 0 < on_disk["tum_abs_rel"] < 1 and 0 <= on_disk["tum_delta1"] <= 1
     else:
         assert "tum_abs_rel" not in on_disk
+    assert on_disk["heldout_n_scenes"] == 2  # QUICK: the protocol on 2 held-out scenes
+    assert np.isfinite(on_disk["heldout_avg_abs_err_pct_median"])
+    held = pd.read_csv(out / "heldout_scenes.csv")
+    assert len(held) == 2 and held.scene.min() >= 7000
     for name in ("table_3_1.csv", "alignment.csv", "temporal.csv", "timing.csv"):
         assert (out / name).is_file(), name
     pngs = sorted(p.name for p in out.glob("*.png"))
@@ -118,3 +124,29 @@ def test_study_quick(tmp_path):
         "abs_err_std_pct",
     ):
         assert col in table.columns
+
+
+def test_heldout_sequences_follow_the_study_protocol():
+    """The study's protocol on held-out random scenes: frames limited by the wall distance,
+    hidden-wall scenes skipped, the same numbers twice."""
+    import torch
+
+    from labkit.depth.study import _ensemble, heldout_sequences, load_config
+    from labkit.sim import random_vignette
+
+    torch.set_num_threads(1)
+    cfg = load_config(True, 0, width=96, height=72, grid_step_px=8, n_frames=8)
+    ens = _ensemble(cfg)
+    df = heldout_sequences(ens, cfg, n_scenes=3, seed=7000)
+    assert len(df) == 3 and list(df.scene) == sorted(df.scene)
+    for _, r in df.iterrows():
+        wall = random_vignette(int(r.scene), "test").meta["far_wall_distance_m"]
+        assert r.wall_m == wall
+        assert r.n_frames == max(5, min(8, int((wall - 0.6) / 0.05) + 1))
+        assert 0 <= r.avg_abs_err_pct < 1000 and 0 <= r.fg_fraction <= 1
+    assert set(df.attrs["skipped_scenes"]).isdisjoint(df.scene)
+    assert df.attrs["avg_abs_err_pct_mean"] == pytest.approx(df.avg_abs_err_pct.mean())
+    again = heldout_sequences(ens, cfg, n_scenes=3, seed=7000)
+    assert again.equals(df)
+    with pytest.raises(ConfigError, match="n_scenes=0"):
+        heldout_sequences(ens, cfg, n_scenes=0)

@@ -67,3 +67,81 @@ def test_short_training_run_writes_loadable_weights_and_a_card(tmp_path):
     assert out.shape == (96, 128) and np.isfinite(out).all()
     with pytest.raises(ConfigError, match="--member"):
         train_member("no_such_member", config, tmp_path, train, held, verbose=False)
+
+
+def test_training_precision_names_the_options():
+    from labkit.depth.train import PRECISIONS, training_precision
+
+    assert training_precision("fp32") == "fp32"
+    native = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+    assert training_precision("bf16") == ("bf16" if native else "fp32")
+    assert set(PRECISIONS) == {"fp32", "bf16"}
+    with pytest.raises(ConfigError, match="precision='fp16'"):
+        training_precision("fp16")
+
+
+def test_a_diverging_training_stops_with_an_error(tmp_path, monkeypatch):
+    """A non-finite loss (as oneDNN's bf16 channels-last dilated backward gives) must stop
+    the run and name the fix, not write NaN weights."""
+    import labkit.depth.train as tr
+
+    data = render_dataset(0, 0, seed=9400, split="test", size=(64, 48), cache_dir=None,
+                          n_vignettes=2, vignette_views=1)
+    config = {
+        "render_width": 64, "render_height": 48, "data_seed": 9400, "n_rooms": 0,
+        "views_per_room": 0, "heldout_seed": 9400, "heldout_rooms": 0, "heldout_views": 0,
+        "steps": 5, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
+        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
+    }
+    monkeypatch.setattr(tr, "ssi_loss", lambda pred, *a: pred.mean() * float("nan"))
+    with pytest.raises(ConfigError, match="diverged at step 1.*precision=fp32"):
+        tr.train_member("dilated_cnn_128x96", config, tmp_path, data, data, verbose=False)
+    assert not (tmp_path / "dilated_cnn_128x96.pt").exists()
+
+
+@pytest.mark.parametrize("arch", ["unet_s", "resnet_lite", "dilated_cnn"])
+def test_coordinate_channels_feed_the_first_layer(arch):
+    """With ``coords=True`` the net sees two more input channels, the pixel column and row
+    in [-1, 1]: a constant image then gives a row-dependent output even far from the
+    borders (plain convolutions see rows only through padding)."""
+    from labkit.depth.models import build_net
+
+    torch.manual_seed(0)
+    net = build_net(arch, coords=True).eval()
+    first = next(m for m in net.modules() if isinstance(m, torch.nn.Conv2d))
+    assert first.in_channels == 5
+    x = torch.zeros(1, 3, 96, 128)
+    with torch.no_grad():
+        y = net(x)[0, 0]
+    assert y.shape == (96, 128)
+    col = y[24:72, 64]  # a central column, away from the padding
+    assert float(col.max() - col.min()) > 1e-4
+    torch.manual_seed(0)
+    plain = build_net(arch).eval()
+    with torch.no_grad():
+        yp = plain(x)[0, 0]
+    assert float(yp[40:56, 56:72].std()) < 1e-6  # no positional signal without coords
+
+
+def test_level_vignette_views_are_study_like():
+    """Level views: nearly level, nearly square to the far wall, never nearer than 0.6 m."""
+    from labkit.depth.train import level_vignette_pose
+    from labkit.sim import random_vignette
+
+    for seed in range(8):
+        scene = random_vignette(9500 + seed, "train")
+        rng = np.random.default_rng(seed)
+        T = level_vignette_pose(scene, rng)
+        z = T[:3, 2]  # optical axis in the world
+        assert abs(np.degrees(np.arcsin(z[2]))) <= np.degrees(0.06) + 1e-9  # pitch
+        assert abs(np.degrees(np.arctan2(z[0], z[1]))) <= np.degrees(0.1) + 1e-9  # yaw
+        start = scene.meta["T_world_cam_start"][:3, 3]
+        moved = T[1, 3] - start[1]
+        assert 0 <= moved <= max(0.0, scene.meta["far_wall_distance_m"] - 0.6) + 1e-9
+        assert np.allclose(T[[0, 2], 3], start[[0, 2]])  # same height, straight ahead
+    d = render_dataset(0, 0, seed=9600, split="test", size=(64, 48), cache_dir=None,
+                       n_vignettes=2, vignette_views=1, vignette_pose_kind="level")
+    assert d["room"].tolist() == [-9601, -9602] and d["rgb"].shape == (2, 48, 64, 3)
+    with pytest.raises(ConfigError, match="vignette_pose_kind='tilted'"):
+        render_dataset(0, 0, seed=1, size=(64, 48), cache_dir=None, n_vignettes=1,
+                       vignette_pose_kind="tilted")
