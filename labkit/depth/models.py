@@ -309,8 +309,8 @@ def _torch_modules():
         padding artefacts.
         """
         n, _, h, w = x.shape
-        ys = torch.arange(h, dtype=x.dtype, device=x.device) * (2.0 / max(h - 1, 1)) - 1.0
-        xs = torch.arange(w, dtype=x.dtype, device=x.device) * (2.0 / max(w - 1, 1)) - 1.0
+        ys = torch.arange(h, dtype=x.dtype, device=x.device) * (2.0 / (h - 1)) - 1.0
+        xs = torch.arange(w, dtype=x.dtype, device=x.device) * (2.0 / (w - 1)) - 1.0
         yy = ys.view(1, 1, h, 1).expand(n, 1, h, w)
         xx = xs.view(1, 1, 1, w).expand(n, 1, h, w)
         return torch.cat([x, xx, yy], 1)
@@ -398,21 +398,21 @@ def _torch_modules():
 BUILTIN_MEMBERS: dict[str, dict[str, Any]] = {
     "unet_s_256x192": {
         "arch": "unet_s",
-        "arch_kwargs": {"widths": [16, 24, 32, 48, 64]},
+        "arch_kwargs": {"widths": [16, 24, 32, 48, 64], "coords": True},
         "preprocess": {"input_size": [256, 192], "multiple_of": 32},
         "output_kind": "relative_disparity",
         "role": "midas_like",
     },
     "resnet_lite_160x120": {
         "arch": "resnet_lite",
-        "arch_kwargs": {"widths": [24, 32, 64, 96]},
+        "arch_kwargs": {"widths": [24, 32, 64, 96], "coords": True},
         "preprocess": {"input_size": [160, 120], "multiple_of": 8},
         "output_kind": "relative_depth",
         "role": "secondary_a",
     },
     "dilated_cnn_128x96": {
         "arch": "dilated_cnn",
-        "arch_kwargs": {"width": 40, "dilations": [1, 2, 4, 8, 1]},
+        "arch_kwargs": {"width": 40, "dilations": [1, 2, 4, 8, 1], "coords": True},
         "preprocess": {"input_size": [128, 96], "multiple_of": 4},
         "output_kind": "relative_disparity",
         "role": "secondary_b",

@@ -312,7 +312,8 @@ def heldout_sequences(
 
     Each of ``n_scenes`` :func:`labkit.sim.random_vignette` scenes (split ``"test"``, seeds
     ``seed + i``; disjoint from the training scenes and from the study environments) is
-    filmed as a study environment is: from its start pose, moving forward at ``speed_mps``,
+    filmed as a study environment is: level and square to the far wall from the scene's start
+    position, moving forward at ``speed_mps``,
     ``n_frames`` frames ``frame_dt_s`` apart (fewer where the far wall would come nearer than
     ``min_wall_m``, but at least ``n_scale_frames``), with the config's sensor and size. The
     ensemble's merged prediction gets the study's correction; errors are pooled on the
@@ -332,7 +333,7 @@ def heldout_sequences(
     """
     import pandas as pd
 
-    from labkit.sim import REGIONS, random_vignette
+    from labkit.sim import REGIONS, look_at, random_vignette
 
     if n_scenes < 1:
         raise ConfigError(f"heldout_sequences: n_scenes={n_scenes}; need at least 1")
@@ -344,6 +345,10 @@ def heldout_sequences(
     while len(rows) < int(n_scenes) and i < 5 * int(n_scenes):
         i += 1
         scene = random_vignette(int(seed) + i, "test")
+        # the study's camera: level and square to the far wall, here from the scene's start
+        # position (its height)
+        c = np.asarray(scene.meta["T_world_cam_start"], dtype=np.float64)[:3, 3]
+        scene.meta["T_world_cam_start"] = look_at(c, c + np.array([0.0, 1.0, 0.0]))
         wall = float(scene.meta["far_wall_distance_m"])
         fit = int((wall - min_wall_m) / step_m) + 1 if wall > min_wall_m else 0
         n = max(n_sf, min(int(config["n_frames"]), fit))
