@@ -95,13 +95,14 @@ def _sensor(config: dict[str, Any]):
     return DepthSensorConfig(intrinsics=intr, model=model), d415_rgb()
 
 
-def render_environment(scene, config: dict[str, Any], seed: int) -> list:
-    """The frames of one environment: list of :class:`labkit.sim.RenderResult`."""
+def render_environment(scene, config: dict[str, Any], seed: int, T_start=None) -> list:
+    """The frames of one environment: list of :class:`labkit.sim.RenderResult`, from
+    ``T_start`` (default ``scene.meta["T_world_cam_start"]``)."""
     from labkit.sim import render_frame
 
     dcfg, ccfg = _sensor(config)
     poses = camera_poses(
-        scene.meta["T_world_cam_start"],
+        scene.meta["T_world_cam_start"] if T_start is None else T_start,
         int(config["n_frames"]),
         float(config["frame_dt_s"]),
         float(config["speed_mps"]),
@@ -269,6 +270,12 @@ def oracle_prediction(
     return combine([1.0 / g], ["relative_disparity"], [1.0], normalisation, common_max_m, 0)
 
 
+def _study_correct(preds, reals, walls, n_sf: int, scale_estimator: str = "polyfit"):
+    """The study's correction of a sequence: its alignments and the corrected maps."""
+    als = al.align_study(preds, reals, walls, n_sf, scale_estimator=scale_estimator)
+    return als, [a.apply(p) for a, p in zip(als, preds, strict=True)]
+
+
 def _pooled_stats(refs, corrected, step_px: int, masks=None) -> dict[str, Any]:
     """:func:`labkit.depth.metrics.error_stats` of the grid errors of all frames pooled
     (``masks``: one per frame, or None)."""
@@ -340,28 +347,27 @@ def heldout_sequences(
     n_sf = int(config["n_scale_frames"])
     step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
     fg_idx = REGIONS.index("foreground")
+    grid = int(config["grid_step_px"])
     rows, skipped = [], []
-    i = -1
-    while len(rows) < int(n_scenes) and i < 5 * int(n_scenes):
-        i += 1
+    for i in range(5 * int(n_scenes)):
+        if len(rows) == int(n_scenes):
+            break
         scene = random_vignette(int(seed) + i, "test")
         # the study's camera: level and square to the far wall, here from the scene's start
         # position (its height)
         c = np.asarray(scene.meta["T_world_cam_start"], dtype=np.float64)[:3, 3]
-        scene.meta["T_world_cam_start"] = look_at(c, c + np.array([0.0, 1.0, 0.0]))
+        T_start = look_at(c, c + np.array([0.0, 1.0, 0.0]))
         wall = float(scene.meta["far_wall_distance_m"])
         fit = int((wall - min_wall_m) / step_m) + 1 if wall > min_wall_m else 0
         n = max(n_sf, min(int(config["n_frames"]), fit))
-        frames = render_environment(scene, {**config, "n_frames": n}, int(seed) + i)
+        frames = render_environment(scene, {**config, "n_frames": n}, int(seed) + i, T_start)
         reals = [f.depth for f in frames]
         walls = [far_wall_mask(f, scene, float(config["wall_plane_tol_m"])) for f in frames]
         if min(int(((r > 0) & w).sum()) for r, w in zip(reals, walls, strict=True)) < 20:
             skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as in
             continue  # the study, which needs the wall in view
         preds = [ensemble.predict(f.rgb) for f in frames]
-        als = al.align_study(preds, reals, walls, n_sf)
-        corr = [a.apply(p) for a, p in zip(als, preds, strict=True)]
-        grid = int(config["grid_step_px"])
+        corr = _study_correct(preds, reals, walls, n_sf)[1]
         fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
         s_all = _pooled_stats(reals, corr, grid)
         s_fg = _pooled_stats(reals, corr, grid, fg)
@@ -436,8 +442,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         region_idx = [scene.region_map(f.object_id) for f in frames]
 
         def study_correction(preds, reals=reals, walls=walls):
-            als = al.align_study(preds, reals, walls, n_sf)
-            return als, [a.apply(p) for a, p in zip(als, preds, strict=True)]
+            return _study_correct(preds, reals, walls, n_sf)
 
         def pooled(corr, masks=None, refs=reals, grid=step):
             return _pooled_stats(refs, corr, grid, masks)
@@ -512,8 +517,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             if meth == "study":
                 corr = corrected
             elif meth == "study_rma":
-                als_rma = al.align_study(main, reals, walls, n_sf, scale_estimator="rma")
-                corr = [a.apply(p) for a, p in zip(als_rma, main, strict=True)]
+                corr = _study_correct(main, reals, walls, n_sf, scale_estimator="rma")[1]
             elif meth == "lsq_depth":
                 corr = [al.align_lsq_depth(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
             elif meth == "lsq_disparity":
