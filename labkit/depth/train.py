@@ -167,7 +167,8 @@ def render_dataset(
     Returns
     -------
     dict: ``rgb`` (N, H, W, 3) uint8, ``depth`` (N, H, W) float32 metres (exact ground
-    truth, 0 = no surface), ``room`` (N,) int seeds (vignettes: ``-1 - seed``)
+    truth, 0 = no surface), ``region`` (N, H, W) int8 (index into :data:`labkit.sim.REGIONS`,
+    -1 = no surface), ``room`` (N,) int seeds (vignettes: ``-1 - seed``)
     """
     from labkit.camera import realsense_preset
     from labkit.sim import DepthSensorConfig, d435_rgb, random_room, random_vignette, render_frame
@@ -176,7 +177,7 @@ def render_dataset(
         raise ConfigError(
             f"vignette_pose_kind={vignette_pose_kind!r}; choose one of {sorted(VIGNETTE_POSES)}"
         )
-    key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v2"
+    key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v3"
     if n_vignettes:
         key += f"-vig{n_vignettes}x{vignette_views}p2"
         if vignette_pose_kind != "approach":
@@ -189,7 +190,7 @@ def render_dataset(
                 return {k: z[k] for k in z.files}
     intr = realsense_preset("D435i", "depth", 640, 480).scaled(*size)
     cfg = DepthSensorConfig(intrinsics=intr)
-    rgbs, depths, rooms = [], [], []
+    rgbs, depths, regions, rooms = [], [], [], []
 
     def shoot(scene, T, rng, room_id):
         ccfg = d435_rgb(
@@ -199,6 +200,7 @@ def render_dataset(
         r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
         rgbs.append(r.rgb)
         depths.append(r.gt_depth)
+        regions.append(scene.region_map(r.object_id).astype(np.int8))
         rooms.append(room_id)
 
     for i in range(n_rooms):
@@ -212,7 +214,12 @@ def render_dataset(
         for _ in range(vignette_views):
             T = _clear_pose(scene, rng, VIGNETTE_POSES[vignette_pose_kind], None)
             shoot(scene, T, rng, -1 - (seed + i))
-    data = {"rgb": np.stack(rgbs), "depth": np.stack(depths), "room": np.asarray(rooms)}
+    data = {
+        "rgb": np.stack(rgbs),
+        "depth": np.stack(depths),
+        "region": np.stack(regions),
+        "room": np.asarray(rooms),
+    }
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         np.savez(path, **data)
@@ -253,17 +260,28 @@ def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, n
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
 
 
+def _object_mask(region: np.ndarray) -> np.ndarray:
+    """Pixels on objects: any region other than wall, floor, ceiling (and no surface)."""
+    from labkit.sim import REGIONS
+
+    room = [REGIONS.index(r) for r in ("wall", "floor", "ceiling")]
+    return (region >= 0) & ~np.isin(region, room)
+
+
 def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np.float32):
-    """Network inputs (N, 3, h, w) ``dtype`` and targets (N, h, w) float32 (0 = invalid)."""
+    """Network inputs (N, 3, h, w) ``dtype``, targets (N, h, w) float32 (0 = invalid) and
+    object masks (N, h, w) bool (all False where ``data`` has no ``region``)."""
     import cv2
 
-    X = T = None
+    X = T = O = None
+    regions = data.get("region")
     for i, (rgb, depth) in enumerate(zip(data["rgb"], data["depth"], strict=True)):
         x = preprocess(rgb)[0]
         h, w = x.shape[1:]
         if X is None:  # filled in place: no float32 copy of the whole set next to it
             X = np.empty((len(data["rgb"]), 3, h, w), dtype)
             T = np.empty((len(data["rgb"]), h, w), np.float32)
+            O = np.zeros((len(data["rgb"]), h, w), bool)
         d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if output_kind == "relative_disparity":
             t = np.where(d > 0, 1.0 / np.maximum(d, 1e-3), 0.0)
@@ -271,7 +289,10 @@ def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np
             t = d
         X[i] = x
         T[i] = t
-    return X, T
+        if regions is not None:
+            r = cv2.resize(regions[i].astype(np.int16), (w, h), interpolation=cv2.INTER_NEAREST)
+            O[i] = _object_mask(r)
+    return X, T, O
 
 
 # --------------------------------------------------------------------------------------------
@@ -287,7 +308,7 @@ def _standardise(x, m, n):
     return xc / sd[:, None, None]
 
 
-def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4):
+def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4, weight=None):
     """Scale-and-shift-invariant MSE plus multi-scale gradient matching.
 
     Prediction and target are standardised per image over the valid pixels (mean 0, std 1:
@@ -300,6 +321,9 @@ def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4)
     ----------
     pred, target : (B, h, w) torch tensors (target in the member's output space)
     mask : (B, h, w) bool tensor of valid target pixels
+    weight : (B, h, w) tensor, optional
+        Per-pixel weights of the data term, ``sum(w r^2) / sum(w)`` over the valid pixels
+        (the standardisation stays unweighted); e.g. more weight on objects than on walls.
 
     Returns
     -------
@@ -308,7 +332,11 @@ def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4)
     m = mask.float()
     n = m.sum((1, 2)).clamp_min(1.0)
     r = _standardise(pred, m, n) - _standardise(target, m, n)
-    loss = ((r * r).sum((1, 2)) / n).mean()
+    if weight is None:
+        loss = ((r * r).sum((1, 2)) / n).mean()
+    else:
+        wm = weight * m
+        loss = ((wm * r * r).sum((1, 2)) / wm.sum((1, 2)).clamp_min(1e-6)).mean()
     if grad_weight > 0:
         g = 0.0
         rk, mk = r, m
@@ -369,18 +397,43 @@ def evaluate(model, data: dict[str, np.ndarray], max_depth_m: float = 10.0) -> d
 PRECISIONS = ("fp32", "bf16")
 
 
-def training_precision(precision: str) -> str:
+DEVICES = ("cpu", "cuda", "auto")
+
+
+def training_device(device: str) -> str:
+    """The device training runs on: ``"cpu"``, ``"cuda"`` (fails with a clear message where
+    no CUDA GPU is visible) or ``"auto"`` (``"cuda"`` where one is, else ``"cpu"``)."""
+    import torch
+
+    if device not in DEVICES:
+        raise ConfigError(f"train-depth: device={device!r}; choose one of {DEVICES}")
+    has_cuda = bool(torch.cuda.is_available())
+    if device == "cuda" and not has_cuda:
+        raise ConfigError(
+            "train-depth: device='cuda' but torch sees no CUDA GPU "
+            f"(torch {torch.__version__}, built for CUDA {torch.version.cuda}); install a CUDA "
+            "build of torch on a GPU machine, or train with --set device=cpu (or auto)"
+        )
+    if device == "auto":
+        return "cuda" if has_cuda else "cpu"
+    return device
+
+
+def training_precision(precision: str, device: str = "cpu") -> str:
     """The precision training runs in: ``"bf16"`` (autocast of the forward pass to bfloat16,
-    weights, optimiser and loss in float32) where this CPU has native bfloat16 kernels
-    (oneDNN on AVX512-BF16 / AMX, about 1.9x faster here), else ``"fp32"``.
-    Inference always runs in float32."""
+    weights, optimiser and loss in float32) where the device has native bfloat16 kernels (on
+    the CPU: oneDNN on AVX512-BF16 / AMX, about 1.9x faster here; on CUDA: Ampere or newer),
+    else ``"fp32"``. Inference always runs in float32 on the CPU."""
     import torch
 
     if precision not in PRECISIONS:
         raise ConfigError(f"train-depth: precision={precision!r}; choose one of {PRECISIONS}")
     if precision == "bf16":
         try:
-            ok = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
+            if device == "cuda":
+                ok = bool(torch.cuda.is_bf16_supported())
+            else:
+                ok = bool(torch.ops.mkldnn._is_mkldnn_bf16_supported())
         except (AttributeError, RuntimeError):
             ok = False
         if not ok:
@@ -416,12 +469,17 @@ def train_member(
     net = model.net
     # inputs kept in float16 (half the memory of 10k frames; normalised values in about
     # [-2.2, 2.7] keep 3 significant digits), cast back to float32 per batch
-    X, T = _prepare(train_data, model.preprocess, model.output_kind, np.float16)
-    X, T = torch.from_numpy(X), torch.from_numpy(T)
-    precision = training_precision(str(config.get("precision", "fp32")))
+    X, T, O = _prepare(train_data, model.preprocess, model.output_kind, np.float16)
+    X, T, O = torch.from_numpy(X), torch.from_numpy(T), torch.from_numpy(O)
+    object_weight = float(config.get("object_weight", 1.0))
+    if object_weight <= 0:
+        raise ConfigError(f"train-depth: object_weight={object_weight}; need > 0 (1 = no extra)")
+    device = training_device(str(config.get("device", "cpu")))
+    precision = training_precision(str(config.get("precision", "fp32")), device)
     channels_last = bool(
         config.get("member_channels_last", {}).get(name, config.get("channels_last", False))
     )
+    net = net.to(device)
     if channels_last:
         net = net.to(memory_format=torch.channels_last)
     steps, bs = int(config["steps"]), int(config["batch_size"])
@@ -440,20 +498,25 @@ def train_member(
     net.train()
     for step in range(1, steps + 1):
         idx = torch.from_numpy(rng.integers(0, len(X), bs))
-        x, t = X[idx].float(), T[idx]
+        x, t, o = X[idx].float(), T[idx], O[idx]
         # augmentation: horizontal flip, brightness / contrast jitter (in normalised space)
         flip = torch.from_numpy(rng.uniform(size=bs) < 0.5)
         x[flip] = x[flip].flip(-1)
         t = torch.where(flip[:, None, None], t.flip(-1), t)
+        o = torch.where(flip[:, None, None], o.flip(-1), o)
         gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
         bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
         x = x * gain + bias
+        x, t, o = x.to(device), t.to(device), o.to(device)
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
-        with torch.autocast("cpu", dtype=torch.bfloat16, enabled=precision == "bf16"):
+        with torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16"):
             pred = net(x)[:, 0]
         pred = pred.float()  # the loss in float32
-        loss = ssi_loss(pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]))
+        w = None if object_weight == 1.0 else 1.0 + (object_weight - 1.0) * o.float()
+        loss = ssi_loss(
+            pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]), w
+        )
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
@@ -475,7 +538,7 @@ def train_member(
                     f"{name}: step {step}/{steps} loss {curve[-1][1]:.4f} ({el:.0f} s)", flush=True
                 )
     train_time = time.perf_counter() - t0
-    net = net.to(memory_format=torch.contiguous_format)
+    net = net.to("cpu", memory_format=torch.contiguous_format)  # evaluated and saved on the CPU
     net.eval()
     heldout = evaluate(model, heldout_data)
     is_vig = np.asarray(heldout_data["room"]) < 0
@@ -518,10 +581,14 @@ def train_member(
             "scale-and-shift-invariant MSE in "
             + ("disparity" if spec["output_kind"] == "relative_disparity" else "depth")
             + f" space + {config['grad_weight']} x {config['grad_scales']}-scale gradient matching"
+            + (f"; object pixels weighted {object_weight}x in the data term"
+               if object_weight != 1.0 else "")
         ),
+        "object_weight": object_weight,
         "steps": steps,
         "batch_size": bs,
         "lr": float(config["lr"]),
+        "device": device + (f" ({torch.cuda.get_device_name()})" if device == "cuda" else ""),
         "precision": precision,
         "channels_last": channels_last,
         "loss_curve": curve,

@@ -145,3 +145,61 @@ def test_level_vignette_views_are_study_like():
     with pytest.raises(ConfigError, match="vignette_pose_kind='tilted'"):
         render_dataset(0, 0, seed=1, size=(64, 48), cache_dir=None, n_vignettes=1,
                        vignette_pose_kind="tilted")
+
+
+def test_pixel_weights_of_the_loss():
+    """Uniform weights change nothing; an error confined to up-weighted pixels costs more."""
+    g = torch.Generator().manual_seed(1)
+    t = torch.rand(2, 24, 32, generator=g) + 0.5
+    mask = torch.ones_like(t, dtype=torch.bool)
+    obj = torch.zeros_like(mask)
+    obj[:, 8:16, 10:20] = True
+    p = t.clone()
+    p[obj] = p[obj] * 0.5  # wrong on the "object" only
+    plain = float(ssi_loss(p, t, mask, grad_weight=0.0))
+    same = float(ssi_loss(p, t, mask, grad_weight=0.0, weight=torch.full_like(t, 3.0)))
+    assert same == pytest.approx(plain, rel=1e-5)
+    heavy = float(ssi_loss(p, t, mask, grad_weight=0.0, weight=1.0 + 3.0 * obj.float()))
+    assert heavy > 1.5 * plain
+
+
+def test_training_frames_carry_object_regions():
+    from labkit.depth.train import _object_mask
+    from labkit.sim import REGIONS
+
+    d = render_dataset(0, 0, seed=9600, split="test", size=(64, 48), cache_dir=None,
+                       n_vignettes=3, vignette_views=1)
+    assert d["region"].shape == (3, 48, 64) and d["region"].dtype == np.int8
+    names = {REGIONS[i] for i in np.unique(d["region"]) if i >= 0}
+    assert {"wall", "floor"} <= names
+    obj = _object_mask(d["region"])
+    assert 0.0 < obj.mean() < 0.9
+    wall = d["region"] == REGIONS.index("wall")
+    assert not (obj & wall).any() and not obj[d["region"] < 0].any()
+
+
+def test_object_weight_and_device_options_fail_clearly(tmp_path):
+    from labkit.depth.train import training_device
+
+    assert training_device("cpu") == "cpu"
+    assert training_device("auto") == ("cuda" if torch.cuda.is_available() else "cpu")
+    with pytest.raises(ConfigError, match="device='tpu'"):
+        training_device("tpu")
+    if not torch.cuda.is_available():
+        with pytest.raises(ConfigError, match="no CUDA GPU.*device=cpu"):
+            training_device("cuda")
+    data = render_dataset(0, 0, seed=9400, split="test", size=(64, 48), cache_dir=None,
+                          n_vignettes=2, vignette_views=1)
+    config = {
+        "render_width": 64, "render_height": 48, "data_seed": 9400, "n_rooms": 0,
+        "views_per_room": 0, "heldout_seed": 9400, "heldout_rooms": 0, "heldout_views": 0,
+        "steps": 3, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
+        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
+        "object_weight": 0.0,
+    }
+    with pytest.raises(ConfigError, match="object_weight=0.0"):
+        train_member("dilated_cnn_128x96", config, tmp_path, data, data, verbose=False)
+    card = train_member("dilated_cnn_128x96", {**config, "object_weight": 4.0}, tmp_path, data,
+                        data, verbose=False)
+    assert card["object_weight"] == 4.0 and "4.0x" in card["loss"]
+    assert card["device"] == "cpu"
