@@ -6,7 +6,8 @@ reproduce [--quick] [--only NAME]      execute every notebook into reports/
 run EXPERIMENT [--quick] [--out DIR] [--seed N] [--set key=value ...]
 datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
-train-depth [--member NAME] [--quick]   train the built-in monocular depth members
+train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
+                                        train the built-in monocular depth members
 """
 
 from __future__ import annotations
@@ -30,15 +31,22 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
-def _cmd_run(args: argparse.Namespace) -> int:
-    from labkit.experiment import parse_value, run_experiment
+def _overrides(items: list[str]) -> dict:
+    from labkit.experiment import parse_value
 
     overrides = {}
-    for item in args.set:
+    for item in items:
         if "=" not in item:
             raise LabkitError(f"--set {item!r}: expected key=value")
         key, value = item.split("=", 1)
         overrides[key.strip()] = parse_value(value.strip())
+    return overrides
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from labkit.experiment import run_experiment
+
+    overrides = _overrides(args.set)
     out = Path(args.out or f"reports/runs/{args.experiment}")
     metrics = run_experiment(
         args.experiment, out, quick=args.quick, seed=args.seed, overrides=overrides
@@ -75,7 +83,12 @@ def _cmd_devices(args: argparse.Namespace) -> int:
 def _cmd_train_depth(args: argparse.Namespace) -> int:
     from labkit.depth.train import main as train_main
 
-    return train_main(member=args.member, quick=args.quick, model_dir=args.model_dir)
+    return train_main(
+        member=args.member,
+        quick=args.quick,
+        model_dir=args.model_dir,
+        overrides=_overrides(args.set),
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -111,6 +124,13 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--member", help="one member (default: all three)")
     t.add_argument("--quick", action="store_true", help="tiny run, written to reports/cache")
     t.add_argument("--model-dir", help="output folder (default data/models)")
+    t.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a value of experiments/train_depth.toml (e.g. device=cuda), repeatable",
+    )
     t.set_defaults(func=_cmd_train_depth)
     return p
 

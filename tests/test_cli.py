@@ -77,3 +77,14 @@ def test_datasets_command_lists_every_dataset(capsys):
     out = capsys.readouterr().out
     for name in ("tum_rgbd", "redwood_synthetic", "icl_nuim", "realsense_d435"):
         assert name in out
+
+
+def test_train_depth_takes_overrides_and_names_bad_ones(capsys):
+    """train-depth --set reaches its config; an unknown key or a bad device stops at once."""
+    pytest.importorskip("torch")
+    assert cli.main(["train-depth", "--quick", "--set", "no_such_key=1"]) == 2
+    assert "no key 'no_such_key'" in capsys.readouterr().err
+    assert cli.main(["train-depth", "--quick", "--set", "device=tpu"]) == 2
+    assert "device='tpu'" in capsys.readouterr().err
+    assert cli.main(["train-depth", "--quick", "--set", "device"]) == 2
+    assert "expected key=value" in capsys.readouterr().err

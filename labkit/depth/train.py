@@ -635,6 +635,8 @@ def main(
     for n in names:
         if n not in BUILTIN_MEMBERS:
             raise ConfigError(f"--member {n!r}: choose one of {list(BUILTIN_MEMBERS)}")
+    training_device(str(config.get("device", "cpu")))  # bad options fail before rendering
+    training_precision(str(config.get("precision", "fp32")))
     out = Path(model_dir) if model_dir else MODEL_DIR
     if quick and model_dir is None:
         out = CACHE_DIR.parent / "depth_models_quick"  # never overwrite the shipped weights
