@@ -48,11 +48,14 @@ def load_config(
     overrides: dict[str, Any] | None = None,
     *,
     quick: bool = False,
-    seed: int = 0,
+    seed: int | None = None,
     config_dir: Path | None = None,
 ) -> dict[str, Any]:
     """The config of experiment ``name``: its TOML, then ``[quick]`` values when ``quick``,
-    then ``overrides``. Unknown override keys raise, naming the keys the config has."""
+    then ``overrides``. Unknown override keys raise, naming the keys the config has.
+
+    ``config["seed"]`` is ``seed`` when given, else the TOML's (or an override's) ``seed``,
+    else 0; a ``seed`` that disagrees with an overridden ``seed`` raises."""
     path = (config_dir or CONFIG_DIR) / f"{name.replace('-', '_')}.toml"
     if not path.is_file():
         raise ConfigError(f"experiment {name!r} has no config file {path}")
@@ -69,7 +72,14 @@ def load_config(
             )
         config[key] = value
     config["quick"] = bool(quick)
-    config["seed"] = int(seed)
+    if seed is None:
+        config["seed"] = int(config.get("seed", 0))
+    else:
+        if "seed" in (overrides or {}) and int(overrides["seed"]) != int(seed):
+            raise ConfigError(
+                f"seed={seed} and --set seed={overrides['seed']} disagree; give one of them"
+            )
+        config["seed"] = int(seed)
     return config
 
 

@@ -58,6 +58,18 @@ def test_config_overrides_and_quick_section(tmp_path):
     assert experiment.parse_value("sim") == "sim"
 
 
+def test_a_config_seed_is_honoured(tmp_path):
+    """A TOML ``seed`` (train-depth has one) and ``--set seed=`` reach the config; an explicit
+    ``seed`` argument wins, and one that contradicts ``--set seed=`` is refused."""
+    (tmp_path / "demo.toml").write_text("seed = 3\nsteps = 2\n")
+    assert experiment.load_config("demo", config_dir=tmp_path)["seed"] == 3
+    assert experiment.load_config("demo", {"seed": 5}, config_dir=tmp_path)["seed"] == 5
+    assert experiment.load_config("demo", seed=7, config_dir=tmp_path)["seed"] == 7
+    assert experiment.load_config("demo", {"seed": 7}, seed=7, config_dir=tmp_path)["seed"] == 7
+    with pytest.raises(ConfigError, match="seed=7 and --set seed=5 disagree"):
+        experiment.load_config("demo", {"seed": 5}, seed=7, config_dir=tmp_path)
+
+
 def test_metrics_json_is_flat_and_finite(tmp_path):
     path = experiment.write_metrics(tmp_path, {"accuracy_mm": 0.8, "points": 12, "name": "x"})
     assert json.loads(path.read_text())["points"] == 12
