@@ -203,3 +203,24 @@ def test_object_weight_and_device_options_fail_clearly(tmp_path):
                         data, verbose=False)
     assert card["object_weight"] == 4.0 and "4.0x" in card["loss"]
     assert card["device"] == "cpu"
+
+
+def test_training_is_reproducible_per_seed(tmp_path):
+    """The same config and seed give the same weights bit for bit; another seed does not."""
+    data = render_dataset(0, 0, seed=9700, split="test", size=(64, 48), cache_dir=None,
+                          n_vignettes=3, vignette_views=1)
+    config = {
+        "render_width": 64, "render_height": 48, "data_seed": 9700, "n_rooms": 0,
+        "views_per_room": 0, "heldout_seed": 9700, "heldout_rooms": 0, "heldout_views": 0,
+        "steps": 4, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
+        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
+        "object_weight": 3.0,
+    }
+    states = []
+    for run, seed in (("a", 0), ("b", 0), ("c", 1)):
+        train_member("dilated_cnn_128x96", {**config, "seed": seed}, tmp_path / run, data,
+                     data, verbose=False)
+        blob = torch.load(tmp_path / run / "dilated_cnn_128x96.pt", weights_only=True)
+        states.append(blob["state_dict"])
+    assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
+    assert not all(torch.equal(states[0][k], states[2][k]) for k in states[0])
