@@ -268,9 +268,13 @@ def _object_mask(region: np.ndarray) -> np.ndarray:
     return (region >= 0) & ~np.isin(region, room)
 
 
-def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np.float32):
-    """Network inputs (N, 3, h, w) ``dtype``, targets (N, h, w) float32 (0 = invalid) and
-    object masks (N, h, w) bool (all False where ``data`` has no ``region``)."""
+def _prepare(
+    data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np.float32,
+    objects: bool = False,
+):
+    """Network inputs (N, 3, h, w) ``dtype``, targets (N, h, w) float32 (0 = invalid) and,
+    with ``objects``, object masks (N, h, w) bool (all False where ``data`` has no
+    ``region``; else None)."""
     import cv2
 
     X = T = O = None
@@ -281,7 +285,7 @@ def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np
         if X is None:  # filled in place: no float32 copy of the whole set next to it
             X = np.empty((len(data["rgb"]), 3, h, w), dtype)
             T = np.empty((len(data["rgb"]), h, w), np.float32)
-            O = np.zeros((len(data["rgb"]), h, w), bool)
+            O = np.zeros((len(data["rgb"]), h, w), bool) if objects else None
         d = cv2.resize(depth, (w, h), interpolation=cv2.INTER_NEAREST)
         if output_kind == "relative_disparity":
             t = np.where(d > 0, 1.0 / np.maximum(d, 1e-3), 0.0)
@@ -289,7 +293,7 @@ def _prepare(data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np
             t = d
         X[i] = x
         T[i] = t
-        if regions is not None:
+        if O is not None and regions is not None:
             r = cv2.resize(regions[i].astype(np.int16), (w, h), interpolation=cv2.INTER_NEAREST)
             O[i] = _object_mask(r)
     return X, T, O
@@ -441,6 +445,17 @@ def training_precision(precision: str, device: str = "cpu") -> str:
     return precision
 
 
+def _training_options(config: dict[str, Any]) -> tuple[str, str, float]:
+    """``(device, precision, object_weight)`` of a train-depth config, checked (a bad value
+    raises :class:`ConfigError` naming it)."""
+    device = training_device(str(config.get("device", "cpu")))
+    precision = training_precision(str(config.get("precision", "fp32")), device)
+    object_weight = float(config.get("object_weight", 1.0))
+    if object_weight <= 0:
+        raise ConfigError(f"train-depth: object_weight={object_weight}; need > 0 (1 = no extra)")
+    return device, precision, object_weight
+
+
 def train_member(
     name: str,
     config: dict[str, Any],
@@ -458,6 +473,7 @@ def train_member(
     torch.manual_seed(int(config.get("seed", 0)))
     rng = np.random.default_rng(int(config.get("seed", 0)))
     spec = dict(BUILTIN_MEMBERS[name], name=name)
+    device, precision, object_weight = _training_options(config)  # before any rendering
     size = (int(config["render_width"]), int(config["render_height"]))
     t_render = time.perf_counter()
     if train_data is None:
@@ -469,13 +485,10 @@ def train_member(
     net = model.net
     # inputs kept in float16 (half the memory of 10k frames; normalised values in about
     # [-2.2, 2.7] keep 3 significant digits), cast back to float32 per batch
-    X, T, O = _prepare(train_data, model.preprocess, model.output_kind, np.float16)
-    X, T, O = torch.from_numpy(X), torch.from_numpy(T), torch.from_numpy(O)
-    object_weight = float(config.get("object_weight", 1.0))
-    if object_weight <= 0:
-        raise ConfigError(f"train-depth: object_weight={object_weight}; need > 0 (1 = no extra)")
-    device = training_device(str(config.get("device", "cpu")))
-    precision = training_precision(str(config.get("precision", "fp32")), device)
+    weighted = object_weight != 1.0
+    X, T, O = _prepare(train_data, model.preprocess, model.output_kind, np.float16, weighted)
+    X, T = torch.from_numpy(X), torch.from_numpy(T)
+    O = torch.from_numpy(O) if weighted else None
     channels_last = bool(
         config.get("member_channels_last", {}).get(name, config.get("channels_last", False))
     )
@@ -498,22 +511,24 @@ def train_member(
     net.train()
     for step in range(1, steps + 1):
         idx = torch.from_numpy(rng.integers(0, len(X), bs))
-        x, t, o = X[idx].float(), T[idx], O[idx]
+        x, t = X[idx].float(), T[idx]
         # augmentation: horizontal flip, brightness / contrast jitter (in normalised space)
         flip = torch.from_numpy(rng.uniform(size=bs) < 0.5)
         x[flip] = x[flip].flip(-1)
         t = torch.where(flip[:, None, None], t.flip(-1), t)
-        o = torch.where(flip[:, None, None], o.flip(-1), o)
         gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
         bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
         x = x * gain + bias
-        x, t, o = x.to(device), t.to(device), o.to(device)
+        x, t = x.to(device), t.to(device)
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
         with torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16"):
             pred = net(x)[:, 0]
         pred = pred.float()  # the loss in float32
-        w = None if object_weight == 1.0 else 1.0 + (object_weight - 1.0) * o.float()
+        w = None
+        if weighted:  # object pixels weigh object_weight, the rest 1
+            o = torch.where(flip[:, None, None], O[idx].flip(-1), O[idx]).to(device)
+            w = 1.0 + (object_weight - 1.0) * o.float()
         loss = ssi_loss(
             pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]), w
         )
@@ -581,8 +596,7 @@ def train_member(
             "scale-and-shift-invariant MSE in "
             + ("disparity" if spec["output_kind"] == "relative_disparity" else "depth")
             + f" space + {config['grad_weight']} x {config['grad_scales']}-scale gradient matching"
-            + (f"; object pixels weighted {object_weight}x in the data term"
-               if object_weight != 1.0 else "")
+            + (f"; object pixels weighted {object_weight}x in the data term" if weighted else "")
         ),
         "object_weight": object_weight,
         "steps": steps,
@@ -635,8 +649,7 @@ def main(
     for n in names:
         if n not in BUILTIN_MEMBERS:
             raise ConfigError(f"--member {n!r}: choose one of {list(BUILTIN_MEMBERS)}")
-    training_device(str(config.get("device", "cpu")))  # bad options fail before rendering
-    training_precision(str(config.get("precision", "fp32")))
+    _training_options(config)  # bad options fail before rendering
     out = Path(model_dir) if model_dir else MODEL_DIR
     if quick and model_dir is None:
         out = CACHE_DIR.parent / "depth_models_quick"  # never overwrite the shipped weights

@@ -14,6 +14,16 @@ from labkit.depth.train import render_dataset, ssi_loss, train_member  # noqa: E
 from labkit.errors import ConfigError  # noqa: E402
 
 
+def _tiny_config(seed: int, steps: int, **extra) -> dict:
+    """A train-depth config for a few fp32 steps on 64x48 vignettes of ``seed``."""
+    return {
+        "render_width": 64, "render_height": 48, "data_seed": seed, "n_rooms": 0,
+        "views_per_room": 0, "heldout_seed": seed, "heldout_rooms": 0, "heldout_views": 0,
+        "steps": steps, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
+        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32", **extra,
+    }
+
+
 def test_ssi_loss_is_invariant_to_positive_scale_and_shift_only():
     g = torch.Generator().manual_seed(0)
     t = torch.rand(2, 24, 32, generator=g) + 0.5
@@ -87,12 +97,7 @@ def test_a_diverging_training_stops_with_an_error(tmp_path, monkeypatch):
 
     data = render_dataset(0, 0, seed=9400, split="test", size=(64, 48), cache_dir=None,
                           n_vignettes=2, vignette_views=1)
-    config = {
-        "render_width": 64, "render_height": 48, "data_seed": 9400, "n_rooms": 0,
-        "views_per_room": 0, "heldout_seed": 9400, "heldout_rooms": 0, "heldout_views": 0,
-        "steps": 5, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
-        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
-    }
+    config = _tiny_config(9400, steps=5)
     monkeypatch.setattr(tr, "ssi_loss", lambda pred, *a: pred.mean() * float("nan"))
     with pytest.raises(ConfigError, match="diverged at step 1.*precision=fp32"):
         tr.train_member("dilated_cnn_128x96", config, tmp_path, data, data, verbose=False)
@@ -190,13 +195,7 @@ def test_object_weight_and_device_options_fail_clearly(tmp_path):
             training_device("cuda")
     data = render_dataset(0, 0, seed=9400, split="test", size=(64, 48), cache_dir=None,
                           n_vignettes=2, vignette_views=1)
-    config = {
-        "render_width": 64, "render_height": 48, "data_seed": 9400, "n_rooms": 0,
-        "views_per_room": 0, "heldout_seed": 9400, "heldout_rooms": 0, "heldout_views": 0,
-        "steps": 3, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
-        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
-        "object_weight": 0.0,
-    }
+    config = _tiny_config(9400, steps=3, object_weight=0.0)
     with pytest.raises(ConfigError, match="object_weight=0.0"):
         train_member("dilated_cnn_128x96", config, tmp_path, data, data, verbose=False)
     card = train_member("dilated_cnn_128x96", {**config, "object_weight": 4.0}, tmp_path, data,
@@ -209,13 +208,7 @@ def test_training_is_reproducible_per_seed(tmp_path):
     """The same config and seed give the same weights bit for bit; another seed does not."""
     data = render_dataset(0, 0, seed=9700, split="test", size=(64, 48), cache_dir=None,
                           n_vignettes=3, vignette_views=1)
-    config = {
-        "render_width": 64, "render_height": 48, "data_seed": 9700, "n_rooms": 0,
-        "views_per_room": 0, "heldout_seed": 9700, "heldout_rooms": 0, "heldout_views": 0,
-        "steps": 4, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
-        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
-        "object_weight": 3.0,
-    }
+    config = _tiny_config(9700, steps=4, object_weight=3.0)
     states = []
     for run, seed in (("a", 0), ("b", 0), ("c", 1)):
         train_member("dilated_cnn_128x96", {**config, "seed": seed}, tmp_path / run, data,
