@@ -15,10 +15,15 @@ rooms (``python -m labkit train-depth``); their weights live in ``data/models/<n
 ========================  ===================  ==============================================
 name                      output               architecture
 ========================  ===================  ==============================================
-``unet_s_256x192``        relative disparity   5-level U-Net, stride-2 stem, skip concat
+``unet_s_256x192``        relative depth       5-level U-Net, stride-2 stem, skip concat
 ``resnet_lite_160x120``   relative depth       residual encoder to 1/8, FPN-style decoder
-``dilated_cnn_128x96``    relative disparity   1/4-res trunk of dilated convs (1, 2, 4, 8)
+``dilated_cnn_128x96``    relative depth       1/4-res trunk of dilated convs (1, 2, 4, 8)
 ========================  ===================  ==============================================
+
+All three predict relative *depth*: the study's merged-depth normalisation flips a disparity
+output linearly, which is not affine in depth, so even a perfect disparity member leaves the
+study's linear correction a floor of error (see ``labkit.depth.study.oracle_prediction``).
+Trained as disparity, the U-Net and the dilated net did worse on the foreground.
 """
 
 from __future__ import annotations
@@ -400,7 +405,7 @@ BUILTIN_MEMBERS: dict[str, dict[str, Any]] = {
         "arch": "unet_s",
         "arch_kwargs": {"widths": [16, 24, 32, 48, 64], "coords": True},
         "preprocess": {"input_size": [256, 192], "multiple_of": 32},
-        "output_kind": "relative_disparity",
+        "output_kind": "relative_depth",
         "role": "midas_like",
     },
     "resnet_lite_160x120": {
@@ -414,7 +419,7 @@ BUILTIN_MEMBERS: dict[str, dict[str, Any]] = {
         "arch": "dilated_cnn",
         "arch_kwargs": {"width": 40, "dilations": [1, 2, 4, 8, 1], "coords": True},
         "preprocess": {"input_size": [128, 96], "multiple_of": 4},
-        "output_kind": "relative_disparity",
+        "output_kind": "relative_depth",
         "role": "secondary_b",
     },
 }

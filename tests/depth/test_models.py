@@ -66,6 +66,6 @@ def test_shipped_weights_beat_constant_depth(name, heldout):
 def test_default_ensemble_weights_by_role():
     ens = default_ensemble(threads=1)
     assert ens.weights == [5.0, 1.0, 1.0]
-    assert ens.members[0].output_kind == "relative_disparity"  # the MiDaS-like role
+    assert [m.name for m in ens.members] == list(BUILTIN_MEMBERS)  # midas_like role first
     ens2 = default_ensemble(weights={"secondary_b": 0.0, "midas_like": 3.0}, threads=1)
     assert ens2.weights == [3.0, 1.0, 0.0]
