@@ -272,9 +272,9 @@ def _prepare(
     data: dict[str, np.ndarray], preprocess, output_kind: str, dtype=np.float32,
     objects: bool = False,
 ):
-    """Network inputs (N, 3, h, w) ``dtype``, targets (N, h, w) float32 (0 = invalid) and,
-    with ``objects``, object masks (N, h, w) bool (all False where ``data`` has no
-    ``region``; else None)."""
+    """Network inputs (N, 3, h, w) ``dtype``, targets (N, h, w) float32 (0 = invalid) and
+    object masks (N, h, w) bool: None unless ``objects``, all False where ``data`` has no
+    ``region``."""
     import cv2
 
     X = T = O = None
@@ -527,7 +527,8 @@ def train_member(
         pred = pred.float()  # the loss in float32
         w = None
         if weighted:  # object pixels weigh object_weight, the rest 1
-            o = torch.where(flip[:, None, None], O[idx].flip(-1), O[idx]).to(device)
+            o = O[idx]
+            o = torch.where(flip[:, None, None], o.flip(-1), o).to(device)
             w = 1.0 + (object_weight - 1.0) * o.float()
         loss = ssi_loss(
             pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]), w
