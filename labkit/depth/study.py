@@ -12,7 +12,8 @@ per frame from the known far-wall distance), and errors ``(real - corrected) / r
 sampled every ``grid_step_px`` = 50 px.
 
 Outputs in ``out_dir``: ``table_3_1.csv`` (the study's Table 3.1 analogue), ``alignment.csv``
-(methods and normalisations compared), ``temporal.csv``, ``regions.csv``, ``timing.csv``,
+(methods and normalisations compared: the mean error per environment and over the
+foreground objects), ``temporal.csv`` (the same per averaging window), ``regions.csv``, ``timing.csv``,
 ``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv`` (the same
 protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`), the
 figures (PNG) and the metrics returned to ``metrics.json``.
@@ -298,12 +299,15 @@ def _region_row(env: int, region: str, s: dict[str, Any]) -> dict[str, Any]:
     }
 
 
-def _comparison_row(kind: str, name: str, per_env) -> dict[str, Any]:
+def _comparison_row(kind: str, name: str, per_env, foreground=None) -> dict[str, Any]:
+    """One row of the comparison table: the error per environment, its mean, and the mean of
+    the foreground-object errors (NaN where not measured)."""
     return {
         "kind": kind,
         "name": name,
         **{f"env{i + 1}": x for i, x in enumerate(per_env)},
         "mean": float(np.mean(per_env)),
+        "foreground_mean": float(np.mean(foreground)) if foreground else float("nan"),
     }
 
 
@@ -333,10 +337,11 @@ def heldout_sequences(
     -------
     pandas.DataFrame, one row per scene: ``scene``, ``wall_m``, ``n_frames``,
     ``avg_abs_err_pct``, ``foreground_abs_err_pct`` (NaN with under ``min_fg_points``
-    foreground grid points),
-    ``fg_fraction``; ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and
-    ``foreground_abs_err_pct_mean`` (over scenes with foreground), the medians
-    ``*_median`` and ``skipped_scenes``.
+    foreground grid points), the same with the reduced-major-axis scale
+    (``avg_abs_err_rma_pct``, ``foreground_abs_err_rma_pct``) and ``fg_fraction``;
+    ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and ``foreground_abs_err_pct_mean``
+    (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*``, and
+    ``skipped_scenes``.
     """
     import pandas as pd
 
@@ -367,32 +372,32 @@ def heldout_sequences(
             skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as in
             continue  # the study, which needs the wall in view
         preds = [ensemble.predict(f.rgb) for f in frames]
-        corr = _study_correct(preds, reals, walls, n_sf)[1]
         fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
-        s_all = _pooled_stats(reals, corr, grid)
-        s_fg = _pooled_stats(reals, corr, grid, fg)
-        rows.append(
-            {
-                "scene": int(seed) + i,
-                "wall_m": wall,
-                "n_frames": n,
-                "avg_abs_err_pct": s_all["abs_mean_pct"],
-                "foreground_abs_err_pct": (
-                    s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
-                ),
-                "fg_fraction": float(np.mean([m.mean() for m in fg])),
-            }
-        )
+        row = {"scene": int(seed) + i, "wall_m": wall, "n_frames": n}
+        for est, tag in (("polyfit", ""), ("rma", "_rma")):
+            corr = _study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1]
+            s_all = _pooled_stats(reals, corr, grid)
+            s_fg = _pooled_stats(reals, corr, grid, fg)
+            row[f"avg_abs_err{tag}_pct"] = s_all["abs_mean_pct"]
+            row[f"foreground_abs_err{tag}_pct"] = (
+                s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
+            )
+        row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
+        rows.append(row)
     df = pd.DataFrame(rows)
     df.attrs["skipped_scenes"] = skipped
-    df.attrs["avg_abs_err_pct_mean"] = float(df.avg_abs_err_pct.mean())
-    fgv = df.foreground_abs_err_pct.dropna()
-    df.attrs["foreground_abs_err_pct_mean"] = float(fgv.mean()) if len(fgv) else float("nan")
-    # the per-scene errors are heavy-tailed (a scene whose scale fails scores 100-300 %)
-    df.attrs["avg_abs_err_pct_median"] = float(df.avg_abs_err_pct.median())
-    df.attrs["foreground_abs_err_pct_median"] = (
-        float(fgv.median()) if len(fgv) else float("nan")
-    )
+    for tag in ("", "_rma"):
+        allv = df[f"avg_abs_err{tag}_pct"]
+        fgv = df[f"foreground_abs_err{tag}_pct"].dropna()
+        df.attrs[f"avg_abs_err{tag}_pct_mean"] = float(allv.mean())
+        df.attrs[f"foreground_abs_err{tag}_pct_mean"] = (
+            float(fgv.mean()) if len(fgv) else float("nan")
+        )
+        # the per-scene errors are heavy-tailed (a scene whose scale fails scores 100-300 %)
+        df.attrs[f"avg_abs_err{tag}_pct_median"] = float(allv.median())
+        df.attrs[f"foreground_abs_err{tag}_pct_median"] = (
+            float(fgv.median()) if len(fgv) else float("nan")
+        )
     return df
 
 
@@ -424,6 +429,10 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     norm_errs = {n: [] for n in config["normalisations"]}
     method_errs = {m: [] for m in config["align_methods"]}
     temporal_errs = {int(k): [] for k in config["temporal_k"]}
+    # the same comparisons on the foreground objects (environments that have them in view)
+    norm_fg = {n: [] for n in norm_errs}
+    method_fg = {m: [] for m in method_errs}
+    temporal_fg = {k: [] for k in temporal_errs}
     fg_errs, gt_errs = [], []
     # the method's floor: the study's correction applied to a perfect relative prediction
     oracle_errs = {k: {"all": [], "foreground": []} for k in ORACLES}
@@ -495,11 +504,19 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             s = pooled(corrected, [f.object_id == tid for f in frames], grid=max(step // 5, 2))
             metrics[f"trap_{trap}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
             region_rows.append(_region_row(env, f"trap: {trap}", s))
+        fg_idx = REGIONS.index("foreground")
+        fg_masks = [ri == fg_idx for ri in region_idx]
+
+        def add(errs, fgs, key, corr, fg_masks=fg_masks):
+            errs[key].append(pooled(corr)["abs_mean_pct"])
+            s = pooled(corr, fg_masks)
+            if s["n"]:
+                fgs[key].append(s["abs_mean_pct"])
+
         # normalisations, each with the study's correction
         for n, preds in merged.items():
-            norm_errs[n].append(pooled(study_correction(preds)[1])["abs_mean_pct"])
+            add(norm_errs, norm_fg, n, study_correction(preds)[1])
         # oracles: exact depth as a perfect relative-depth or relative-disparity member
-        fg_idx = REGIONS.index("foreground")
         for kind, od in oracle_errs.items():
             preds = [
                 oracle_prediction(f.gt_depth, kind, ens.normalisation, ens.common_max_m)
@@ -507,7 +524,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             ]
             og = study_correction(preds)[1]
             od["all"].append(pooled(og)["abs_mean_pct"])
-            s = pooled(og, [ri == fg_idx for ri in region_idx])
+            s = pooled(og, fg_masks)
             if s["n"]:
                 od["foreground"].append(s["abs_mean_pct"])
         # alignment methods on the main merged prediction
@@ -531,11 +548,10 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 raise ConfigError(
                     f"align_methods: unknown {meth!r}; choose from {al.ALIGN_METHODS}"
                 )
-            method_errs[meth].append(pooled(corr)["abs_mean_pct"])
+            add(method_errs, method_fg, meth, corr)
         # temporal averaging of the merged prediction, then the study's correction
         for k in temporal_errs:
-            corr = study_correction(al.temporal_average(main, k))[1]
-            temporal_errs[k].append(pooled(corr)["abs_mean_pct"])
+            add(temporal_errs, temporal_fg, k, study_correction(al.temporal_average(main, k))[1])
 
         # ---- figures of this environment
         f0 = frames[fig_frame]
@@ -580,13 +596,18 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     for reg in ("wall", "floor"):
         sub = regions[(regions.region == reg) & (regions.n_points > 0)]
         metrics[f"{reg}_abs_err_pct_mean"] = float(sub.avg_abs_err_pct.mean()) if len(sub) else -1.0
+    def fg_mean(v):
+        return float(np.mean(v)) if v else -1.0
+
     a_rows = []
     for meth, v in method_errs.items():
         metrics[f"align_{meth}_abs_err_pct_mean"] = float(np.mean(v))
-        a_rows.append(_comparison_row("alignment", meth, v))
+        metrics[f"align_{meth}_foreground_abs_err_pct_mean"] = fg_mean(method_fg[meth])
+        a_rows.append(_comparison_row("alignment", meth, v, method_fg[meth]))
     for n, v in norm_errs.items():
         metrics[f"norm_{n}_abs_err_pct_mean"] = float(np.mean(v))
-        a_rows.append(_comparison_row("normalisation (study correction)", n, v))
+        metrics[f"norm_{n}_foreground_abs_err_pct_mean"] = fg_mean(norm_fg[n])
+        a_rows.append(_comparison_row("normalisation (study correction)", n, v, norm_fg[n]))
     for kind, od in oracle_errs.items():
         metrics[f"oracle_{kind}_abs_err_pct_mean"] = float(np.mean(od["all"]))
         metrics[f"oracle_{kind}_foreground_abs_err_pct_mean"] = (
@@ -594,7 +615,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         )
         a_rows.append(
             _comparison_row(
-                "oracle: exact relative prediction, study correction", f"oracle_{kind}", od["all"]
+                "oracle: exact relative prediction, study correction", f"oracle_{kind}",
+                od["all"], od["foreground"],
             )
         )
     alignment = pd.DataFrame(a_rows)
@@ -605,12 +627,14 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     base = float(np.mean(temporal_errs[min(temporal_errs)]))
     for k, v in temporal_errs.items():
         metrics[f"temporal_k{k}_abs_err_pct_mean"] = float(np.mean(v))
+        metrics[f"temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(temporal_fg[k])
         t_rows.append(
             {
                 "k_frames": k,
                 **{f"env{i + 1}": x for i, x in enumerate(v)},
                 "mean": float(np.mean(v)),
                 "gain_pct_points": base - float(np.mean(v)),
+                "foreground_mean": fg_mean(temporal_fg[k]),
             }
         )
     temporal = pd.DataFrame(t_rows)
@@ -703,10 +727,20 @@ def summary(res: StudyResult) -> str:
     meths = {
         k.removeprefix("align_").removesuffix("_abs_err_pct_mean"): v
         for k, v in m.items()
-        if k.startswith("align_") and k.endswith("_abs_err_pct_mean")
+        if k.startswith("align_") and k.endswith("_abs_err_pct_mean") and "_foreground_" not in k
     }
     order = sorted(meths, key=meths.get)
-    ks = sorted(int(k.split("_k")[1].split("_")[0]) for k in m if k.startswith("temporal_k"))
+    ks = sorted(
+        int(k.removeprefix("temporal_k").removesuffix("_abs_err_pct_mean"))
+        for k in m
+        if k.startswith("temporal_k") and k.endswith("_abs_err_pct_mean")
+        and "_foreground_" not in k
+    )
+
+    def fg(key):
+        v = m.get(key, -1.0)
+        return f" (foreground {v:.1f} %)" if v >= 0 else ""
+
     temporal = ", ".join(f"k={k}: {m[f'temporal_k{k}_abs_err_pct_mean']:.2f} %" for k in ks)
     text = (
         f"Study correction (merged-depth, {m['weights']}): mean absolute error {envs}; "
@@ -714,7 +748,8 @@ def summary(res: StudyResult) -> str:
         f"({m['avg_abs_err_vs_gt_pct_mean']:.1f} % against exact ground truth); foreground "
         f"{m['foreground_abs_err_pct_mean']:.1f} %, wall {m['wall_abs_err_pct_mean']:.1f} %, floor "
         f"{m['floor_abs_err_pct_mean']:.1f} %. Alignment methods, best first: "
-        + ", ".join(f"{k} {meths[k]:.2f} %" for k in order)
+        + ", ".join(f"{k} {meths[k]:.2f} %{fg(f'align_{k}_foreground_abs_err_pct_mean')}"
+                    for k in order)
         + f". Temporal averaging before the correction: {temporal} (best k={m['temporal_best_k']},"
         f" gain {m['temporal_gain_pct_points']:.2f} percentage points). Ensemble inference "
         f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "

@@ -299,6 +299,22 @@ def _prepare(
     return X, T, O
 
 
+def _illumination_field(x, rng: np.random.Generator, amplitude: float, offset):
+    """Multiply each image of the normalised batch ``x`` (B, 3, h, w) by a smooth random
+    brightness field: a 3 x 4 grid of factors ``1 + u``, ``u`` uniform in ``+-a`` with ``a``
+    uniform in ``[0, amplitude]`` per image, bilinearly interpolated over the image (uneven
+    lighting and vignetting, which the depth target does not follow)."""
+    import torch
+    import torch.nn.functional as F
+
+    b = x.shape[0]
+    a = rng.uniform(0.0, amplitude, (b, 1, 1, 1))
+    grid = 1.0 + a * rng.uniform(-1.0, 1.0, (b, 1, 3, 4))
+    f = F.interpolate(torch.from_numpy(grid.astype(np.float32)), size=x.shape[2:],
+                      mode="bilinear", align_corners=True)
+    return x * f + offset * (f - 1.0)
+
+
 # --------------------------------------------------------------------------------------------
 # Loss
 # --------------------------------------------------------------------------------------------
@@ -486,6 +502,18 @@ def train_member(
     # inputs kept in float16 (half the memory of 10k frames; normalised values in about
     # [-2.2, 2.7] keep 3 significant digits), cast back to float32 per batch
     weighted = object_weight != 1.0
+    illumination = float(config.get("illumination_aug", 0.0))
+    if not 0.0 <= illumination < 1.0:
+        raise ConfigError(
+            f"train-depth: illumination_aug={illumination}; use 0 (off) to below 1 (the "
+            "largest relative brightness change of the smooth illumination field)"
+        )
+    # a brightness factor f on the [0, 1] image is x * f + (mean / std) * (f - 1) on the
+    # normalised input x = (image - mean) / std
+    pre = model.preprocess
+    offset = torch.tensor(
+        [m / s for m, s in zip(pre.mean, pre.std, strict=True)], dtype=torch.float32
+    )[None, :, None, None]
     X, T, O = _prepare(train_data, model.preprocess, model.output_kind, np.float16, weighted)
     X, T = torch.from_numpy(X), torch.from_numpy(T)
     O = torch.from_numpy(O) if weighted else None
@@ -519,6 +547,8 @@ def train_member(
         gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
         bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
         x = x * gain + bias
+        if illumination > 0:
+            x = _illumination_field(x, rng, illumination, offset)
         x, t = x.to(device), t.to(device)
         if channels_last:
             x = x.contiguous(memory_format=torch.channels_last)
@@ -600,6 +630,9 @@ def train_member(
             + (f"; object pixels weighted {object_weight}x in the data term" if weighted else "")
         ),
         "object_weight": object_weight,
+        "augmentation": "horizontal flip, brightness x0.8-1.2, offset +-0.2 (normalised)"
+        + (f", smooth illumination field up to +-{illumination:g}" if illumination else ""),
+        "illumination_aug": illumination,
         "steps": steps,
         "batch_size": bs,
         "lr": float(config["lr"]),

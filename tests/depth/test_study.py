@@ -83,6 +83,18 @@ def test_study_quick(tmp_path):
     for meth in ("study", "study_rma", "lsq_depth", "lsq_disparity", "median"):
         value = on_disk[f"align_{meth}_abs_err_pct_mean"]
         assert f"{meth} {value:.2f} %" in text, (meth, text)
+        fg = on_disk[f"align_{meth}_foreground_abs_err_pct_mean"]
+        assert 0 < fg < 500 and f"(foreground {fg:.1f} %)" in text, (meth, fg)
+    # the comparison's foreground column is the study's own foreground error for its row
+    assert on_disk["align_study_foreground_abs_err_pct_mean"] == pytest.approx(
+        on_disk["foreground_abs_err_pct_mean"]
+    )
+    assert on_disk["temporal_k1_foreground_abs_err_pct_mean"] == pytest.approx(
+        on_disk["foreground_abs_err_pct_mean"]
+    )
+    assert on_disk["norm_merged_depth_foreground_abs_err_pct_mean"] == pytest.approx(
+        on_disk["foreground_abs_err_pct_mean"]
+    )
     # exact depth through the study's correction is nearly perfect (reference noise only)
     assert on_disk["oracle_depth_abs_err_pct_mean"] < 5.0
     assert on_disk["oracle_depth_abs_err_pct_mean"] < on_disk["oracle_disparity_abs_err_pct_mean"]
@@ -100,6 +112,10 @@ def test_study_quick(tmp_path):
     assert len(held) == 2 and held.scene.min() >= 7000
     for name in ("table_3_1.csv", "alignment.csv", "temporal.csv", "timing.csv"):
         assert (out / name).is_file(), name
+    comp = pd.read_csv(out / "alignment.csv").set_index("name")
+    assert comp.loc["study_rma", "foreground_mean"] == pytest.approx(
+        on_disk["align_study_rma_foreground_abs_err_pct_mean"]
+    )
     pngs = sorted(p.name for p in out.glob("*.png"))
     for name in (
         "rgb_reference_prediction.png",
@@ -146,6 +162,12 @@ def test_heldout_sequences_follow_the_study_protocol():
         assert 0 <= r.avg_abs_err_pct < 1000 and 0 <= r.fg_fraction <= 1
     assert set(df.attrs["skipped_scenes"]).isdisjoint(df.scene)
     assert df.attrs["avg_abs_err_pct_mean"] == pytest.approx(df.avg_abs_err_pct.mean())
+    # the reduced-major-axis scale beside the study's: a different, finite correction
+    assert df.attrs["avg_abs_err_rma_pct_median"] == pytest.approx(
+        df.avg_abs_err_rma_pct.median()
+    )
+    assert np.isfinite(df.avg_abs_err_rma_pct).all()
+    assert not np.allclose(df.avg_abs_err_rma_pct, df.avg_abs_err_pct)
     again = heldout_sequences(ens, cfg, n_scenes=3, seed=7000)
     assert again.equals(df)
     with pytest.raises(ConfigError, match="n_scenes=0"):

@@ -217,3 +217,42 @@ def test_training_is_reproducible_per_seed(tmp_path):
         states.append(blob["state_dict"])
     assert all(torch.equal(states[0][k], states[1][k]) for k in states[0])
     assert not all(torch.equal(states[0][k], states[2][k]) for k in states[0])
+
+
+def test_illumination_augmentation_is_a_smooth_brightness_factor(tmp_path):
+    """The field multiplies the [0, 1] image by a factor within 1 +- amplitude, the same in
+    every channel and smooth across the image; 0 leaves training unchanged; out of range
+    fails naming the key."""
+    from labkit.depth.models import IMAGENET_MEAN, IMAGENET_STD
+    from labkit.depth.train import _illumination_field
+
+    mean = torch.tensor(IMAGENET_MEAN)[None, :, None, None]
+    std = torch.tensor(IMAGENET_STD)[None, :, None, None]
+    img = torch.rand(4, 3, 48, 64, generator=torch.Generator().manual_seed(0)) * 0.8 + 0.1
+    x = (img - mean) / std
+    y = _illumination_field(x, np.random.default_rng(0), 0.3, mean / std)
+    factor = (y * std + mean) / img  # back in image space
+    assert torch.allclose(factor[:, 0], factor[:, 1], atol=1e-4)
+    assert torch.allclose(factor[:, 0], factor[:, 2], atol=1e-4)
+    assert factor.min() >= 0.7 - 1e-4 and factor.max() <= 1.3 + 1e-4
+    assert (factor.amax((1, 2, 3)) - factor.amin((1, 2, 3))).max() > 0.02  # not constant
+    # smooth: neighbouring pixels differ by far less than the field's range
+    assert (factor[..., 1:] - factor[..., :-1]).abs().max() < 0.05
+    data = render_dataset(0, 0, seed=9700, split="test", size=(64, 48), cache_dir=None,
+                          n_vignettes=3, vignette_views=1)
+    config = _tiny_config(9700, steps=3)
+    with pytest.raises(ConfigError, match="illumination_aug=1.5"):
+        train_member("dilated_cnn_128x96", {**config, "illumination_aug": 1.5}, tmp_path / "x",
+                     data, data, verbose=False)
+    states = {}
+    for run, amp in (("off", None), ("zero", 0.0), ("on", 0.3)):
+        extra = {} if amp is None else {"illumination_aug": amp}
+        card = train_member("dilated_cnn_128x96", {**config, **extra}, tmp_path / run, data,
+                            data, verbose=False)
+        assert card["illumination_aug"] == (amp or 0.0)
+        blob = torch.load(tmp_path / run / "dilated_cnn_128x96.pt", weights_only=True)
+        states[run] = blob["state_dict"]
+    same = [torch.equal(states["off"][k], states["zero"][k]) for k in states["off"]]
+    assert all(same)  # 0 draws no random numbers: older configs train bit-identically
+    assert not all(torch.equal(states["off"][k], states["on"][k]) for k in states["off"])
+    assert "illumination" in card["augmentation"]
