@@ -13,10 +13,10 @@ sampled every ``grid_step_px`` = 50 px.
 
 Outputs in ``out_dir``: ``table_3_1.csv`` (the study's Table 3.1 analogue), ``alignment.csv``
 (methods and normalisations compared: the mean error per environment and over the
-foreground objects), ``temporal.csv`` (the same per averaging window), ``regions.csv``, ``timing.csv``,
-``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv`` (the same
-protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`), the
-figures (PNG) and the metrics returned to ``metrics.json``.
+foreground objects), ``temporal.csv`` (the same per averaging window), ``regions.csv``,
+``timing.csv``, ``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv``
+(the same protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`),
+the figures (PNG) and the metrics returned to ``metrics.json``.
 """
 
 from __future__ import annotations
