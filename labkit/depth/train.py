@@ -130,6 +130,8 @@ def level_vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
 
 
 VIGNETTE_POSES = {"approach": vignette_pose, "level": level_vignette_pose}
+#: RealSense presets whose depth intrinsics training frames can be rendered with
+TRAINING_CAMERAS = ("D435i", "D415")
 
 
 def _clear_pose(scene, rng: np.random.Generator, sample, min_median_m: float | None):
@@ -155,6 +157,7 @@ def render_dataset(
     n_vignettes: int = 0,
     vignette_views: int = 2,
     vignette_pose_kind: str = "approach",
+    camera: str = "D435i",
 ) -> dict[str, np.ndarray]:
     """Render (or load from the cache) frames of random rooms and wall-facing vignettes.
 
@@ -162,7 +165,10 @@ def render_dataset(
     ``views_per_room`` random poses each (:func:`sample_pose`), then ``n_vignettes``
     :func:`labkit.sim.random_vignette` scenes (seeds ``seed + i``) from ``vignette_views``
     poses each (``vignette_pose_kind``: ``"approach"`` = :func:`vignette_pose`, ``"level"``
-    = :func:`level_vignette_pose`).
+    = :func:`level_vignette_pose`). ``camera`` names the RealSense preset whose depth
+    intrinsics (scaled to ``size``) the frames are rendered with, colour aligned to depth as
+    the study's frames are: "D435i" (horizontal field of view 79 deg) or "D415" (58 deg, the
+    study's camera).
 
     Returns
     -------
@@ -177,7 +183,11 @@ def render_dataset(
         raise ConfigError(
             f"vignette_pose_kind={vignette_pose_kind!r}; choose one of {sorted(VIGNETTE_POSES)}"
         )
+    if camera not in TRAINING_CAMERAS:
+        raise ConfigError(f"camera={camera!r}; choose one of {list(TRAINING_CAMERAS)}")
     key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v3"
+    if camera != "D435i":  # the frames cached before the option keep their names
+        key += f"-{camera}"
     if n_vignettes:
         key += f"-vig{n_vignettes}x{vignette_views}p2"
         if vignette_pose_kind != "approach":
@@ -188,7 +198,7 @@ def render_dataset(
         if path.is_file():
             with np.load(path) as z:
                 return {k: z[k] for k in z.files}
-    intr = realsense_preset("D435i", "depth", 640, 480).scaled(*size)
+    intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
     cfg = DepthSensorConfig(intrinsics=intr)
     rgbs, depths, regions, rooms = [], [], [], []
 
@@ -241,12 +251,13 @@ def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, n
         seed = int(config["heldout_seed"])
     else:
         raise ConfigError(f"training_frames: split={split!r}; choose 'train' or 'test'")
+    camera = str(config.get("camera", "D435i"))
     parts = []
     if rooms and views:
-        parts.append(render_dataset(rooms, views, seed, split, size))
+        parts.append(render_dataset(rooms, views, seed, split, size, camera=camera))
     if vig and vviews:
         parts.append(render_dataset(0, 0, seed, split, size, n_vignettes=vig,
-                                    vignette_views=vviews))
+                                    vignette_views=vviews, camera=camera))
     level = int(config.get("n_level_vignettes", 0)) if split == "train" else 0
     # study-like level views of further vignettes (seeds after the approach ones), rendered
     # in chunks so that two processes can fill the cache side by side
@@ -254,7 +265,8 @@ def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, n
     for start in range(0, level, chunk):
         parts.append(render_dataset(0, 0, seed + vig + start, split, size,
                                     n_vignettes=min(chunk, level - start),
-                                    vignette_views=vviews, vignette_pose_kind="level"))
+                                    vignette_views=vviews, vignette_pose_kind="level",
+                                    camera=camera))
     if not parts:
         raise ConfigError(f"train-depth: no {split} frames; set n_rooms or n_vignettes above 0")
     return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
@@ -621,6 +633,7 @@ def train_member(
             "n_level_vignettes": int(config.get("n_level_vignettes", 0)),
             "n_frames": int(len(train_data["rgb"])),
             "render_size": list(size),
+            "camera": str(config.get("camera", "D435i")),
             "target": "exact ground-truth depth (sim gt_depth)",
         },
         "loss": (

@@ -256,3 +256,18 @@ def test_illumination_augmentation_is_a_smooth_brightness_factor(tmp_path):
     assert all(same)  # 0 draws no random numbers: older configs train bit-identically
     assert not all(torch.equal(states["off"][k], states["on"][k]) for k in states["off"])
     assert "illumination" in card["augmentation"]
+
+
+def test_training_frames_can_use_the_study_camera():
+    """camera="D415" renders the same poses through the study camera's narrower lens: the
+    same depth on the optical axis, a different image; an unknown camera fails clearly."""
+    kw = dict(split="test", size=(64, 48), cache_dir=None, n_vignettes=4, vignette_views=2)
+    wide = render_dataset(0, 0, seed=9800, **kw)
+    narrow = render_dataset(0, 0, seed=9800, camera="D415", **kw)
+    assert narrow["rgb"].shape == wide["rgb"].shape
+    assert not np.array_equal(narrow["rgb"], wide["rgb"])
+    centre = np.s_[:, 23:25, 31:33]
+    a, b = np.median(wide["depth"][centre], (1, 2)), np.median(narrow["depth"][centre], (1, 2))
+    assert np.mean(np.abs(a - b) / a < 0.05) >= 0.75  # same poses, same axis
+    with pytest.raises(ConfigError, match="camera='D455'"):
+        render_dataset(0, 0, seed=9800, camera="D455", **kw)
