@@ -340,7 +340,8 @@ def _standardise(x, m, n):
     return xc / sd[:, None, None]
 
 
-def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4, weight=None):
+def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4, weight=None,
+             grad_pixel_weight=None):
     """Scale-and-shift-invariant MSE plus multi-scale gradient matching.
 
     Prediction and target are standardised per image over the valid pixels (mean 0, std 1:
@@ -356,6 +357,9 @@ def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4,
     weight : (B, h, w) tensor, optional
         Per-pixel weights of the data term, ``sum(w r^2) / sum(w)`` over the valid pixels
         (the standardisation stays unweighted); e.g. more weight on objects than on walls.
+    grad_pixel_weight : (B, h, w) tensor, optional
+        Per-pixel weights of the gradient term (a pixel pair weighs the mean of its two
+        pixels' weights); e.g. flatter walls and floors than objects.
 
     Returns
     -------
@@ -372,9 +376,14 @@ def ssi_loss(pred, target, mask, grad_weight: float = 0.5, grad_scales: int = 4,
     if grad_weight > 0:
         g = 0.0
         rk, mk = r, m
+        gw = grad_pixel_weight
         for _ in range(grad_scales):
             gx = (rk[:, :, 1:] - rk[:, :, :-1]).abs() * (mk[:, :, 1:] * mk[:, :, :-1])
             gy = (rk[:, 1:, :] - rk[:, :-1, :]).abs() * (mk[:, 1:, :] * mk[:, :-1, :])
+            if gw is not None:
+                gx = gx * (0.5 * (gw[:, :, 1:] + gw[:, :, :-1]))
+                gy = gy * (0.5 * (gw[:, 1:, :] + gw[:, :-1, :]))
+                gw = gw[:, ::2, ::2]
             g = g + (gx.sum() + gy.sum()) / mk.sum().clamp_min(1.0)
             rk, mk = rk[:, ::2, ::2], mk[:, ::2, ::2]
         loss = loss + grad_weight * g / grad_scales
@@ -513,7 +522,13 @@ def train_member(
     net = model.net
     # inputs kept in float16 (half the memory of 10k frames; normalised values in about
     # [-2.2, 2.7] keep 3 significant digits), cast back to float32 per batch
-    weighted = object_weight != 1.0
+    planar_grad = float(config.get("planar_grad_weight", 1.0))
+    if not planar_grad > 0:
+        raise ConfigError(
+            f"train-depth: planar_grad_weight={planar_grad}; use a factor > 0 (1 = the same "
+            "gradient-matching weight on walls, floor and ceiling as on objects)"
+        )
+    weighted = object_weight != 1.0 or planar_grad != 1.0  # object masks needed
     illumination = float(config.get("illumination_aug", 0.0))
     if not 0.0 <= illumination < 1.0:
         raise ConfigError(
@@ -567,13 +582,16 @@ def train_member(
         with torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16"):
             pred = net(x)[:, 0]
         pred = pred.float()  # the loss in float32
-        w = None
+        w = gw = None
         if weighted:  # object pixels weigh object_weight, the rest 1
             o = O[idx]
-            o = torch.where(flip[:, None, None], o.flip(-1), o).to(device)
-            w = 1.0 + (object_weight - 1.0) * o.float()
+            o = torch.where(flip[:, None, None], o.flip(-1), o).to(device).float()
+            if object_weight != 1.0:
+                w = 1.0 + (object_weight - 1.0) * o
+            if planar_grad != 1.0:  # walls, floor, ceiling: planar_grad x the gradient term
+                gw = planar_grad + (1.0 - planar_grad) * o
         loss = ssi_loss(
-            pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]), w
+            pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]), w, gw
         )
         opt.zero_grad(set_to_none=True)
         loss.backward()
@@ -640,12 +658,16 @@ def train_member(
             "scale-and-shift-invariant MSE in "
             + ("disparity" if spec["output_kind"] == "relative_disparity" else "depth")
             + f" space + {config['grad_weight']} x {config['grad_scales']}-scale gradient matching"
-            + (f"; object pixels weighted {object_weight}x in the data term" if weighted else "")
+            + (f"; object pixels weighted {object_weight}x in the data term"
+               if object_weight != 1.0 else "")
+            + (f"; wall, floor and ceiling pixels weighted {planar_grad:g}x in the gradient term"
+               if planar_grad != 1.0 else "")
         ),
         "object_weight": object_weight,
         "augmentation": "horizontal flip, brightness x0.8-1.2, offset +-0.2 (normalised)"
         + (f", smooth illumination field up to +-{illumination:g}" if illumination else ""),
         "illumination_aug": illumination,
+        "planar_grad_weight": planar_grad,
         "steps": steps,
         "batch_size": bs,
         "lr": float(config["lr"]),

@@ -168,6 +168,31 @@ def test_pixel_weights_of_the_loss():
     assert heavy > 1.5 * plain
 
 
+def test_planar_pixel_weights_of_the_gradient_term():
+    """Unit gradient weights change nothing; bumps on a up-weighted wall cost that much more
+    in the gradient term, bumps elsewhere do not; a weight <= 0 fails naming the key."""
+    g = torch.Generator().manual_seed(2)
+    t = 1.0 + torch.linspace(0, 1, 32).expand(2, 24, 32).clone()  # a smooth target
+    mask = torch.ones_like(t, dtype=torch.bool)
+    wall = torch.zeros_like(t)
+    wall[:, :12] = 1.0  # the top half is "wall"
+    bumps = 0.05 * torch.randn(2, 24, 32, generator=g)
+    for where, factor in ((wall, 3.0), (1.0 - wall, 1.0)):
+        p = t + bumps * where
+        only_grad = [
+            float(ssi_loss(p, t, mask, 1.0, 1, None, gw) - ssi_loss(p, t, mask, 0.0, 1, None, gw))
+            for gw in (None, torch.ones_like(t), 1.0 + 2.0 * wall)
+        ]
+        assert only_grad[1] == pytest.approx(only_grad[0], rel=1e-6)
+        # a pixel pair on the wall's edge weighs 2: the ratio is a little off 3 (or 1)
+        assert only_grad[2] / only_grad[0] == pytest.approx(factor, rel=0.1)
+    data = render_dataset(0, 0, seed=9700, split="test", size=(64, 48), cache_dir=None,
+                          n_vignettes=2, vignette_views=1)
+    with pytest.raises(ConfigError, match="planar_grad_weight=0.0"):
+        train_member("dilated_cnn_128x96", _tiny_config(9700, 2, planar_grad_weight=0.0),
+                     None, data, data, verbose=False)
+
+
 def test_training_frames_carry_object_regions():
     from labkit.depth.train import _object_mask
     from labkit.sim import REGIONS
