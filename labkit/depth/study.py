@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -318,6 +319,7 @@ def heldout_sequences(
     seed: int = 7000,
     min_wall_m: float = 0.6,
     min_fg_points: int = 10,
+    normalisations: Sequence[str] = (),
 ) -> Any:
     """The study's protocol on held-out random scenes: is the five-environment result typical?
 
@@ -331,17 +333,22 @@ def heldout_sequences(
     ``grid_step_px`` grid against the noisy reference, over all pixels and over foreground
     objects. Scenes where the far wall is hidden in some frame (no shift possible) are
     skipped and the next seed taken (``df.attrs["skipped_scenes"]``). Used to pick members
-    without looking at the study environments.
+    without looking at the study environments, and to check the study's comparison of
+    ``normalisations`` (each merged from the same member outputs, with the study's
+    correction) on scenes that are not the five.
 
     Returns
     -------
     pandas.DataFrame, one row per scene: ``scene``, ``wall_m``, ``n_frames``,
     ``avg_abs_err_pct``, ``foreground_abs_err_pct`` (NaN with under ``min_fg_points``
     foreground grid points), the same with the reduced-major-axis scale
-    (``avg_abs_err_rma_pct``, ``foreground_abs_err_rma_pct``) and ``fg_fraction``;
+    (``avg_abs_err_rma_pct``, ``foreground_abs_err_rma_pct``), per normalisation ``n``
+    ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, and ``fg_fraction``;
     ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and ``foreground_abs_err_pct_mean``
-    (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*``, and
-    ``skipped_scenes``.
+    (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*`` and
+    ``norm_n_*``, the fraction of scenes in which normalisation ``n`` beats the ensemble's
+    own (``norm_n_better_frac``, ``norm_n_foreground_better_frac``; paired, per scene), the
+    number of scenes with foreground (``foreground_scenes``) and ``skipped_scenes``.
     """
     import pandas as pd
 
@@ -349,6 +356,13 @@ def heldout_sequences(
 
     if n_scenes < 1:
         raise ConfigError(f"heldout_sequences: n_scenes={n_scenes}; need at least 1")
+    from labkit.depth.ensemble import NORMALISATIONS
+
+    for n in normalisations:
+        if n not in NORMALISATIONS:
+            raise ConfigError(
+                f"heldout_sequences: normalisation {n!r}; choose among {NORMALISATIONS}"
+            )
     n_sf = int(config["n_scale_frames"])
     step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
     fg_idx = REGIONS.index("foreground")
@@ -371,32 +385,47 @@ def heldout_sequences(
         if min(int(((r > 0) & w).sum()) for r, w in zip(reals, walls, strict=True)) < 20:
             skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as in
             continue  # the study, which needs the wall in view
-        preds = [ensemble.predict(f.rgb) for f in frames]
+        member_preds = [ensemble.predict_members(f.rgb) for f in frames]
+        preds = [ensemble.merge(p) for p in member_preds]
         fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
         row = {"scene": int(seed) + i, "wall_m": wall, "n_frames": n}
-        for est, tag in (("polyfit", ""), ("rma", "_rma")):
+
+        def errors(preds, est, key_all, key_fg, row=row, reals=reals, walls=walls, fg=fg):
             corr = _study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1]
             s_all = _pooled_stats(reals, corr, grid)
             s_fg = _pooled_stats(reals, corr, grid, fg)
-            row[f"avg_abs_err{tag}_pct"] = s_all["abs_mean_pct"]
-            row[f"foreground_abs_err{tag}_pct"] = (
-                s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
-            )
+            row[key_all] = s_all["abs_mean_pct"]
+            row[key_fg] = s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
+
+        for est, tag in (("polyfit", ""), ("rma", "_rma")):
+            errors(preds, est, f"avg_abs_err{tag}_pct", f"foreground_abs_err{tag}_pct")
+        for norm in normalisations:
+            merged = [ensemble.merge(p, norm) for p in member_preds]
+            errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
+                   f"norm_{norm}_foreground_abs_err_pct")
         row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
         rows.append(row)
     df = pd.DataFrame(rows)
     df.attrs["skipped_scenes"] = skipped
-    for tag in ("", "_rma"):
-        allv = df[f"avg_abs_err{tag}_pct"]
-        fgv = df[f"foreground_abs_err{tag}_pct"].dropna()
-        df.attrs[f"avg_abs_err{tag}_pct_mean"] = float(allv.mean())
-        df.attrs[f"foreground_abs_err{tag}_pct_mean"] = (
-            float(fgv.mean()) if len(fgv) else float("nan")
-        )
+    columns = [(f"avg_abs_err{t}_pct", f"foreground_abs_err{t}_pct") for t in ("", "_rma")]
+    columns += [(f"norm_{n}_abs_err_pct", f"norm_{n}_foreground_abs_err_pct")
+                for n in normalisations]
+    for key_all, key_fg in columns:
+        allv = df[key_all]
+        fgv = df[key_fg].dropna()
+        df.attrs[f"{key_all}_mean"] = float(allv.mean())
+        df.attrs[f"{key_fg}_mean"] = float(fgv.mean()) if len(fgv) else float("nan")
         # the per-scene errors are heavy-tailed (a scene whose scale fails scores 100-300 %)
-        df.attrs[f"avg_abs_err{tag}_pct_median"] = float(allv.median())
-        df.attrs[f"foreground_abs_err{tag}_pct_median"] = (
-            float(fgv.median()) if len(fgv) else float("nan")
+        df.attrs[f"{key_all}_median"] = float(allv.median())
+        df.attrs[f"{key_fg}_median"] = float(fgv.median()) if len(fgv) else float("nan")
+    df.attrs["foreground_scenes"] = int(df["foreground_abs_err_pct"].notna().sum())
+    for n in normalisations:
+        # paired per scene against the ensemble's own normalisation (ties count as not better)
+        better = df[f"norm_{n}_abs_err_pct"] < df["avg_abs_err_pct"]
+        df.attrs[f"norm_{n}_better_frac"] = float(better.mean())
+        both = df[[f"norm_{n}_foreground_abs_err_pct", "foreground_abs_err_pct"]].dropna()
+        df.attrs[f"norm_{n}_foreground_better_frac"] = (
+            float((both.iloc[:, 0] < both.iloc[:, 1]).mean()) if len(both) else float("nan")
         )
     return df
 
@@ -663,7 +692,11 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     heldout = None
     if int(config.get("heldout_scenes", 0)) > 0:
         heldout = heldout_sequences(
-            ens, config, int(config["heldout_scenes"]), int(config["heldout_seed"])
+            ens,
+            config,
+            int(config["heldout_scenes"]),
+            int(config["heldout_seed"]),
+            normalisations=list(config["normalisations"]),
         )
         for k, v in heldout.attrs.items():
             if k != "skipped_scenes":
@@ -763,6 +796,23 @@ def summary(res: StudyResult) -> str:
             f"{m['heldout_foreground_abs_err_pct_median']:.1f} % (mean "
             f"{m['heldout_foreground_abs_err_pct_mean']:.1f} %)."
         )
+        norms = [
+            k.removeprefix("heldout_norm_").removesuffix("_better_frac")
+            for k in m
+            if k.startswith("heldout_norm_") and k.endswith("_better_frac")
+            and "_foreground_" not in k
+        ]
+        own = str(m.get("normalisation", "merged_depth"))
+        others = [n for n in norms if n != own]
+        if others:
+            n_sc, n_fg = int(m["heldout_n_scenes"]), int(m["heldout_foreground_scenes"])
+            text += f" Normalisations there (median; scenes better than {own}): " + ", ".join(
+                f"{n} {m[f'heldout_norm_{n}_abs_err_pct_median']:.1f} % "
+                f"({round(n_sc * m[f'heldout_norm_{n}_better_frac'])} of {n_sc}), foreground "
+                f"{m[f'heldout_norm_{n}_foreground_abs_err_pct_median']:.1f} % "
+                f"({round(n_fg * m[f'heldout_norm_{n}_foreground_better_frac'])} of {n_fg})"
+                for n in others
+            ) + "."
     if "tum_abs_rel" in m:
         text += (
             f" Real TUM frames ({m['tum_n_frames']}), least squares in disparity: abs_rel "

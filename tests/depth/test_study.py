@@ -110,6 +110,11 @@ def test_study_quick(tmp_path):
     assert np.isfinite(on_disk["heldout_avg_abs_err_pct_median"])
     held = pd.read_csv(out / "heldout_scenes.csv")
     assert len(held) == 2 and held.scene.min() >= 7000
+    # the study's normalisation comparison, repeated on the held-out scenes
+    for n in ("median_mad", "lsq_to_anchor"):
+        med = on_disk[f"heldout_norm_{n}_abs_err_pct_median"]
+        assert med == pytest.approx(held[f"norm_{n}_abs_err_pct"].median())
+        assert f"{n} {med:.1f} %" in text, (n, text)
     for name in ("table_3_1.csv", "alignment.csv", "temporal.csv", "timing.csv"):
         assert (out / name).is_file(), name
     comp = pd.read_csv(out / "alignment.csv").set_index("name")
@@ -153,7 +158,8 @@ def test_heldout_sequences_follow_the_study_protocol():
     torch.set_num_threads(1)
     cfg = load_config(True, 0, width=96, height=72, grid_step_px=8, n_frames=8)
     ens = _ensemble(cfg)
-    df = heldout_sequences(ens, cfg, n_scenes=3, seed=7000)
+    df = heldout_sequences(ens, cfg, n_scenes=3, seed=7000,
+                           normalisations=("merged_depth", "median_mad"))
     assert len(df) == 3 and list(df.scene) == sorted(df.scene)
     for _, r in df.iterrows():
         wall = random_vignette(int(r.scene), "test").meta["far_wall_distance_m"]
@@ -168,7 +174,25 @@ def test_heldout_sequences_follow_the_study_protocol():
     )
     assert np.isfinite(df.avg_abs_err_rma_pct).all()
     assert not np.allclose(df.avg_abs_err_rma_pct, df.avg_abs_err_pct)
+    # the normalisation comparison: the ensemble's own one reproduces the main columns, another
+    # one gives other errors, and the paired counts are per scene
+    np.testing.assert_array_equal(df.norm_merged_depth_abs_err_pct, df.avg_abs_err_pct)
+    np.testing.assert_array_equal(
+        df.norm_merged_depth_foreground_abs_err_pct, df.foreground_abs_err_pct
+    )
+    assert df.attrs["norm_merged_depth_better_frac"] == 0.0  # ties are not wins
+    assert not np.allclose(df.norm_median_mad_abs_err_pct, df.avg_abs_err_pct)
+    wins = sum(a < b for a, b in zip(df.norm_median_mad_abs_err_pct, df.avg_abs_err_pct,
+                                     strict=True))
+    assert df.attrs["norm_median_mad_better_frac"] == pytest.approx(wins / 3)
+    assert df.attrs["foreground_scenes"] == df.foreground_abs_err_pct.notna().sum()
+    assert df.attrs["norm_median_mad_abs_err_pct_median"] == pytest.approx(
+        df.norm_median_mad_abs_err_pct.median()
+    )
     again = heldout_sequences(ens, cfg, n_scenes=3, seed=7000)
-    assert again.equals(df)
+    assert "norm_median_mad_abs_err_pct" not in again.columns  # none asked for
+    assert again.equals(df[list(again.columns)])  # the same numbers twice
     with pytest.raises(ConfigError, match="n_scenes=0"):
         heldout_sequences(ens, cfg, n_scenes=0)
+    with pytest.raises(ConfigError, match="'minmax'"):
+        heldout_sequences(ens, cfg, n_scenes=1, normalisations=["minmax"])
