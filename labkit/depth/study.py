@@ -320,6 +320,7 @@ def heldout_sequences(
     min_wall_m: float = 0.6,
     min_fg_points: int = 10,
     normalisations: Sequence[str] = (),
+    temporal_k: Sequence[int] = (),
 ) -> Any:
     """The study's protocol on held-out random scenes: is the five-environment result typical?
 
@@ -335,7 +336,9 @@ def heldout_sequences(
     skipped and the next seed taken (``df.attrs["skipped_scenes"]``). Used to pick members
     without looking at the study environments, and to check the study's comparison of
     ``normalisations`` (each merged from the same member outputs, with the study's
-    correction) on scenes that are not the five.
+    correction) and of the averaging windows ``temporal_k`` (the causal running mean of the
+    merged maps, :func:`labkit.depth.align.temporal_average`, before the correction) on
+    scenes that are not the five.
 
     Returns
     -------
@@ -343,11 +346,14 @@ def heldout_sequences(
     ``avg_abs_err_pct``, ``foreground_abs_err_pct`` (NaN with under ``min_fg_points``
     foreground grid points), the same with the reduced-major-axis scale
     (``avg_abs_err_rma_pct``, ``foreground_abs_err_rma_pct``), per normalisation ``n``
-    ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, and ``fg_fraction``;
+    ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, per window ``k``
+    ``temporal_kk_abs_err_pct`` and ``temporal_kk_foreground_abs_err_pct``, and
+    ``fg_fraction``;
     ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and ``foreground_abs_err_pct_mean``
     (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*`` and
-    ``norm_n_*``, the fraction of scenes in which normalisation ``n`` beats the ensemble's
-    own (``norm_n_better_frac``, ``norm_n_foreground_better_frac``; paired, per scene), the
+    ``norm_n_*`` and ``temporal_kk_*``, the fraction of scenes in which normalisation ``n``
+    or window ``k`` beats the ensemble's own single-frame result (``norm_n_better_frac``,
+    ``norm_n_foreground_better_frac``, ``temporal_kk_*``; paired, per scene), the
     number of scenes with foreground (``foreground_scenes``) and ``skipped_scenes``.
     """
     import pandas as pd
@@ -363,6 +369,9 @@ def heldout_sequences(
             raise ConfigError(
                 f"heldout_sequences: normalisation {n!r}; choose among {NORMALISATIONS}"
             )
+    for k in temporal_k:
+        if int(k) < 1:
+            raise ConfigError(f"heldout_sequences: temporal window k={k}; must be >= 1 frame")
     n_sf = int(config["n_scale_frames"])
     step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
     fg_idx = REGIONS.index("foreground")
@@ -403,13 +412,16 @@ def heldout_sequences(
             merged = [ensemble.merge(p, norm) for p in member_preds]
             errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
                    f"norm_{norm}_foreground_abs_err_pct")
+        for k in temporal_k:
+            errors(al.temporal_average(preds, int(k)), "polyfit",
+                   f"temporal_k{int(k)}_abs_err_pct", f"temporal_k{int(k)}_foreground_abs_err_pct")
         row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
         rows.append(row)
     df = pd.DataFrame(rows)
     df.attrs["skipped_scenes"] = skipped
     columns = [(f"avg_abs_err{t}_pct", f"foreground_abs_err{t}_pct") for t in ("", "_rma")]
-    columns += [(f"norm_{n}_abs_err_pct", f"norm_{n}_foreground_abs_err_pct")
-                for n in normalisations]
+    variants = [f"norm_{n}" for n in normalisations] + [f"temporal_k{int(k)}" for k in temporal_k]
+    columns += [(f"{v}_abs_err_pct", f"{v}_foreground_abs_err_pct") for v in variants]
     for key_all, key_fg in columns:
         allv = df[key_all]
         fgv = df[key_fg].dropna()
@@ -419,12 +431,12 @@ def heldout_sequences(
         df.attrs[f"{key_all}_median"] = float(allv.median())
         df.attrs[f"{key_fg}_median"] = float(fgv.median()) if len(fgv) else float("nan")
     df.attrs["foreground_scenes"] = int(df["foreground_abs_err_pct"].notna().sum())
-    for n in normalisations:
-        # paired per scene against the ensemble's own normalisation (ties count as not better)
-        better = df[f"norm_{n}_abs_err_pct"] < df["avg_abs_err_pct"]
-        df.attrs[f"norm_{n}_better_frac"] = float(better.mean())
-        both = df[[f"norm_{n}_foreground_abs_err_pct", "foreground_abs_err_pct"]].dropna()
-        df.attrs[f"norm_{n}_foreground_better_frac"] = (
+    for v in variants:
+        # paired per scene against the ensemble's own single-frame result (ties: not better)
+        better = df[f"{v}_abs_err_pct"] < df["avg_abs_err_pct"]
+        df.attrs[f"{v}_better_frac"] = float(better.mean())
+        both = df[[f"{v}_foreground_abs_err_pct", "foreground_abs_err_pct"]].dropna()
+        df.attrs[f"{v}_foreground_better_frac"] = (
             float((both.iloc[:, 0] < both.iloc[:, 1]).mean()) if len(both) else float("nan")
         )
     return df
@@ -697,6 +709,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             int(config["heldout_scenes"]),
             int(config["heldout_seed"]),
             normalisations=list(config["normalisations"]),
+            temporal_k=[int(k) for k in config["temporal_k"] if int(k) > 1],
         )
         for k, v in heldout.attrs.items():
             if k != "skipped_scenes":
@@ -812,6 +825,24 @@ def summary(res: StudyResult) -> str:
                 f"{m[f'heldout_norm_{n}_foreground_abs_err_pct_median']:.1f} % "
                 f"({round(n_fg * m[f'heldout_norm_{n}_foreground_better_frac'])} of {n_fg})"
                 for n in others
+            ) + "."
+        windows = sorted(
+            int(k.removeprefix("heldout_temporal_k").removesuffix("_better_frac"))
+            for k in m
+            if k.startswith("heldout_temporal_k") and k.endswith("_better_frac")
+            and "_foreground_" not in k
+        )
+        if windows:
+            n_sc, n_fg = int(m["heldout_n_scenes"]), int(m["heldout_foreground_scenes"])
+            text += " Temporal averaging there (median; scenes better than one frame): " + (
+                ", ".join(
+                    f"k={k}: {m[f'heldout_temporal_k{k}_abs_err_pct_median']:.1f} % "
+                    f"({round(n_sc * m[f'heldout_temporal_k{k}_better_frac'])} of {n_sc}), "
+                    f"foreground {m[f'heldout_temporal_k{k}_foreground_abs_err_pct_median']:.1f}"
+                    f" % ({round(n_fg * m[f'heldout_temporal_k{k}_foreground_better_frac'])} of "
+                    f"{n_fg})"
+                    for k in windows
+                )
             ) + "."
     if "tum_abs_rel" in m:
         text += (

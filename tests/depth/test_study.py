@@ -115,6 +115,9 @@ def test_study_quick(tmp_path):
         med = on_disk[f"heldout_norm_{n}_abs_err_pct_median"]
         assert med == pytest.approx(held[f"norm_{n}_abs_err_pct"].median())
         assert f"{n} {med:.1f} %" in text, (n, text)
+    k3 = on_disk["heldout_temporal_k3_abs_err_pct_median"]  # QUICK's windows: 1 and 3
+    assert k3 == pytest.approx(held["temporal_k3_abs_err_pct"].median())
+    assert f"k=3: {k3:.1f} %" in text and "heldout_temporal_k1_better_frac" not in on_disk
     for name in ("table_3_1.csv", "alignment.csv", "temporal.csv", "timing.csv"):
         assert (out / name).is_file(), name
     comp = pd.read_csv(out / "alignment.csv").set_index("name")
@@ -159,7 +162,7 @@ def test_heldout_sequences_follow_the_study_protocol():
     cfg = load_config(True, 0, width=96, height=72, grid_step_px=8, n_frames=8)
     ens = _ensemble(cfg)
     df = heldout_sequences(ens, cfg, n_scenes=3, seed=7000,
-                           normalisations=("merged_depth", "median_mad"))
+                           normalisations=("merged_depth", "median_mad"), temporal_k=(1, 3))
     assert len(df) == 3 and list(df.scene) == sorted(df.scene)
     for _, r in df.iterrows():
         wall = random_vignette(int(r.scene), "test").meta["far_wall_distance_m"]
@@ -186,6 +189,12 @@ def test_heldout_sequences_follow_the_study_protocol():
                                      strict=True))
     assert df.attrs["norm_median_mad_better_frac"] == pytest.approx(wins / 3)
     assert df.attrs["foreground_scenes"] == df.foreground_abs_err_pct.notna().sum()
+    # temporal averaging: a 1-frame window is the single-frame result, 3 frames are not
+    np.testing.assert_allclose(df.temporal_k1_abs_err_pct, df.avg_abs_err_pct, rtol=1e-6)
+    assert not np.allclose(df.temporal_k3_abs_err_pct, df.avg_abs_err_pct)
+    wins3 = sum(a < b for a, b in zip(df.temporal_k3_abs_err_pct, df.avg_abs_err_pct,
+                                      strict=True))
+    assert df.attrs["temporal_k3_better_frac"] == pytest.approx(wins3 / 3)
     assert df.attrs["norm_median_mad_abs_err_pct_median"] == pytest.approx(
         df.norm_median_mad_abs_err_pct.median()
     )
@@ -196,3 +205,5 @@ def test_heldout_sequences_follow_the_study_protocol():
         heldout_sequences(ens, cfg, n_scenes=0)
     with pytest.raises(ConfigError, match="'minmax'"):
         heldout_sequences(ens, cfg, n_scenes=1, normalisations=["minmax"])
+    with pytest.raises(ConfigError, match="k=0"):
+        heldout_sequences(ens, cfg, n_scenes=1, temporal_k=[0])
