@@ -766,6 +766,30 @@ def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     return run_study(config, out_dir).metrics
 
 
+def _heldout_comparison(m, prefix: str, title: str, label, key=None, exclude=None) -> str:
+    """One summary sentence on the held-out variants ``heldout_<prefix><v>_*`` of ``m``
+    (medians and paired wins against the single-frame result); "" when there are none."""
+    head, tail = f"heldout_{prefix}", "_better_frac"
+    variants = [
+        k.removeprefix(head).removesuffix(tail)
+        for k in m
+        if k.startswith(head) and k.endswith(tail) and "_foreground_" not in k
+    ]
+    variants = [v for v in variants if v != exclude]
+    if key is not None:
+        variants.sort(key=key)
+    if not variants:
+        return ""
+    n_sc, n_fg = int(m["heldout_n_scenes"]), int(m["heldout_foreground_scenes"])
+    return f" {title}: " + ", ".join(
+        f"{label(v)} {m[f'{head}{v}_abs_err_pct_median']:.1f} % "
+        f"({round(n_sc * m[f'{head}{v}_better_frac'])} of {n_sc}), foreground "
+        f"{m[f'{head}{v}_foreground_abs_err_pct_median']:.1f} % "
+        f"({round(n_fg * m[f'{head}{v}_foreground_better_frac'])} of {n_fg})"
+        for v in variants
+    ) + "."
+
+
 def summary(res: StudyResult) -> str:
     """A paragraph stating the measured numbers (for the notebook)."""
     m = res.metrics
@@ -809,41 +833,15 @@ def summary(res: StudyResult) -> str:
             f"{m['heldout_foreground_abs_err_pct_median']:.1f} % (mean "
             f"{m['heldout_foreground_abs_err_pct_mean']:.1f} %)."
         )
-        norms = [
-            k.removeprefix("heldout_norm_").removesuffix("_better_frac")
-            for k in m
-            if k.startswith("heldout_norm_") and k.endswith("_better_frac")
-            and "_foreground_" not in k
-        ]
         own = str(m.get("normalisation", "merged_depth"))
-        others = [n for n in norms if n != own]
-        if others:
-            n_sc, n_fg = int(m["heldout_n_scenes"]), int(m["heldout_foreground_scenes"])
-            text += f" Normalisations there (median; scenes better than {own}): " + ", ".join(
-                f"{n} {m[f'heldout_norm_{n}_abs_err_pct_median']:.1f} % "
-                f"({round(n_sc * m[f'heldout_norm_{n}_better_frac'])} of {n_sc}), foreground "
-                f"{m[f'heldout_norm_{n}_foreground_abs_err_pct_median']:.1f} % "
-                f"({round(n_fg * m[f'heldout_norm_{n}_foreground_better_frac'])} of {n_fg})"
-                for n in others
-            ) + "."
-        windows = sorted(
-            int(k.removeprefix("heldout_temporal_k").removesuffix("_better_frac"))
-            for k in m
-            if k.startswith("heldout_temporal_k") and k.endswith("_better_frac")
-            and "_foreground_" not in k
+        text += _heldout_comparison(
+            m, "norm_", f"Normalisations there (median; scenes better than {own})", str,
+            exclude=own,
         )
-        if windows:
-            n_sc, n_fg = int(m["heldout_n_scenes"]), int(m["heldout_foreground_scenes"])
-            text += " Temporal averaging there (median; scenes better than one frame): " + (
-                ", ".join(
-                    f"k={k}: {m[f'heldout_temporal_k{k}_abs_err_pct_median']:.1f} % "
-                    f"({round(n_sc * m[f'heldout_temporal_k{k}_better_frac'])} of {n_sc}), "
-                    f"foreground {m[f'heldout_temporal_k{k}_foreground_abs_err_pct_median']:.1f}"
-                    f" % ({round(n_fg * m[f'heldout_temporal_k{k}_foreground_better_frac'])} of "
-                    f"{n_fg})"
-                    for k in windows
-                )
-            ) + "."
+        text += _heldout_comparison(
+            m, "temporal_k", "Temporal averaging there (median; scenes better than one frame)",
+            lambda k: f"k={k}:", key=int,
+        )
     if "tum_abs_rel" in m:
         text += (
             f" Real TUM frames ({m['tum_n_frames']}), least squares in disparity: abs_rel "
