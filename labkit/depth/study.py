@@ -13,7 +13,8 @@ sampled every ``grid_step_px`` = 50 px.
 
 Outputs in ``out_dir``: ``table_3_1.csv`` (the study's Table 3.1 analogue), ``alignment.csv``
 (methods and normalisations compared: the mean error per environment and over the
-foreground objects), ``temporal.csv`` (the same per averaging window), ``regions.csv``,
+foreground objects), ``temporal.csv`` (the same per averaging window, with the study's polyfit
+scale and, ``rma_*``, the reduced-major-axis one), ``regions.csv``,
 ``timing.csv``, ``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv``
 (the same protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`),
 the figures (PNG) and the metrics returned to ``metrics.json``.
@@ -347,13 +348,15 @@ def heldout_sequences(
     foreground grid points), the same with the reduced-major-axis scale
     (``avg_abs_err_rma_pct``, ``foreground_abs_err_rma_pct``), per normalisation ``n``
     ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, per window ``k``
-    ``temporal_kk_abs_err_pct`` and ``temporal_kk_foreground_abs_err_pct``, and
-    ``fg_fraction``;
+    ``temporal_kk_abs_err_pct`` and ``temporal_kk_foreground_abs_err_pct``, the same with the
+    reduced-major-axis scale (``rma_temporal_kk_*``: both departures from the study's
+    correction at once), and ``fg_fraction``;
     ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and ``foreground_abs_err_pct_mean``
     (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*`` and
-    ``norm_n_*`` and ``temporal_kk_*``, the fraction of scenes in which normalisation ``n``
-    or window ``k`` beats the ensemble's own single-frame result (``norm_n_better_frac``,
-    ``norm_n_foreground_better_frac``, ``temporal_kk_*``; paired, per scene), the
+    ``norm_n_*``, ``temporal_kk_*`` and ``rma_temporal_kk_*``, the fraction of scenes in which
+    normalisation ``n`` or window ``k`` beats the ensemble's own single-frame result with the
+    study's polyfit scale (``norm_n_better_frac``, ``norm_n_foreground_better_frac``,
+    ``temporal_kk_*``, ``rma_temporal_kk_*``; paired, per scene), the
     number of scenes with foreground (``foreground_scenes``) and ``skipped_scenes``.
     """
     import pandas as pd
@@ -413,14 +416,18 @@ def heldout_sequences(
             errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
                    f"norm_{norm}_foreground_abs_err_pct")
         for k in temporal_k:
-            errors(al.temporal_average(preds, int(k)), "polyfit",
-                   f"temporal_k{int(k)}_abs_err_pct", f"temporal_k{int(k)}_foreground_abs_err_pct")
+            avg = al.temporal_average(preds, int(k))
+            for est, tag in (("polyfit", ""), ("rma", "rma_")):
+                errors(avg, est, f"{tag}temporal_k{int(k)}_abs_err_pct",
+                       f"{tag}temporal_k{int(k)}_foreground_abs_err_pct")
         row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
         rows.append(row)
     df = pd.DataFrame(rows)
     df.attrs["skipped_scenes"] = skipped
     columns = [(f"avg_abs_err{t}_pct", f"foreground_abs_err{t}_pct") for t in ("", "_rma")]
-    variants = [f"norm_{n}" for n in normalisations] + [f"temporal_k{int(k)}" for k in temporal_k]
+    variants = [f"norm_{n}" for n in normalisations] + [
+        f"{tag}temporal_k{int(k)}" for tag in ("", "rma_") for k in temporal_k
+    ]
     columns += [(f"{v}_abs_err_pct", f"{v}_foreground_abs_err_pct") for v in variants]
     for key_all, key_fg in columns:
         allv = df[key_all]
@@ -474,6 +481,9 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     norm_fg = {n: [] for n in norm_errs}
     method_fg = {m: [] for m in method_errs}
     temporal_fg = {k: [] for k in temporal_errs}
+    # the same windows with the reduced-major-axis scale: both departures at once
+    rma_temporal_errs = {k: [] for k in temporal_errs}
+    rma_temporal_fg = {k: [] for k in temporal_errs}
     fg_errs, gt_errs = [], []
     # the method's floor: the study's correction applied to a perfect relative prediction
     oracle_errs = {k: {"all": [], "foreground": []} for k in ORACLES}
@@ -592,7 +602,10 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             add(method_errs, method_fg, meth, corr)
         # temporal averaging of the merged prediction, then the study's correction
         for k in temporal_errs:
-            add(temporal_errs, temporal_fg, k, study_correction(al.temporal_average(main, k))[1])
+            avg = al.temporal_average(main, k)
+            add(temporal_errs, temporal_fg, k, study_correction(avg)[1])
+            rma = _study_correct(avg, reals, walls, n_sf, scale_estimator="rma")[1]
+            add(rma_temporal_errs, rma_temporal_fg, k, rma)
 
         # ---- figures of this environment
         f0 = frames[fig_frame]
@@ -669,6 +682,9 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     for k, v in temporal_errs.items():
         metrics[f"temporal_k{k}_abs_err_pct_mean"] = float(np.mean(v))
         metrics[f"temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(temporal_fg[k])
+        rma_v = rma_temporal_errs[k]
+        metrics[f"rma_temporal_k{k}_abs_err_pct_mean"] = float(np.mean(rma_v))
+        metrics[f"rma_temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(rma_temporal_fg[k])
         t_rows.append(
             {
                 "k_frames": k,
@@ -676,6 +692,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 "mean": float(np.mean(v)),
                 "gain_pct_points": base - float(np.mean(v)),
                 "foreground_mean": fg_mean(temporal_fg[k]),
+                "rma_mean": float(np.mean(rma_v)),
+                "rma_foreground_mean": fg_mean(rma_temporal_fg[k]),
             }
         )
     temporal = pd.DataFrame(t_rows)
@@ -821,7 +839,17 @@ def summary(res: StudyResult) -> str:
         + ", ".join(f"{k} {meths[k]:.2f} %{fg(f'align_{k}_foreground_abs_err_pct_mean')}"
                     for k in order)
         + f". Temporal averaging before the correction: {temporal} (best k={m['temporal_best_k']},"
-        f" gain {m['temporal_gain_pct_points']:.2f} percentage points). Ensemble inference "
+        f" gain {m['temporal_gain_pct_points']:.2f} percentage points)"
+        + (
+            "; the same with the reduced-major-axis scale: " + ", ".join(
+                f"k={k}: {m[f'rma_temporal_k{k}_abs_err_pct_mean']:.2f} %"
+                f"{fg(f'rma_temporal_k{k}_foreground_abs_err_pct_mean')}"
+                for k in ks
+            )
+            if all(f"rma_temporal_k{k}_abs_err_pct_mean" in m for k in ks)
+            else ""
+        )
+        + f". Ensemble inference "
         f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
         f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
     )
@@ -840,6 +868,12 @@ def summary(res: StudyResult) -> str:
         )
         text += _heldout_comparison(
             m, "temporal_k", "Temporal averaging there (median; scenes better than one frame)",
+            lambda k: f"k={k}:", key=int,
+        )
+        text += _heldout_comparison(
+            m, "rma_temporal_k",
+            "Reduced-major-axis scale and temporal averaging there (median; scenes better than "
+            "one frame with the study's polyfit scale)",
             lambda k: f"k={k}:", key=int,
         )
     if "tum_abs_rel" in m:

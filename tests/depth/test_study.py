@@ -95,6 +95,15 @@ def test_study_quick(tmp_path):
     assert on_disk["norm_merged_depth_foreground_abs_err_pct_mean"] == pytest.approx(
         on_disk["foreground_abs_err_pct_mean"]
     )
+    # the reduced-major-axis scale on a 1-frame window is the study_rma alignment; on 3 frames
+    # it is another correction, and the summary states it
+    for suffix in ("abs_err_pct_mean", "foreground_abs_err_pct_mean"):
+        assert on_disk[f"rma_temporal_k1_{suffix}"] == pytest.approx(
+            on_disk[f"align_study_rma_{suffix}"]
+        )
+    rma3 = on_disk["rma_temporal_k3_abs_err_pct_mean"]
+    assert rma3 != pytest.approx(on_disk["temporal_k3_abs_err_pct_mean"])
+    assert "reduced-major-axis scale: k=1: " in text and f"k=3: {rma3:.2f} %" in text
     # exact depth through the study's correction is nearly perfect (reference noise only)
     assert on_disk["oracle_depth_abs_err_pct_mean"] < 5.0
     assert on_disk["oracle_depth_abs_err_pct_mean"] < on_disk["oracle_disparity_abs_err_pct_mean"]
@@ -118,6 +127,14 @@ def test_study_quick(tmp_path):
     k3 = on_disk["heldout_temporal_k3_abs_err_pct_median"]  # QUICK's windows: 1 and 3
     assert k3 == pytest.approx(held["temporal_k3_abs_err_pct"].median())
     assert f"k=3: {k3:.1f} %" in text and "heldout_temporal_k1_better_frac" not in on_disk
+    rk3 = on_disk["heldout_rma_temporal_k3_abs_err_pct_median"]
+    assert rk3 == pytest.approx(held["rma_temporal_k3_abs_err_pct"].median())
+    assert "Reduced-major-axis scale and temporal averaging there" in text
+    temporal = pd.read_csv(out / "temporal.csv").set_index("k_frames")
+    assert temporal.loc[3, "rma_mean"] == pytest.approx(rma3)
+    assert temporal.loc[1, "rma_foreground_mean"] == pytest.approx(
+        on_disk["align_study_rma_foreground_abs_err_pct_mean"]
+    )
     for name in ("table_3_1.csv", "alignment.csv", "temporal.csv", "timing.csv"):
         assert (out / name).is_file(), name
     comp = pd.read_csv(out / "alignment.csv").set_index("name")
@@ -195,6 +212,13 @@ def test_heldout_sequences_follow_the_study_protocol():
     wins3 = sum(a < b for a, b in zip(df.temporal_k3_abs_err_pct, df.avg_abs_err_pct,
                                       strict=True))
     assert df.attrs["temporal_k3_better_frac"] == pytest.approx(wins3 / 3)
+    # both departures at once: a 1-frame window with the RMA scale is the RMA column, and the
+    # paired count is against the study's single-frame polyfit result
+    np.testing.assert_allclose(df.rma_temporal_k1_abs_err_pct, df.avg_abs_err_rma_pct, rtol=1e-6)
+    assert not np.allclose(df.rma_temporal_k3_abs_err_pct, df.temporal_k3_abs_err_pct)
+    wins_r = sum(a < b for a, b in zip(df.rma_temporal_k3_abs_err_pct, df.avg_abs_err_pct,
+                                       strict=True))
+    assert df.attrs["rma_temporal_k3_better_frac"] == pytest.approx(wins_r / 3)
     assert df.attrs["norm_median_mad_abs_err_pct_median"] == pytest.approx(
         df.norm_median_mad_abs_err_pct.median()
     )
