@@ -17,6 +17,8 @@ Alternatives, for comparison (each returns an :class:`Alignment`):
 - :func:`align_median`: per-frame median scaling (no shift), as Monodepth2 evaluates;
 - :func:`temporal_average`: the study's future work, averaging the prediction over the last
   ``k`` frames before correcting it;
+- :func:`motion_compensated_average`: the same on corrected metric depth maps, each earlier
+  frame first warped into the current view with the known camera motion;
 - ``"study_rma"`` (:func:`align_study` with ``scale_estimator="rma"``): the study's
   correction with the reduced-major-axis scale ``sign(r) * std(real) / std(merged)``
   instead of the polyfit slope. Regressing real depth on a prediction with errors
@@ -51,6 +53,7 @@ __all__ = [
     "align_lsq_disparity",
     "align_median",
     "temporal_average",
+    "motion_compensated_average",
 ]
 
 ALIGN_METHODS = ("study", "study_rma", "lsq_depth", "lsq_disparity", "median")
@@ -260,4 +263,77 @@ def temporal_average(preds: Sequence[np.ndarray], k: int) -> list[np.ndarray]:
     for i in range(len(stack)):
         window = stack[max(0, i - k + 1) : i + 1]
         out.append(np.mean(window, axis=0).astype(np.float32))
+    return out
+
+
+def motion_compensated_average(
+    depths: Sequence[np.ndarray], poses: Sequence[np.ndarray], intrinsics, k: int
+) -> list[np.ndarray]:
+    """Causal running mean of the last ``k`` metric depth maps, motion compensated.
+
+    For frame ``i`` each pixel is back-projected with its own depth, moved into each earlier
+    frame ``j`` of the window with the known poses (``T_world_cam``, camera to world), looked
+    up there (bilinear; all four neighbours must be known), and the depth found there is
+    moved back into frame ``i``: a point that came 5 cm nearer since frame ``j`` is averaged
+    at its present distance, not at its past one. A pixel whose look-up falls outside frame
+    ``j`` (or on an unknown depth there) is averaged over the frames that do see it. The
+    pinhole model of ``intrinsics`` is used (the depth grid, no distortion).
+
+    Parameters
+    ----------
+    depths : list of (H, W) float, metres, in time order (0 or non-finite = unknown)
+    poses : list of (4, 4) float, camera-to-world pose of each frame
+    intrinsics : labkit.camera.Intrinsics of the (H, W) grid
+    k : int >= 1, window length in frames (1 returns the input)
+
+    Returns
+    -------
+    list of (H, W) float32; 0 where frame ``i``'s own depth is unknown (the look-up needs it)
+    """
+    if k < 1:
+        raise ConfigError(f"temporal window k={k}: must be >= 1 frame")
+    if len(depths) != len(poses):
+        raise ConfigError(
+            f"motion_compensated_average: {len(depths)} depth maps but {len(poses)} poses; "
+            "pass one camera pose per frame"
+        )
+    import cv2
+
+    maps = [np.where(np.isfinite(d) & (d > 0), d, 0.0).astype(np.float32) for d in depths]
+    h, w = maps[0].shape
+    if (w, h) != (intrinsics.width, intrinsics.height):
+        raise ConfigError(
+            f"motion_compensated_average: depth maps are {w}x{h}, intrinsics "
+            f"{intrinsics.width}x{intrinsics.height}: use Intrinsics.scaled()"
+        )
+    fx, fy, cx, cy = intrinsics.fx, intrinsics.fy, intrinsics.cx, intrinsics.cy
+    uu, vv = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    rx, ry = (uu - cx) / fx, (vv - cy) / fy
+    known = [(m > 0).astype(np.float32) for m in maps]
+    T = [np.asarray(p, dtype=np.float64) for p in poses]
+    out = []
+    for i, d_i in enumerate(maps):
+        total = d_i.astype(np.float64)
+        count = known[i].astype(np.float64)
+        x, y = rx * d_i, ry * d_i
+        for j in range(max(0, i - k + 1), i):
+            M = (np.linalg.inv(T[j]) @ T[i]).astype(np.float32)  # frame i -> frame j
+            qx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * d_i + M[0, 3]
+            qy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * d_i + M[1, 3]
+            qz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * d_i + M[2, 3]
+            front = (d_i > 0) & (qz > 1e-6)
+            zs = np.where(front, qz, np.float32(1.0))
+            u = np.where(front, fx * qx / zs + cx, np.float32(-10.0)).astype(np.float32)
+            v = np.where(front, fy * qy / zs + cy, np.float32(-10.0)).astype(np.float32)
+            dj = cv2.remap(maps[j], u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            # all four neighbours inside frame j and known: no blending with unknown pixels
+            ok = cv2.remap(known[j], u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
+            ok = front & (ok > 0.999)
+            # the point seen in frame j, moved back into frame i: its depth there
+            N = (np.linalg.inv(T[i]) @ T[j]).astype(np.float32)  # frame j -> frame i
+            z_i = (N[2, 0] * (u - cx) / fx + N[2, 1] * (v - cy) / fy + N[2, 2]) * dj + N[2, 3]
+            ok &= z_i > 0
+            total += np.where(ok, z_i, 0.0)
+            count += ok
+        out.append(np.where(count > 0, total / np.maximum(count, 1), 0.0).astype(np.float32))
     return out

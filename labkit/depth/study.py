@@ -14,7 +14,8 @@ sampled every ``grid_step_px`` = 50 px.
 Outputs in ``out_dir``: ``table_3_1.csv`` (the study's Table 3.1 analogue), ``alignment.csv``
 (methods and normalisations compared: the mean error per environment and over the
 foreground objects), ``temporal.csv`` (the same per averaging window, with the study's polyfit
-scale and, ``rma_*``, the reduced-major-axis one), ``regions.csv``,
+scale and, ``rma_*``, the reduced-major-axis one; ``mc_*``: the corrected maps averaged with
+motion compensation instead), ``regions.csv``,
 ``timing.csv``, ``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv``
 (the same protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`),
 the figures (PNG) and the metrics returned to ``metrics.json``.
@@ -350,14 +351,17 @@ def heldout_sequences(
     ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, per window ``k``
     ``temporal_kk_abs_err_pct`` and ``temporal_kk_foreground_abs_err_pct``, the same with the
     reduced-major-axis scale (``rma_temporal_kk_*``: both departures from the study's
-    correction at once), and ``fg_fraction``;
+    correction at once), the motion-compensated mean of the corrected maps
+    (``mc_temporal_kk_*``, :func:`labkit.depth.align.motion_compensated_average` with the
+    known camera poses), and ``fg_fraction``;
     ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and ``foreground_abs_err_pct_mean``
     (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*`` and
-    ``norm_n_*``, ``temporal_kk_*`` and ``rma_temporal_kk_*``, the fraction of scenes in which
-    normalisation ``n`` or window ``k`` beats the ensemble's own single-frame result with the
-    study's polyfit scale (``norm_n_better_frac``, ``norm_n_foreground_better_frac``,
-    ``temporal_kk_*``, ``rma_temporal_kk_*``; paired, per scene), the
-    number of scenes with foreground (``foreground_scenes``) and ``skipped_scenes``.
+    ``norm_n_*``, ``temporal_kk_*``, ``rma_temporal_kk_*`` and ``mc_temporal_kk_*``, the
+    fraction of scenes in which normalisation ``n`` or window ``k`` beats the ensemble's own
+    single-frame result with the study's polyfit scale (``norm_n_better_frac``,
+    ``norm_n_foreground_better_frac``, ``temporal_kk_*``, ``rma_temporal_kk_*``,
+    ``mc_temporal_kk_*``; paired, per scene), the number of scenes with foreground
+    (``foreground_scenes``) and ``skipped_scenes``.
     """
     import pandas as pd
 
@@ -402,8 +406,10 @@ def heldout_sequences(
         fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
         row = {"scene": int(seed) + i, "wall_m": wall, "n_frames": n}
 
-        def errors(preds, est, key_all, key_fg, row=row, reals=reals, walls=walls, fg=fg):
-            corr = _study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1]
+        def errors(preds, est, key_all, key_fg, row=row, reals=reals, walls=walls, fg=fg,
+                   corr=None):
+            if corr is None:
+                corr = _study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1]
             s_all = _pooled_stats(reals, corr, grid)
             s_fg = _pooled_stats(reals, corr, grid, fg)
             row[key_all] = s_all["abs_mean_pct"]
@@ -415,18 +421,23 @@ def heldout_sequences(
             merged = [ensemble.merge(p, norm) for p in member_preds]
             errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
                    f"norm_{norm}_foreground_abs_err_pct")
+        corrected = _study_correct(preds, reals, walls, n_sf)[1]
+        poses = [f.T_world_cam for f in frames]
         for k in temporal_k:
             avg = al.temporal_average(preds, int(k))
             for est, tag in (("polyfit", ""), ("rma", "rma_")):
                 errors(avg, est, f"{tag}temporal_k{int(k)}_abs_err_pct",
                        f"{tag}temporal_k{int(k)}_foreground_abs_err_pct")
+            mc = al.motion_compensated_average(corrected, poses, frames[0].intrinsics, int(k))
+            errors(None, None, f"mc_temporal_k{int(k)}_abs_err_pct",
+                   f"mc_temporal_k{int(k)}_foreground_abs_err_pct", corr=mc)
         row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
         rows.append(row)
     df = pd.DataFrame(rows)
     df.attrs["skipped_scenes"] = skipped
     columns = [(f"avg_abs_err{t}_pct", f"foreground_abs_err{t}_pct") for t in ("", "_rma")]
     variants = [f"norm_{n}" for n in normalisations] + [
-        f"{tag}temporal_k{int(k)}" for tag in ("", "rma_") for k in temporal_k
+        f"{tag}temporal_k{int(k)}" for tag in ("", "rma_", "mc_") for k in temporal_k
     ]
     columns += [(f"{v}_abs_err_pct", f"{v}_foreground_abs_err_pct") for v in variants]
     for key_all, key_fg in columns:
@@ -484,6 +495,9 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     # the same windows with the reduced-major-axis scale: both departures at once
     rma_temporal_errs = {k: [] for k in temporal_errs}
     rma_temporal_fg = {k: [] for k in temporal_errs}
+    # the corrected metric maps averaged with motion compensation (the known camera motion)
+    mc_temporal_errs = {k: [] for k in temporal_errs}
+    mc_temporal_fg = {k: [] for k in temporal_errs}
     fg_errs, gt_errs = [], []
     # the method's floor: the study's correction applied to a perfect relative prediction
     oracle_errs = {k: {"all": [], "foreground": []} for k in ORACLES}
@@ -606,6 +620,10 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             add(temporal_errs, temporal_fg, k, study_correction(avg)[1])
             rma = _study_correct(avg, reals, walls, n_sf, scale_estimator="rma")[1]
             add(rma_temporal_errs, rma_temporal_fg, k, rma)
+            mc = al.motion_compensated_average(
+                corrected, [f.T_world_cam for f in frames], frames[0].intrinsics, k
+            )
+            add(mc_temporal_errs, mc_temporal_fg, k, mc)
 
         # ---- figures of this environment
         f0 = frames[fig_frame]
@@ -685,6 +703,9 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         rma_v = rma_temporal_errs[k]
         metrics[f"rma_temporal_k{k}_abs_err_pct_mean"] = float(np.mean(rma_v))
         metrics[f"rma_temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(rma_temporal_fg[k])
+        mc_v = mc_temporal_errs[k]
+        metrics[f"mc_temporal_k{k}_abs_err_pct_mean"] = float(np.mean(mc_v))
+        metrics[f"mc_temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(mc_temporal_fg[k])
         t_rows.append(
             {
                 "k_frames": k,
@@ -694,6 +715,8 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 "foreground_mean": fg_mean(temporal_fg[k]),
                 "rma_mean": float(np.mean(rma_v)),
                 "rma_foreground_mean": fg_mean(rma_temporal_fg[k]),
+                "mc_mean": float(np.mean(mc_v)),
+                "mc_foreground_mean": fg_mean(mc_temporal_fg[k]),
             }
         )
     temporal = pd.DataFrame(t_rows)
@@ -849,6 +872,15 @@ def summary(res: StudyResult) -> str:
             if all(f"rma_temporal_k{k}_abs_err_pct_mean" in m for k in ks)
             else ""
         )
+        + (
+            "; the corrected maps averaged with motion compensation: " + ", ".join(
+                f"k={k}: {m[f'mc_temporal_k{k}_abs_err_pct_mean']:.2f} %"
+                f"{fg(f'mc_temporal_k{k}_foreground_abs_err_pct_mean')}"
+                for k in ks
+            )
+            if all(f"mc_temporal_k{k}_abs_err_pct_mean" in m for k in ks)
+            else ""
+        )
         + f". Ensemble inference "
         f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
         f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
@@ -874,6 +906,12 @@ def summary(res: StudyResult) -> str:
             m, "rma_temporal_k",
             "Reduced-major-axis scale and temporal averaging there (median; scenes better than "
             "one frame with the study's polyfit scale)",
+            lambda k: f"k={k}:", key=int,
+        )
+        text += _heldout_comparison(
+            m, "mc_temporal_k",
+            "Motion-compensated averaging of the corrected maps there (median; scenes better "
+            "than one frame)",
             lambda k: f"k={k}:", key=int,
         )
     if "tum_abs_rel" in m:

@@ -117,3 +117,75 @@ def test_errors_name_the_problem(merged):
         align.wall_shift(merged, merged, np.zeros(merged.shape, bool), 1.0)
     with pytest.raises(ConfigError, match="k=0"):
         align.temporal_average([merged], 0)
+
+
+def _plane_sequence(poses, intr, tilt=0.3, z0=2.0):
+    """Exact z-depth of the world plane ``z = z0 + tilt * x`` seen from each camera pose
+    (camera axes aligned with the world's, translated only)."""
+    uu, vv = np.meshgrid(np.arange(intr.width), np.arange(intr.height))
+    rx = (uu - intr.cx) / intr.fx
+    out = []
+    for T in poses:
+        tx, tz = T[0, 3], T[2, 3]
+        # world point of a ray: (tx + rx z, ., tz + z) on the plane: tz + z = z0 + tilt (tx + rx z)
+        out.append(((z0 + tilt * tx - tz) / (1.0 - tilt * rx)).astype(np.float32))
+    return out
+
+
+def test_motion_compensated_average_keeps_exact_depth_of_a_moving_camera():
+    from labkit.camera import realsense_preset
+    from labkit.depth.study import camera_poses
+
+    intr = realsense_preset("D415", "depth", 640, 480).scaled(160, 120)
+    poses = camera_poses(np.eye(4), 6, 1 / 3, 0.15)  # 5 cm forward per frame, as the study
+    exact = _plane_sequence(poses, intr)
+    mc = align.motion_compensated_average(exact, poses, intr, 5)
+    plain = align.temporal_average(exact, 5)
+    for i in range(6):
+        assert np.abs(mc[i] - exact[i]).max() < 1e-3, i  # cv2's 1/32-pixel interpolation
+    # without compensation the 5-frame mean lags 10 cm behind the approaching camera
+    assert np.abs(plain[5] - exact[5]).mean() == pytest.approx(0.10, abs=0.01)
+    # and independent noise averages out over the window
+    rng = np.random.default_rng(3)
+    noisy = [d + rng.normal(0, 0.05, d.shape).astype(np.float32) for d in exact]
+    mc = align.motion_compensated_average(noisy, poses, intr, 5)
+    rms_in = np.sqrt(np.mean((noisy[5] - exact[5]) ** 2))
+    rms_out = np.sqrt(np.mean((mc[5] - exact[5]) ** 2))
+    assert rms_out < 0.6 * rms_in, (rms_in, rms_out)
+
+
+def test_motion_compensated_average_uses_only_frames_that_see_a_pixel():
+    from labkit.camera import realsense_preset
+
+    intr = realsense_preset("D415", "depth", 640, 480).scaled(160, 120)
+    poses = [np.eye(4), np.eye(4)]
+    poses[1][0, 3] = 0.5  # half a metre to the right: the right edge was not in view before
+    exact = _plane_sequence(poses, intr, tilt=0.0)
+    biased = [exact[0] + 0.1, exact[1]]
+    out = align.motion_compensated_average(biased, poses, intr, 2)[1]
+    seen = np.isclose(out, exact[1] + 0.05, atol=2e-3)
+    alone = np.isclose(out, exact[1], atol=1e-6)
+    assert (seen | alone).all()
+    # a point at 2 m, 0.5 m to the right, moves fx * 0.25 px: the right columns are new
+    shift_px = intr.fx * 0.5 / 2.0
+    new_cols = np.nonzero(alone.all(axis=0))[0]
+    assert new_cols.min() == pytest.approx(intr.width - 1 - shift_px, abs=2)
+    assert seen[:, : int(intr.width - shift_px) - 2].all()
+    # an unknown depth in the earlier frame is skipped, not averaged in as 0
+    holes = [biased[0].copy(), biased[1]]
+    holes[0][:, :40] = 0.0
+    out = align.motion_compensated_average(holes, poses, intr, 2)[1]
+    assert (out >= exact[1] - 1e-6).all()
+
+
+def test_motion_compensated_average_errors_name_the_problem():
+    from labkit.camera import realsense_preset
+
+    intr = realsense_preset("D415", "depth", 640, 480).scaled(160, 120)
+    d = np.full((120, 160), 2.0, np.float32)
+    with pytest.raises(ConfigError, match="2 depth maps but 1 poses"):
+        align.motion_compensated_average([d, d], [np.eye(4)], intr, 2)
+    with pytest.raises(ConfigError, match="Intrinsics.scaled"):
+        align.motion_compensated_average([d[:60]], [np.eye(4)], intr, 2)
+    with pytest.raises(ConfigError, match="k=0"):
+        align.motion_compensated_average([d], [np.eye(4)], intr, 0)

@@ -104,6 +104,14 @@ def test_study_quick(tmp_path):
     rma3 = on_disk["rma_temporal_k3_abs_err_pct_mean"]
     assert rma3 != pytest.approx(on_disk["temporal_k3_abs_err_pct_mean"])
     assert "reduced-major-axis scale: k=1: " in text and f"k=3: {rma3:.2f} %" in text
+    # motion-compensated averaging of the corrected maps: one frame is the study's result
+    for suffix in ("abs_err_pct_mean", "foreground_abs_err_pct_mean"):
+        assert on_disk[f"mc_temporal_k1_{suffix}"] == pytest.approx(
+            on_disk[f"align_study_{suffix}"]
+        )
+    mc3 = on_disk["mc_temporal_k3_abs_err_pct_mean"]
+    assert mc3 != pytest.approx(on_disk["temporal_k3_abs_err_pct_mean"])
+    assert "motion compensation: k=1: " in text and f"k=3: {mc3:.2f} %" in text
     # exact depth through the study's correction is nearly perfect (reference noise only)
     assert on_disk["oracle_depth_abs_err_pct_mean"] < 5.0
     assert on_disk["oracle_depth_abs_err_pct_mean"] < on_disk["oracle_disparity_abs_err_pct_mean"]
@@ -132,6 +140,10 @@ def test_study_quick(tmp_path):
     assert "Reduced-major-axis scale and temporal averaging there" in text
     temporal = pd.read_csv(out / "temporal.csv").set_index("k_frames")
     assert temporal.loc[3, "rma_mean"] == pytest.approx(rma3)
+    assert temporal.loc[3, "mc_mean"] == pytest.approx(mc3)
+    mk3 = on_disk["heldout_mc_temporal_k3_abs_err_pct_median"]
+    assert mk3 == pytest.approx(held["mc_temporal_k3_abs_err_pct"].median())
+    assert "Motion-compensated averaging of the corrected maps there" in text
     assert temporal.loc[1, "rma_foreground_mean"] == pytest.approx(
         on_disk["align_study_rma_foreground_abs_err_pct_mean"]
     )
@@ -219,6 +231,10 @@ def test_heldout_sequences_follow_the_study_protocol():
     wins_r = sum(a < b for a, b in zip(df.rma_temporal_k3_abs_err_pct, df.avg_abs_err_pct,
                                        strict=True))
     assert df.attrs["rma_temporal_k3_better_frac"] == pytest.approx(wins_r / 3)
+    # motion-compensated averaging of the corrected maps: one frame is the study's result
+    np.testing.assert_allclose(df.mc_temporal_k1_abs_err_pct, df.avg_abs_err_pct, rtol=1e-6)
+    assert not np.allclose(df.mc_temporal_k3_abs_err_pct, df.avg_abs_err_pct)
+    assert 0 <= df.attrs["mc_temporal_k3_better_frac"] <= 1
     assert df.attrs["norm_median_mad_abs_err_pct_median"] == pytest.approx(
         df.norm_median_mad_abs_err_pct.median()
     )
