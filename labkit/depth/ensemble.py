@@ -198,12 +198,18 @@ class Ensemble:
             self.last_times_ms[m.name] = 1e3 * (time.perf_counter() - t0)
         return out
 
-    def merge(self, member_preds: Sequence[np.ndarray], normalisation: str | None = None):
-        """Combine raw member outputs (so one inference serves several normalisations)."""
+    def merge(
+        self,
+        member_preds: Sequence[np.ndarray],
+        normalisation: str | None = None,
+        weights: Sequence[float] | None = None,
+    ):
+        """Combine raw member outputs (so one inference serves several normalisations and
+        weightings; ``weights`` default: the ensemble's own)."""
         return combine(
             member_preds,
             [m.output_kind for m in self.members],
-            self.weights,
+            self.weights if weights is None else weights,
             normalisation or self.normalisation,
             self.common_max_m,
         )

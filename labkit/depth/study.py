@@ -274,6 +274,24 @@ def oracle_prediction(
     return combine([1.0 / g], ["relative_disparity"], [1.0], normalisation, common_max_m, 0)
 
 
+def weights_tag(weights: Sequence[float]) -> str:
+    """Key of a member weighting in columns and metrics: ``[5, 1, 1]`` -> ``"5_1_1"``."""
+    return "_".join(f"{float(w):g}" for w in weights).replace(".", "p")
+
+
+def _check_weight_sets(weight_sets, n_members: int, where: str) -> list[list[float]]:
+    out = []
+    for ws in weight_sets:
+        w = [float(x) for x in ws]
+        if len(w) != n_members or min(w) < 0 or sum(w) <= 0:
+            raise ConfigError(
+                f"{where}: weight set {list(ws)}; give {n_members} non-negative weights (one per "
+                "member, not all zero)"
+            )
+        out.append(w)
+    return out
+
+
 def _study_correct(preds, reals, walls, n_sf: int, scale_estimator: str = "polyfit"):
     """The study's correction of a sequence: its alignments and the corrected maps."""
     als = al.align_study(preds, reals, walls, n_sf, scale_estimator=scale_estimator)
@@ -323,6 +341,7 @@ def heldout_sequences(
     min_fg_points: int = 10,
     normalisations: Sequence[str] = (),
     temporal_k: Sequence[int] = (),
+    weight_sets: Sequence[Sequence[float]] = (),
 ) -> Any:
     """The study's protocol on held-out random scenes: is the five-environment result typical?
 
@@ -338,7 +357,8 @@ def heldout_sequences(
     skipped and the next seed taken (``df.attrs["skipped_scenes"]``). Used to pick members
     without looking at the study environments, and to check the study's comparison of
     ``normalisations`` (each merged from the same member outputs, with the study's
-    correction) and of the averaging windows ``temporal_k`` (the causal running mean of the
+    correction), of the member weightings ``weight_sets`` (the same, merged with other
+    weights) and of the averaging windows ``temporal_k`` (the causal running mean of the
     merged maps, :func:`labkit.depth.align.temporal_average`, before the correction) on
     scenes that are not the five.
 
@@ -348,7 +368,8 @@ def heldout_sequences(
     ``avg_abs_err_pct``, ``foreground_abs_err_pct`` (NaN with under ``min_fg_points``
     foreground grid points), the same with the reduced-major-axis scale
     (``avg_abs_err_rma_pct``, ``foreground_abs_err_rma_pct``), per normalisation ``n``
-    ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, per window ``k``
+    ``norm_n_abs_err_pct`` and ``norm_n_foreground_abs_err_pct``, per weighting ``w``
+    ``weights_w_*`` (``w`` from :func:`weights_tag`), per window ``k``
     ``temporal_kk_abs_err_pct`` and ``temporal_kk_foreground_abs_err_pct``, the same with the
     reduced-major-axis scale (``rma_temporal_kk_*``: both departures from the study's
     correction at once), the motion-compensated mean of the corrected maps
@@ -356,10 +377,11 @@ def heldout_sequences(
     known camera poses), and ``fg_fraction``;
     ``df.attrs`` holds the means ``avg_abs_err_pct_mean`` and ``foreground_abs_err_pct_mean``
     (over scenes with foreground), the medians ``*_median``, the same for ``*_rma_*`` and
-    ``norm_n_*``, ``temporal_kk_*``, ``rma_temporal_kk_*`` and ``mc_temporal_kk_*``, the
-    fraction of scenes in which normalisation ``n`` or window ``k`` beats the ensemble's own
-    single-frame result with the study's polyfit scale (``norm_n_better_frac``,
-    ``norm_n_foreground_better_frac``, ``temporal_kk_*``, ``rma_temporal_kk_*``,
+    ``norm_n_*``, ``weights_w_*``, ``temporal_kk_*``, ``rma_temporal_kk_*`` and
+    ``mc_temporal_kk_*``, the fraction of scenes in which normalisation ``n``, weighting ``w``
+    or window ``k`` beats the ensemble's own single-frame result with the study's polyfit
+    scale (``norm_n_better_frac``, ``norm_n_foreground_better_frac``, ``weights_w_*``,
+    ``temporal_kk_*``, ``rma_temporal_kk_*``,
     ``mc_temporal_kk_*``; paired, per scene), the number of scenes with foreground
     (``foreground_scenes``) and ``skipped_scenes``.
     """
@@ -379,6 +401,7 @@ def heldout_sequences(
     for k in temporal_k:
         if int(k) < 1:
             raise ConfigError(f"heldout_sequences: temporal window k={k}; must be >= 1 frame")
+    weight_sets = _check_weight_sets(weight_sets, len(ensemble.members), "heldout_sequences")
     n_sf = int(config["n_scale_frames"])
     step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
     fg_idx = REGIONS.index("foreground")
@@ -421,6 +444,11 @@ def heldout_sequences(
             merged = [ensemble.merge(p, norm) for p in member_preds]
             errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
                    f"norm_{norm}_foreground_abs_err_pct")
+        for w in weight_sets:
+            merged = [ensemble.merge(p, weights=w) for p in member_preds]
+            tag = weights_tag(w)
+            errors(merged, "polyfit", f"weights_{tag}_abs_err_pct",
+                   f"weights_{tag}_foreground_abs_err_pct")
         corrected = _study_correct(preds, reals, walls, n_sf)[1]
         poses = [f.T_world_cam for f in frames]
         for k in temporal_k:
@@ -437,8 +465,8 @@ def heldout_sequences(
     df.attrs["skipped_scenes"] = skipped
     columns = [(f"avg_abs_err{t}_pct", f"foreground_abs_err{t}_pct") for t in ("", "_rma")]
     variants = [f"norm_{n}" for n in normalisations] + [
-        f"{tag}temporal_k{int(k)}" for tag in ("", "rma_", "mc_") for k in temporal_k
-    ]
+        f"weights_{weights_tag(w)}" for w in weight_sets
+    ] + [f"{tag}temporal_k{int(k)}" for tag in ("", "rma_", "mc_") for k in temporal_k]
     columns += [(f"{v}_abs_err_pct", f"{v}_foreground_abs_err_pct") for v in variants]
     for key_all, key_fg in columns:
         allv = df[key_all]
@@ -486,6 +514,11 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     figures: list[Path] = []
     panel_rows, scatter_samples, fit_frames = [], [], []
     norm_errs = {n: [] for n in config["normalisations"]}
+    weight_sets = _check_weight_sets(
+        config.get("weight_sets", []), len(ens.members), "depth_study weight_sets"
+    )
+    weight_errs = {weights_tag(w): [] for w in weight_sets}
+    weight_fg = {t: [] for t in weight_errs}
     method_errs = {m: [] for m in config["align_methods"]}
     temporal_errs = {int(k): [] for k in config["temporal_k"]}
     # the same comparisons on the foreground objects (environments that have them in view)
@@ -581,6 +614,10 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         # normalisations, each with the study's correction
         for n, preds in merged.items():
             add(norm_errs, norm_fg, n, study_correction(preds)[1])
+        # member weightings, each with the study's correction
+        for w in weight_sets:
+            preds = [ens.merge(p, weights=w) for p in member_preds]
+            add(weight_errs, weight_fg, weights_tag(w), study_correction(preds)[1])
         # oracles: exact depth as a perfect relative-depth or relative-disparity member
         for kind, od in oracle_errs.items():
             preds = [
@@ -680,6 +717,13 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         metrics[f"norm_{n}_abs_err_pct_mean"] = float(np.mean(v))
         metrics[f"norm_{n}_foreground_abs_err_pct_mean"] = fg_mean(norm_fg[n])
         a_rows.append(_comparison_row("normalisation (study correction)", n, v, norm_fg[n]))
+    for t, v in weight_errs.items():
+        metrics[f"weights_{t}_abs_err_pct_mean"] = float(np.mean(v))
+        metrics[f"weights_{t}_foreground_abs_err_pct_mean"] = fg_mean(weight_fg[t])
+        a_rows.append(
+            _comparison_row("member weights (study correction)", t.replace("_", ":"), v,
+                            weight_fg[t])
+        )
     for kind, od in oracle_errs.items():
         metrics[f"oracle_{kind}_abs_err_pct_mean"] = float(np.mean(od["all"]))
         metrics[f"oracle_{kind}_foreground_abs_err_pct_mean"] = (
@@ -750,6 +794,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
             int(config["heldout_scenes"]),
             int(config["heldout_seed"]),
             normalisations=list(config["normalisations"]),
+            weight_sets=weight_sets,
             temporal_k=[int(k) for k in config["temporal_k"] if int(k) > 1],
         )
         for k, v in heldout.attrs.items():
@@ -885,6 +930,18 @@ def summary(res: StudyResult) -> str:
         f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
         f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
     )
+    wsets = [
+        k.removeprefix("weights_").removesuffix("_abs_err_pct_mean")
+        for k in m
+        if k.startswith("weights_") and k.endswith("_abs_err_pct_mean") and "_foreground_" not in k
+    ]
+    if wsets:
+        text += " Member weights, each with the study's correction: " + ", ".join(
+            f"{t.replace('_', ':')} {m[f'weights_{t}_abs_err_pct_mean']:.2f} %"
+            f"{fg(f'weights_{t}_foreground_abs_err_pct_mean')}"
+            for t in wsets
+        ) + "."
+    own_w = str(m["weights"]).replace(":", "_").replace(".", "p")
     if "heldout_n_scenes" in m:
         text += (
             f" The same protocol on {m['heldout_n_scenes']} held-out random scenes: median "
@@ -897,6 +954,10 @@ def summary(res: StudyResult) -> str:
         text += _heldout_comparison(
             m, "norm_", f"Normalisations there (median; scenes better than {own})", str,
             exclude=own,
+        )
+        text += _heldout_comparison(
+            m, "weights_", f"Member weights there (median; scenes better than {m['weights']})",
+            lambda t: t.replace("_", ":"), exclude=own_w,
         )
         text += _heldout_comparison(
             m, "temporal_k", "Temporal averaging there (median; scenes better than one frame)",

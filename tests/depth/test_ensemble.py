@@ -80,6 +80,14 @@ def test_ensemble_object_and_errors():
     out = ens.predict(rgb)
     assert out.shape == (6, 8) and out.dtype == np.float32
     assert set(ens.last_times_ms) == {"a", "b"}
+    # other weights on the same member outputs: only member "a" -> its min-max map alone
+    raw = ens.predict_members(rgb)
+    np.testing.assert_allclose(ens.merge(raw), out)
+    only_a = ens.merge(raw, weights=[1, 0])
+    np.testing.assert_allclose(only_a, combine(raw[:1], ["relative_depth"], [1], "merged_depth"))
+    assert not np.allclose(only_a, out)
+    with pytest.raises(ConfigError, match="non-negative"):
+        ens.merge(raw, weights=[0, 0])
     disp = ens.merge_disparity(ens.predict_members(rgb))
     assert disp[0, 0] == pytest.approx(1.0) and disp[0, -1] == pytest.approx(0.0)
     with pytest.raises(ConfigError, match="normalisation"):

@@ -104,6 +104,12 @@ def test_study_quick(tmp_path):
     rma3 = on_disk["rma_temporal_k3_abs_err_pct_mean"]
     assert rma3 != pytest.approx(on_disk["temporal_k3_abs_err_pct_mean"])
     assert "reduced-major-axis scale: k=1: " in text and f"k=3: {rma3:.2f} %" in text
+    # member weightings: the study's own reproduces its result, another one does not
+    for suffix in ("abs_err_pct_mean", "foreground_abs_err_pct_mean"):
+        assert on_disk[f"weights_5_1_1_{suffix}"] == pytest.approx(on_disk[f"align_study_{suffix}"])
+    w115 = on_disk["weights_1_1_5_abs_err_pct_mean"]
+    assert w115 != pytest.approx(on_disk["avg_abs_err_pct_mean"])
+    assert f"1:1:5 {w115:.2f} %" in text
     # motion-compensated averaging of the corrected maps: one frame is the study's result
     for suffix in ("abs_err_pct_mean", "foreground_abs_err_pct_mean"):
         assert on_disk[f"mc_temporal_k1_{suffix}"] == pytest.approx(
@@ -144,6 +150,10 @@ def test_study_quick(tmp_path):
     mk3 = on_disk["heldout_mc_temporal_k3_abs_err_pct_median"]
     assert mk3 == pytest.approx(held["mc_temporal_k3_abs_err_pct"].median())
     assert "Motion-compensated averaging of the corrected maps there" in text
+    hw = on_disk["heldout_weights_1_1_5_abs_err_pct_median"]
+    assert hw == pytest.approx(held["weights_1_1_5_abs_err_pct"].median())
+    assert "Member weights there (median; scenes better than 5:1:1): 1:1:1 " in text
+    np.testing.assert_allclose(held.weights_5_1_1_abs_err_pct, held.avg_abs_err_pct)
     assert temporal.loc[1, "rma_foreground_mean"] == pytest.approx(
         on_disk["align_study_rma_foreground_abs_err_pct_mean"]
     )
@@ -153,6 +163,7 @@ def test_study_quick(tmp_path):
     assert comp.loc["study_rma", "foreground_mean"] == pytest.approx(
         on_disk["align_study_rma_foreground_abs_err_pct_mean"]
     )
+    assert comp.loc["1:1:5", "mean"] == pytest.approx(w115)
     pngs = sorted(p.name for p in out.glob("*.png"))
     for name in (
         "rgb_reference_prediction.png",
@@ -191,7 +202,8 @@ def test_heldout_sequences_follow_the_study_protocol():
     cfg = load_config(True, 0, width=96, height=72, grid_step_px=8, n_frames=8)
     ens = _ensemble(cfg)
     df = heldout_sequences(ens, cfg, n_scenes=3, seed=7000,
-                           normalisations=("merged_depth", "median_mad"), temporal_k=(1, 3))
+                           normalisations=("merged_depth", "median_mad"), temporal_k=(1, 3),
+                           weight_sets=([5, 1, 1], [1, 1, 5]))
     assert len(df) == 3 and list(df.scene) == sorted(df.scene)
     for _, r in df.iterrows():
         wall = random_vignette(int(r.scene), "test").meta["far_wall_distance_m"]
@@ -231,6 +243,10 @@ def test_heldout_sequences_follow_the_study_protocol():
     wins_r = sum(a < b for a, b in zip(df.rma_temporal_k3_abs_err_pct, df.avg_abs_err_pct,
                                        strict=True))
     assert df.attrs["rma_temporal_k3_better_frac"] == pytest.approx(wins_r / 3)
+    # member weightings: the ensemble's own reproduces the main column, another one does not
+    np.testing.assert_array_equal(df.weights_5_1_1_abs_err_pct, df.avg_abs_err_pct)
+    assert not np.allclose(df.weights_1_1_5_abs_err_pct, df.avg_abs_err_pct)
+    assert df.attrs["weights_5_1_1_better_frac"] == 0.0
     # motion-compensated averaging of the corrected maps: one frame is the study's result
     np.testing.assert_allclose(df.mc_temporal_k1_abs_err_pct, df.avg_abs_err_pct, rtol=1e-6)
     assert not np.allclose(df.mc_temporal_k3_abs_err_pct, df.avg_abs_err_pct)
@@ -247,3 +263,5 @@ def test_heldout_sequences_follow_the_study_protocol():
         heldout_sequences(ens, cfg, n_scenes=1, normalisations=["minmax"])
     with pytest.raises(ConfigError, match="k=0"):
         heldout_sequences(ens, cfg, n_scenes=1, temporal_k=[0])
+    with pytest.raises(ConfigError, match=r"weight set \[1, 1\]; give 3 non-negative"):
+        heldout_sequences(ens, cfg, n_scenes=1, weight_sets=[[1, 1]])
