@@ -317,7 +317,8 @@ def motion_compensated_average(
         count = known[i].astype(np.float64)
         x, y = rx * d_i, ry * d_i
         for j in range(max(0, i - k + 1), i):
-            M = (np.linalg.inv(T[j]) @ T[i]).astype(np.float32)  # frame i -> frame j
+            T_ji = np.linalg.inv(T[j]) @ T[i]  # frame i -> frame j
+            M = T_ji.astype(np.float32)
             qx = M[0, 0] * x + M[0, 1] * y + M[0, 2] * d_i + M[0, 3]
             qy = M[1, 0] * x + M[1, 1] * y + M[1, 2] * d_i + M[1, 3]
             qz = M[2, 0] * x + M[2, 1] * y + M[2, 2] * d_i + M[2, 3]
@@ -330,7 +331,7 @@ def motion_compensated_average(
             ok = cv2.remap(known[j], u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT)
             ok = front & (ok > 0.999)
             # the point seen in frame j, moved back into frame i: its depth there
-            N = (np.linalg.inv(T[i]) @ T[j]).astype(np.float32)  # frame j -> frame i
+            N = np.linalg.inv(T_ji).astype(np.float32)  # frame j -> frame i
             z_i = (N[2, 0] * (u - cx) / fx + N[2, 1] * (v - cy) / fy + N[2, 2]) * dj + N[2, 3]
             ok &= z_i > 0
             total += np.where(ok, z_i, 0.0)

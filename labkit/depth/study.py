@@ -279,6 +279,11 @@ def weights_tag(weights: Sequence[float]) -> str:
     return "_".join(f"{float(w):g}" for w in weights).replace(".", "p")
 
 
+def _weights_label(tag: str) -> str:
+    """The reading of a :func:`weights_tag`: ``"5_1_1"`` -> ``"5:1:1"``."""
+    return tag.replace("_", ":").replace("p", ".")
+
+
 def _check_weight_sets(weight_sets, n_members: int, where: str) -> list[list[float]]:
     out = []
     for ws in weight_sets:
@@ -429,17 +434,19 @@ def heldout_sequences(
         fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
         row = {"scene": int(seed) + i, "wall_m": wall, "n_frames": n}
 
-        def errors(preds, est, key_all, key_fg, row=row, reals=reals, walls=walls, fg=fg,
-                   corr=None):
-            if corr is None:
-                corr = _study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1]
+        def score(corr, key_all, key_fg, row=row, reals=reals, fg=fg):
             s_all = _pooled_stats(reals, corr, grid)
             s_fg = _pooled_stats(reals, corr, grid, fg)
             row[key_all] = s_all["abs_mean_pct"]
             row[key_fg] = s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
 
-        for est, tag in (("polyfit", ""), ("rma", "_rma")):
-            errors(preds, est, f"avg_abs_err{tag}_pct", f"foreground_abs_err{tag}_pct")
+        def errors(preds, est, key_all, key_fg, reals=reals, walls=walls):
+            score(_study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1], key_all,
+                  key_fg)
+
+        corrected = _study_correct(preds, reals, walls, n_sf)[1]
+        score(corrected, "avg_abs_err_pct", "foreground_abs_err_pct")
+        errors(preds, "rma", "avg_abs_err_rma_pct", "foreground_abs_err_rma_pct")
         for norm in normalisations:
             merged = [ensemble.merge(p, norm) for p in member_preds]
             errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
@@ -449,7 +456,6 @@ def heldout_sequences(
             tag = weights_tag(w)
             errors(merged, "polyfit", f"weights_{tag}_abs_err_pct",
                    f"weights_{tag}_foreground_abs_err_pct")
-        corrected = _study_correct(preds, reals, walls, n_sf)[1]
         poses = [f.T_world_cam for f in frames]
         for k in temporal_k:
             avg = al.temporal_average(preds, int(k))
@@ -457,8 +463,8 @@ def heldout_sequences(
                 errors(avg, est, f"{tag}temporal_k{int(k)}_abs_err_pct",
                        f"{tag}temporal_k{int(k)}_foreground_abs_err_pct")
             mc = al.motion_compensated_average(corrected, poses, frames[0].intrinsics, int(k))
-            errors(None, None, f"mc_temporal_k{int(k)}_abs_err_pct",
-                   f"mc_temporal_k{int(k)}_foreground_abs_err_pct", corr=mc)
+            score(mc, f"mc_temporal_k{int(k)}_abs_err_pct",
+                  f"mc_temporal_k{int(k)}_foreground_abs_err_pct")
         row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
         rows.append(row)
     df = pd.DataFrame(rows)
@@ -525,12 +531,11 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     norm_fg = {n: [] for n in norm_errs}
     method_fg = {m: [] for m in method_errs}
     temporal_fg = {k: [] for k in temporal_errs}
-    # the same windows with the reduced-major-axis scale: both departures at once
-    rma_temporal_errs = {k: [] for k in temporal_errs}
-    rma_temporal_fg = {k: [] for k in temporal_errs}
-    # the corrected metric maps averaged with motion compensation (the known camera motion)
-    mc_temporal_errs = {k: [] for k in temporal_errs}
-    mc_temporal_fg = {k: [] for k in temporal_errs}
+    # the same windows with the reduced-major-axis scale ("rma_": both departures at once), and
+    # the corrected maps averaged with motion compensation ("mc_": the known camera motion);
+    # per variant (errors, foreground errors) by window
+    window_errs = {v: ({k: [] for k in temporal_errs}, {k: [] for k in temporal_errs})
+                   for v in ("rma_", "mc_")}
     fg_errs, gt_errs = [], []
     # the method's floor: the study's correction applied to a perfect relative prediction
     oracle_errs = {k: {"all": [], "foreground": []} for k in ORACLES}
@@ -652,15 +657,16 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
                 )
             add(method_errs, method_fg, meth, corr)
         # temporal averaging of the merged prediction, then the study's correction
+        poses = [f.T_world_cam for f in frames]
         for k in temporal_errs:
             avg = al.temporal_average(main, k)
             add(temporal_errs, temporal_fg, k, study_correction(avg)[1])
-            rma = _study_correct(avg, reals, walls, n_sf, scale_estimator="rma")[1]
-            add(rma_temporal_errs, rma_temporal_fg, k, rma)
-            mc = al.motion_compensated_average(
-                corrected, [f.T_world_cam for f in frames], frames[0].intrinsics, k
-            )
-            add(mc_temporal_errs, mc_temporal_fg, k, mc)
+            variants = {
+                "rma_": _study_correct(avg, reals, walls, n_sf, scale_estimator="rma")[1],
+                "mc_": al.motion_compensated_average(corrected, poses, frames[0].intrinsics, k),
+            }
+            for v, corr in variants.items():
+                add(*window_errs[v], k, corr)
 
         # ---- figures of this environment
         f0 = frames[fig_frame]
@@ -721,7 +727,7 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
         metrics[f"weights_{t}_abs_err_pct_mean"] = float(np.mean(v))
         metrics[f"weights_{t}_foreground_abs_err_pct_mean"] = fg_mean(weight_fg[t])
         a_rows.append(
-            _comparison_row("member weights (study correction)", t.replace("_", ":"), v,
+            _comparison_row("member weights (study correction)", _weights_label(t), v,
                             weight_fg[t])
         )
     for kind, od in oracle_errs.items():
@@ -744,25 +750,20 @@ def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
     for k, v in temporal_errs.items():
         metrics[f"temporal_k{k}_abs_err_pct_mean"] = float(np.mean(v))
         metrics[f"temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(temporal_fg[k])
-        rma_v = rma_temporal_errs[k]
-        metrics[f"rma_temporal_k{k}_abs_err_pct_mean"] = float(np.mean(rma_v))
-        metrics[f"rma_temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(rma_temporal_fg[k])
-        mc_v = mc_temporal_errs[k]
-        metrics[f"mc_temporal_k{k}_abs_err_pct_mean"] = float(np.mean(mc_v))
-        metrics[f"mc_temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(mc_temporal_fg[k])
-        t_rows.append(
-            {
-                "k_frames": k,
-                **{f"env{i + 1}": x for i, x in enumerate(v)},
-                "mean": float(np.mean(v)),
-                "gain_pct_points": base - float(np.mean(v)),
-                "foreground_mean": fg_mean(temporal_fg[k]),
-                "rma_mean": float(np.mean(rma_v)),
-                "rma_foreground_mean": fg_mean(rma_temporal_fg[k]),
-                "mc_mean": float(np.mean(mc_v)),
-                "mc_foreground_mean": fg_mean(mc_temporal_fg[k]),
-            }
-        )
+        t_row = {
+            "k_frames": k,
+            **{f"env{i + 1}": x for i, x in enumerate(v)},
+            "mean": float(np.mean(v)),
+            "gain_pct_points": base - float(np.mean(v)),
+            "foreground_mean": fg_mean(temporal_fg[k]),
+        }
+        for tag, (errs, fgs) in window_errs.items():
+            t_row[f"{tag}mean"] = float(np.mean(errs[k]))
+            t_row[f"{tag}foreground_mean"] = fg_mean(fgs[k])
+            key = f"{tag}temporal_k{k}_"
+            metrics[f"{key}abs_err_pct_mean"] = t_row[f"{tag}mean"]
+            metrics[f"{key}foreground_abs_err_pct_mean"] = t_row[f"{tag}foreground_mean"]
+        t_rows.append(t_row)
     temporal = pd.DataFrame(t_rows)
     best_k = min(temporal_errs, key=lambda k: np.mean(temporal_errs[k]))
     metrics["temporal_best_k"] = int(best_k)
@@ -897,6 +898,15 @@ def summary(res: StudyResult) -> str:
         v = m.get(key, -1.0)
         return f" (foreground {v:.1f} %)" if v >= 0 else ""
 
+    def windows(tag, title):
+        keys = [f"{tag}temporal_k{k}_" for k in ks]
+        if not all(f"{p}abs_err_pct_mean" in m for p in keys):
+            return ""
+        return f"; {title}: " + ", ".join(
+            f"k={k}: {m[f'{p}abs_err_pct_mean']:.2f} %{fg(f'{p}foreground_abs_err_pct_mean')}"
+            for k, p in zip(ks, keys, strict=True)
+        )
+
     temporal = ", ".join(f"k={k}: {m[f'temporal_k{k}_abs_err_pct_mean']:.2f} %" for k in ks)
     text = (
         f"Study correction (merged-depth, {m['weights']}): mean absolute error {envs}; "
@@ -908,24 +918,8 @@ def summary(res: StudyResult) -> str:
                     for k in order)
         + f". Temporal averaging before the correction: {temporal} (best k={m['temporal_best_k']},"
         f" gain {m['temporal_gain_pct_points']:.2f} percentage points)"
-        + (
-            "; the same with the reduced-major-axis scale: " + ", ".join(
-                f"k={k}: {m[f'rma_temporal_k{k}_abs_err_pct_mean']:.2f} %"
-                f"{fg(f'rma_temporal_k{k}_foreground_abs_err_pct_mean')}"
-                for k in ks
-            )
-            if all(f"rma_temporal_k{k}_abs_err_pct_mean" in m for k in ks)
-            else ""
-        )
-        + (
-            "; the corrected maps averaged with motion compensation: " + ", ".join(
-                f"k={k}: {m[f'mc_temporal_k{k}_abs_err_pct_mean']:.2f} %"
-                f"{fg(f'mc_temporal_k{k}_foreground_abs_err_pct_mean')}"
-                for k in ks
-            )
-            if all(f"mc_temporal_k{k}_abs_err_pct_mean" in m for k in ks)
-            else ""
-        )
+        + windows("rma_", "the same with the reduced-major-axis scale")
+        + windows("mc_", "the corrected maps averaged with motion compensation")
         + f". Ensemble inference "
         f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
         f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
@@ -937,11 +931,11 @@ def summary(res: StudyResult) -> str:
     ]
     if wsets:
         text += " Member weights, each with the study's correction: " + ", ".join(
-            f"{t.replace('_', ':')} {m[f'weights_{t}_abs_err_pct_mean']:.2f} %"
+            f"{_weights_label(t)} {m[f'weights_{t}_abs_err_pct_mean']:.2f} %"
             f"{fg(f'weights_{t}_foreground_abs_err_pct_mean')}"
             for t in wsets
         ) + "."
-    own_w = str(m["weights"]).replace(":", "_").replace(".", "p")
+    own_w = weights_tag(str(m["weights"]).split(":"))
     if "heldout_n_scenes" in m:
         text += (
             f" The same protocol on {m['heldout_n_scenes']} held-out random scenes: median "
@@ -957,7 +951,7 @@ def summary(res: StudyResult) -> str:
         )
         text += _heldout_comparison(
             m, "weights_", f"Member weights there (median; scenes better than {m['weights']})",
-            lambda t: t.replace("_", ":"), exclude=own_w,
+            _weights_label, exclude=own_w,
         )
         text += _heldout_comparison(
             m, "temporal_k", "Temporal averaging there (median; scenes better than one frame)",
