@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import logging
+import math
 from collections.abc import Iterable
 from typing import Any
 
@@ -10,7 +12,15 @@ import numpy as np
 from labkit.camera import Frame
 from labkit.errors import ConfigError
 
-__all__ = ["fuse_point_clouds", "merge_clouds", "tsdf_fuse", "cloud_distance"]
+__all__ = [
+    "fuse_point_clouds",
+    "merge_clouds",
+    "TsdfVolume",
+    "tsdf_fuse",
+    "cloud_distance",
+]
+
+log = logging.getLogger(__name__)
 
 
 def fuse_point_clouds(
@@ -61,38 +71,184 @@ def merge_clouds(clouds: Iterable[Any], voxel_m: float | None = None):
     return merged.voxel_down_sample(voxel_m) if voxel_m else merged
 
 
+def _tensor_device(device: str | None):
+    """Open3D device: ``None`` / ``"auto"`` picks ``CUDA:0`` when this Open3D build has CUDA
+    and a GPU is visible, else ``CPU:0``."""
+    import open3d as o3d
+
+    if device in (None, "auto"):
+        return o3d.core.Device("CUDA:0" if o3d.core.cuda.is_available() else "CPU:0")
+    if str(device).upper().startswith("CUDA") and not o3d.core.cuda.is_available():
+        raise ConfigError(
+            f"device={device!r}: this Open3D build sees no CUDA GPU; use device='cpu' (or "
+            "'auto') or install a CUDA build of Open3D on a machine with a GPU"
+        )
+    return o3d.core.Device(str(device).upper().replace("CPU", "CPU:0").replace(":0:0", ":0"))
+
+
+class TsdfVolume:
+    """A truncated signed distance volume (Open3D's tensor ``VoxelBlockGrid``) that frames
+    are integrated into one at a time, so that nothing but the volume is kept.
+
+    Parameters
+    ----------
+    voxel_m : float, metres
+        Voxel edge length.
+    trunc_voxels : float
+        Truncation distance of the signed distance, in voxels (Open3D's
+        ``trunc_voxel_multiplier``; Open3D defaults to 8, 4 keeps thin structures and single views
+        sharper: its skirts at occlusion edges are half as long).
+    depth_max_m : float, metres
+        Depth beyond this is not integrated.
+    block_resolution : int
+        Voxels per block edge (16: blocks of 16^3 voxels).
+    block_count : int
+        Initial capacity of the block hash map (grows when exceeded).
+    device : "auto", "cpu" or "cuda:0"
+        Where the volume lives; "auto" takes the GPU when Open3D has CUDA and one is visible.
+    color : bool
+        Integrate colour (frames without colour give grey).
+
+    Notes
+    -----
+    The integration is a pinhole projection: lens distortion in the intrinsics is ignored
+    (a warning is logged once), so undistort such frames first.
+    """
+
+    def __init__(
+        self,
+        voxel_m: float = 0.01,
+        *,
+        trunc_voxels: float = 4.0,
+        depth_max_m: float = 6.0,
+        block_resolution: int = 16,
+        block_count: int = 40000,
+        device: str | None = "auto",
+        color: bool = True,
+    ):
+        import open3d as o3d
+
+        if not (voxel_m > 0 and math.isfinite(voxel_m)):
+            raise ConfigError(f"TSDF voxel_m={voxel_m!r}: must be a positive length in metres")
+        if not trunc_voxels >= 1:
+            raise ConfigError(f"TSDF trunc_voxels={trunc_voxels!r}: must be >= 1 voxel")
+        if not depth_max_m > 0:
+            raise ConfigError(f"TSDF depth_max_m={depth_max_m!r}: must be positive (metres)")
+        self.voxel_m = float(voxel_m)
+        self.trunc_voxels = float(trunc_voxels)
+        self.depth_max_m = float(depth_max_m)
+        self.device = _tensor_device(device)
+        self.color = bool(color)
+        names, dtypes, channels = ["tsdf", "weight"], [o3d.core.float32] * 2, [1, 1]
+        if self.color:
+            names.append("color")
+            dtypes.append(o3d.core.float32)
+            channels.append(3)
+        self._grid = o3d.t.geometry.VoxelBlockGrid(
+            attr_names=names,
+            attr_dtypes=dtypes,
+            attr_channels=channels,
+            voxel_size=self.voxel_m,
+            block_resolution=int(block_resolution),
+            block_count=int(block_count),
+            device=self.device,
+        )
+        self.frames_integrated = 0
+        self._warned_distortion = False
+
+    def integrate(self, frame: Frame, T_world_cam: np.ndarray | None = None) -> None:
+        """Integrate one frame at ``T_world_cam`` (default: the frame's own pose)."""
+        import open3d as o3d
+
+        from labkit.camera import invert
+
+        o3c = o3d.core
+        intr = frame.intrinsics
+        if intr.has_distortion and not self._warned_distortion:
+            log.warning("TSDF integration ignores lens distortion: undistort the frames first")
+            self._warned_distortion = True
+        T = frame.T_world_cam if T_world_cam is None else np.asarray(T_world_cam, np.float64)
+        K = o3c.Tensor(intr.K, o3c.float64)
+        ext = o3c.Tensor(invert(T), o3c.float64)
+        depth = o3d.t.geometry.Image(
+            o3c.Tensor(np.ascontiguousarray(frame.depth, dtype=np.float32))
+        ).to(self.device)
+        blocks = self._grid.compute_unique_block_coordinates(
+            depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
+        )
+        if self.color:
+            rgb = frame.rgb if frame.rgb is not None else np.full(
+                frame.depth.shape + (3,), 128, np.uint8
+            )
+            col = o3d.t.geometry.Image(
+                o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) / 255.0)
+            ).to(self.device)
+            self._grid.integrate(
+                blocks, depth, col, K, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
+            )
+        else:
+            self._grid.integrate(blocks, depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels)
+        self.frames_integrated += 1
+
+    def _check(self) -> None:
+        if self.frames_integrated == 0:
+            raise ConfigError("TsdfVolume: no frame integrated yet; call integrate(frame) first")
+
+    def mesh(self, *, min_observations: int = 1):
+        """The zero level set as a legacy ``open3d.geometry.TriangleMesh`` (metres, world
+        frame, vertex colours and normals), from voxels seen in at least
+        ``min_observations`` frames. Raises when it is empty (nothing observed)."""
+        self._check()
+        if min_observations < 1:
+            raise ConfigError(f"min_observations={min_observations!r}: must be >= 1")
+        # Open3D keeps voxels whose weight exceeds the threshold strictly
+        grid_mesh = self._grid.extract_triangle_mesh(weight_threshold=min_observations - 0.5)
+        mesh = grid_mesh.to_legacy()
+        if len(mesh.vertices) == 0:
+            raise ConfigError(
+                f"TSDF mesh is empty after {self.frames_integrated} frames (min_observations="
+                f"{min_observations}): check the poses, depth_max_m={self.depth_max_m} and "
+                "that depth is in metres"
+            )
+        mesh.compute_vertex_normals()
+        return mesh
+
+    def point_cloud(self, *, min_observations: int = 1):
+        """Surface points (the mesh's vertices, with colours and normals) as a legacy
+        ``open3d.geometry.PointCloud``; Open3D 0.20's own point extraction of a
+        ``VoxelBlockGrid`` returns no points on CPU, so the mesh is the source."""
+        import open3d as o3d
+
+        mesh = self.mesh(min_observations=min_observations)
+        pcd = o3d.geometry.PointCloud(mesh.vertices)
+        pcd.colors = mesh.vertex_colors
+        pcd.normals = mesh.vertex_normals
+        return pcd
+
+    @property
+    def n_blocks(self) -> int:
+        """Allocated voxel blocks (memory grows with these)."""
+        return int(self._grid.hashmap().size())
+
+
 def tsdf_fuse(
     frames: Iterable[Frame],
     *,
     voxel_size: float = 0.01,
-    sdf_trunc: float | None = None,
+    trunc_voxels: float = 4.0,
     depth_max: float = 6.0,
-):
-    """Integrate frames into Open3D's scalable TSDF volume; returns the volume.
+    device: str | None = "auto",
+) -> TsdfVolume:
+    """Integrate frames (each at its ``T_world_cam``) into a :class:`TsdfVolume`.
 
-    ``sdf_trunc`` defaults to 4 voxels. Extract with ``volume.extract_triangle_mesh()`` or
-    ``volume.extract_point_cloud()``. Distortion in the intrinsics is ignored (TSDF uses a
-    pinhole), so undistort first.
+    Extract with ``volume.mesh()`` or ``volume.point_cloud()``.
     """
-    import open3d as o3d
-
-    from labkit.camera import invert
-
-    volume = o3d.pipelines.integration.ScalableTSDFVolume(
-        voxel_length=voxel_size,
-        sdf_trunc=sdf_trunc or 4 * voxel_size,
-        color_type=o3d.pipelines.integration.TSDFVolumeColorType.RGB8,
+    volume = TsdfVolume(
+        voxel_size, trunc_voxels=trunc_voxels, depth_max_m=depth_max, device=device
     )
     for f in frames:
-        rgb = f.rgb if f.rgb is not None else np.full(f.depth.shape + (3,), 128, np.uint8)
-        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
-            o3d.geometry.Image(np.ascontiguousarray(rgb)),
-            o3d.geometry.Image(np.ascontiguousarray(f.depth)),
-            depth_scale=1.0,
-            depth_trunc=depth_max,
-            convert_rgb_to_intensity=False,
-        )
-        volume.integrate(rgbd, f.intrinsics.to_open3d(), invert(f.T_world_cam))
+        volume.integrate(f)
+    volume._check()
     return volume
 
 
