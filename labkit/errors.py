@@ -25,3 +25,7 @@ class DatasetNotFoundError(LabkitError, FileNotFoundError):
 
 class DeviceError(LabkitError, RuntimeError):
     """A device (camera, servo, rover) failed or answered something unexpected."""
+
+
+class LabkitWarning(UserWarning):
+    """Something labkit repaired or assumed on the user's behalf (names what and by how much)."""

@@ -116,3 +116,76 @@ def test_left_handed_conversion_is_proper():
     w_lh = C.apply(T, p_lh[None])[0]
     w_rh = C.apply(poses[0], p_rh[None])[0]
     np.testing.assert_allclose(w_rh, w_lh * [1, -1, 1], atol=1e-12)
+
+
+# ---- pose orthonormalisation ---------------------------------------------------------------
+
+
+def _tilted(deviation: float) -> np.ndarray:
+    """A rigid pose whose rotation block is scaled so that max |R R^T - I| ~ deviation."""
+    T = C.make_pose(C.rotation((1, 2, 3), 0.7), [0.1, -0.2, 1.5])
+    T[:3, :3] *= math.sqrt(1.0 + deviation)
+    return T
+
+
+def test_orthonormalize_pose_exact_pose_unchanged():
+    import warnings
+
+    T = C.make_pose(C.rot_z(0.3), [1, 2, 3])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = C.orthonormalize_pose(T)
+    assert out.dtype == np.float64 and out is not T
+    np.testing.assert_array_equal(out, T)
+
+
+def test_orthonormalize_pose_projects_small_deviation_with_warning():
+    from labkit.errors import LabkitWarning
+
+    T = _tilted(1e-4)
+    with pytest.warns(LabkitWarning, match=r"cam\.txt.*1e-04|cam\.txt.*0\.0001") as rec:
+        out = C.orthonormalize_pose(T, name="cam.txt")
+    assert len(rec) == 1
+    assert C.rotation_deviation(out) < 1e-12
+    assert np.linalg.det(out[:3, :3]) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(out[:3, 3], T[:3, 3])
+    # the nearest rotation of s * R is R
+    np.testing.assert_allclose(out[:3, :3], C.rotation((1, 2, 3), 0.7), atol=1e-12)
+    C.Frame(None, np.ones((2, 2), np.float32), C.Intrinsics(2, 2, 1, 1, 0.5, 0.5), out)
+
+
+def test_orthonormalize_pose_refuses_large_deviation_and_reflections():
+    with pytest.raises(ConfigError, match=r"cam\.txt.*0\.1"):
+        C.orthonormalize_pose(_tilted(0.1), name="cam.txt")
+    mirror = np.diag([1.0, -1.0, 1.0, 1.0])
+    with pytest.raises(ConfigError, match="reflection"):
+        C.orthonormalize_pose(mirror)
+    bad_row = C.make_pose(t=[0, 0, 1])
+    bad_row[3, 0] = 0.5
+    with pytest.raises(ConfigError, match="last row"):
+        C.orthonormalize_pose(bad_row)
+
+
+def test_orthonormalize_poses_warns_once_for_the_whole_array():
+    from labkit.errors import LabkitWarning
+
+    Ts = np.stack([_tilted(0.0) if i % 3 else _tilted(2e-4) for i in range(30)])
+    Ts[1:3] = C.make_pose(C.rot_x(0.2))  # exact
+    with pytest.warns(LabkitWarning) as rec:
+        out = C.orthonormalize_poses(Ts, name="traj.log")
+    assert len(rec) == 1
+    msg = str(rec[0].message)
+    assert "traj.log" in msg and "10 of 30" in msg and "0.0002" in msg
+    assert np.all(C.rotation_deviation(out) < 1e-12)
+    np.testing.assert_array_equal(out[1], Ts[1])
+    Ts[7] = _tilted(0.05)
+    with pytest.raises(ConfigError, match=r"traj\.log \(f7\).*0\.05"):
+        C.orthonormalize_poses(Ts, name="traj.log", labels=[f"f{i}" for i in range(30)])
+
+
+def test_frame_pose_check_states_deviation_and_fix():
+    intr = C.Intrinsics(2, 2, 1, 1, 0.5, 0.5)
+    with pytest.raises(ConfigError, match=r"0\.0001.*orthonormalize_pose") as info:
+        C.Frame(None, np.ones((2, 2), np.float32), intr, _tilted(1e-4))
+    assert "Frame.T_world_cam" in str(info.value)
+    C.Frame(None, np.ones((2, 2), np.float32), intr, _tilted(1e-7))  # within 1e-5: accepted
