@@ -44,6 +44,9 @@ __all__ = [
     "read_redwood_log",
     "write_redwood_log",
     "read_open3d_intrinsics",
+    "write_open3d_intrinsics",
+    "read_k_matrix",
+    "write_k_matrix",
     "CaptureWriter",
     "read_capture",
 ]
@@ -93,12 +96,13 @@ def read_depth(
     *,
     check_plausible: bool = True,
     plausible_median_m: tuple[float, float] = PLAUSIBLE_MEDIAN_M,
+    invalid_values: Sequence[float] = (),
 ) -> np.ndarray:
     """Read a 16-bit depth image (PNG or TIFF) as metres.
 
     Parameters
     ----------
-    path : path of a single-channel 16-bit image
+    path : path of a single-channel 16-bit image (or a 32-bit integer / float TIFF)
     depth_scale : float, units per metre
         Required: 1000 for RealSense/Redwood/Kinect-mm, 5000 for TUM and ICL-NUIM
         (``labkit.io.DEPTH_SCALES``). There is no default, because guessing silently gives
@@ -107,10 +111,15 @@ def read_depth(
         Refuse a result whose median valid depth lies outside ``plausible_median_m``
         (indoor scenes), naming the convention the values look like. Pass ``False`` to
         read an unusual scene anyway.
+    plausible_median_m : (float, float), metres
+    invalid_values : sequence of raw values
+        Sentinels that mark "no depth" besides 0, for example ``(65535,)`` in 7-Scenes and
+        3DMatch. They become 0 and do not count in the plausibility median.
 
     Returns
     -------
     depth : (H, W) float32, metres, 0 = invalid
+        Never NaN or inf: non-finite and negative raw values (float TIFFs) are invalid (0).
     """
     import cv2
 
@@ -118,11 +127,14 @@ def read_depth(
     raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise DataFormatError(f"{p}: not an image OpenCV can read")
-    if raw.ndim != 2 or raw.dtype not in (np.uint16, np.uint32, np.int32, np.float32):
+    if raw.ndim != 2 or raw.dtype not in (np.uint16, np.uint32, np.int32, np.float32, np.float64):
         raise DataFormatError(
             f"{p}: a depth image must be single-channel 16-bit, got {raw.dtype} shape {raw.shape}"
         )
-    valid = raw > 0
+    with np.errstate(invalid="ignore"):
+        valid = np.isfinite(raw) & (raw > 0)
+    for v in invalid_values:
+        valid &= raw != v
     raw_median = float(np.median(raw[valid])) if np.any(valid) else 0.0
     if depth_scale is None:
         raise ConfigError(
@@ -134,16 +146,23 @@ def read_depth(
         raise ConfigError(
             f"depth_scale={depth_scale!r}: must be a positive number (units per metre)"
         )
-    depth = raw.astype(np.float32) / np.float32(depth_scale)
-    depth[~valid] = 0.0
+    with np.errstate(invalid="ignore", over="ignore"):
+        depth = raw.astype(np.float32) / np.float32(depth_scale)
+    depth[~(valid & np.isfinite(depth))] = 0.0  # float TIFFs: no inf/NaN/negative leaves here
     if check_plausible and np.any(valid):
         median = raw_median / depth_scale
         lo, hi = plausible_median_m
         if not lo <= median <= hi:
+            sentinel = ""
+            if raw.dtype == np.uint16 and np.any(raw[valid] == 65535):
+                sentinel = (
+                    " Some pixels are 65535, which 7-Scenes/3DMatch use for 'no depth': pass "
+                    "invalid_values=(65535,)."
+                )
             raise DataFormatError(
                 f"{p}: with depth_scale={depth_scale:g} the median valid depth is {median:.2f} m, "
                 f"implausible indoors ({lo}-{hi} m). {_convention_hint(raw_median)}. "
-                "Pass the right depth_scale, or check_plausible=False to override."
+                "Pass the right depth_scale, or check_plausible=False to override." + sentinel
             )
     return depth
 
@@ -272,6 +291,71 @@ def read_open3d_intrinsics(path: PathLike) -> Intrinsics:
         return Intrinsics.from_opencv(m, None, int(d["width"]), int(d["height"]))
     except (KeyError, ValueError, json.JSONDecodeError) as exc:
         raise DataFormatError(f"{p}: not an Open3D camera intrinsic JSON ({exc})") from exc
+
+
+def write_open3d_intrinsics(path: PathLike, intrinsics: Intrinsics) -> Path:
+    """Write an Open3D ``PinholeCameraIntrinsic`` JSON that :func:`read_open3d_intrinsics` reads.
+
+    Values are written with full float64 precision (round trip exact). Open3D's format has no
+    distortion: intrinsics with distortion are refused (undistort the images first).
+    """
+    if intrinsics.has_distortion:
+        raise ConfigError(
+            f"{path}: an Open3D camera JSON stores no distortion, but the intrinsics have "
+            f"dist={list(intrinsics.dist)}. Fix: undistort the images first, or save the "
+            "intrinsics with labkit.io.save_calibration (calibration.npz)"
+        )
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    d = {
+        "width": intrinsics.width,
+        "height": intrinsics.height,
+        "intrinsic_matrix": [float(v) for v in intrinsics.K.T.ravel()],
+    }
+    p.write_text(json.dumps(d, indent=1) + "\n")
+    return p
+
+
+def read_k_matrix(path: PathLike, width: int, height: int) -> Intrinsics:
+    """Read a 3x3 camera matrix from a text file (3DMatch ``camera-intrinsics.txt``,
+    tsdf-fusion ``intrinsics.K.txt``): three rows of three numbers.
+
+    The file holds no image size, so ``width`` and ``height`` (pixels) are those of the
+    images it belongs to.
+    """
+    p = _need_file(path)
+    rows = []
+    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+        s = line.strip()
+        if not s or s.startswith("#"):
+            continue
+        try:
+            rows.append([float(v) for v in s.replace(",", " ").split()])
+        except ValueError as exc:
+            raise DataFormatError(f"{p}:{lineno}: not a row of numbers ({exc})") from exc
+    K = np.asarray(rows, dtype=np.float64) if rows else np.zeros((0, 0))
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise DataFormatError(
+            f"{p}: a camera matrix file holds 3 rows of 3 finite numbers "
+            f"([[fx 0 cx] [0 fy cy] [0 0 1]]), got shape {K.shape}"
+        )
+    try:
+        return Intrinsics.from_opencv(K, None, width, height)
+    except ConfigError as exc:
+        raise DataFormatError(f"{p}: {exc}") from exc
+
+
+def write_k_matrix(path: PathLike, intrinsics: Intrinsics) -> Path:
+    """Write the 3x3 camera matrix as text (full precision; no size, no distortion)."""
+    if intrinsics.has_distortion:
+        raise ConfigError(
+            f"{path}: a 3x3 camera matrix file stores no distortion, but the intrinsics have "
+            f"dist={list(intrinsics.dist)}. Fix: undistort the images first"
+        )
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    p.write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in intrinsics.K) + "\n")
+    return p
 
 
 # --------------------------------------------------------------------------------------------

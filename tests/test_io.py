@@ -149,3 +149,50 @@ def test_capture_session_keeps_frames_written_before_a_fault(tmp_path, rng):
     assert json.loads((tmp_path / "cap" / "manifest.json").read_text())["format"]
     with pytest.raises(ConfigError, match="already holds"):
         io.CaptureWriter(tmp_path / "cap")
+
+
+def test_read_depth_invalid_values_are_zero_and_out_of_the_median(tmp_path):
+    import cv2
+
+    raw = np.full((10, 10), 410, np.uint16)  # 0.41 m in millimetres
+    raw[:6] = 65535  # 7-Scenes / 3DMatch "no depth": 60 % of the pixels
+    p = tmp_path / "d.png"
+    cv2.imwrite(str(p), raw)
+    # with the sentinel counted the median is 65.5 m and the frame is refused
+    with pytest.raises(DataFormatError, match=r"65\.5\d m.*invalid_values=\(65535,\)"):
+        io.read_depth(p, 1000)
+    depth = io.read_depth(p, 1000, invalid_values=(65535,))
+    assert np.all(depth[:6] == 0)
+    np.testing.assert_allclose(depth[6:], 0.41, rtol=1e-6)
+
+
+def test_read_depth_float_tiff_never_returns_inf_or_nan(tmp_path):
+    import cv2
+
+    raw = np.full((8, 8), 1.5, np.float32)
+    raw[0, 0], raw[0, 1], raw[0, 2], raw[0, 3] = np.inf, np.nan, -np.inf, -2.0
+    p = tmp_path / "d.tiff"
+    assert cv2.imwrite(str(p), raw)
+    depth = io.read_depth(p, 1.0)
+    assert np.all(np.isfinite(depth))
+    assert np.all(depth[0, :4] == 0) and np.all(depth[1:] == 1.5)
+    C.Frame(None, depth, C.Intrinsics(8, 8, 8, 8, 3.5, 3.5))  # a valid Frame
+
+
+def test_intrinsics_text_and_json_round_trip_exactly(tmp_path):
+    intr = C.Intrinsics(640, 480, 615.1951904296875, 615.19525146484375, 298.44268, 247.519196)
+    k = io.write_k_matrix(tmp_path / "intrinsics.K.txt", intr)
+    assert io.read_k_matrix(k, 640, 480) == intr
+    j = io.write_open3d_intrinsics(tmp_path / "camera.json", intr)
+    assert io.read_open3d_intrinsics(j) == intr
+    distorted = C.Intrinsics(640, 480, 600, 600, 320, 240, (0.1, 0, 0, 0, 0))
+    with pytest.raises(ConfigError, match="distortion"):
+        io.write_k_matrix(tmp_path / "k2.txt", distorted)
+    with pytest.raises(ConfigError, match="distortion"):
+        io.write_open3d_intrinsics(tmp_path / "c2.json", distorted)
+    (tmp_path / "bad.txt").write_text("1 0 2\n0 1 x\n0 0 1\n")
+    with pytest.raises(DataFormatError, match=r"bad\.txt:2"):
+        io.read_k_matrix(tmp_path / "bad.txt", 640, 480)
+    (tmp_path / "short.txt").write_text("1 0 2\n0 1 3\n")
+    with pytest.raises(DataFormatError, match=r"short\.txt.*3 rows"):
+        io.read_k_matrix(tmp_path / "short.txt", 640, 480)
