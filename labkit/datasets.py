@@ -14,10 +14,8 @@ import dataclasses
 import os
 from pathlib import Path
 
-import numpy as np
-
 from labkit import io
-from labkit.camera import Frame, Intrinsics, left_handed_to_opencv
+from labkit.camera import Frame, Intrinsics
 from labkit.errors import ConfigError, DatasetNotFoundError
 
 __all__ = [
@@ -32,6 +30,7 @@ __all__ = [
     "pcl_kinect_frames",
     "bunny_mesh_path",
     "realsense_bag_path",
+    "shelf_bin_sequence",
 ]
 
 REPO_ROOT = Path(__file__).resolve().parent.parent
@@ -95,6 +94,14 @@ DATASETS: dict[str, Dataset] = {
             "tiff",
             "https://github.com/PointCloudLibrary/pcl/tree/master/test/grabber_sequences",
             "BSD-3",
+        ),
+        Dataset(
+            "shelf_bin",
+            "50 frames of a RealSense-class camera on a robot arm around a shelf bin "
+            "(3DMatch / tsdf-fusion layout, poses from the arm); depth in millimetres",
+            "intrinsics.K.txt",
+            "https://github.com/andyzeng/tsdf-fusion (old-version/data/sample)",
+            "BSD-2-Clause",
         ),
     ]
 }
@@ -238,31 +245,31 @@ def redwood_frames() -> list[Frame]:
 def icl_nuim_frames() -> list[Frame]:
     """ICL-NUIM living-room frames, converted to labkit's right-handed OpenCV convention.
 
-    ICL-NUIM renders with POV-Ray (left-handed, ``fy = -480``); :func:`left_handed_to_opencv`
-    mirrors its world in y so that every pose is a proper rotation and ``fy`` is positive.
+    ICL-NUIM renders with POV-Ray (left-handed, ``fy = -480``);
+    :func:`labkit.camera.left_handed_to_opencv` mirrors its world in y so that every pose is
+    a proper rotation and ``fy`` is positive. A thin wrapper over
+    ``labkit.sequences.open_sequence(folder, "icl-nuim")``; each frame's ``T_world_cam`` is
+    its ground-truth pose.
     """
-    folder = require("icl_nuim")
-    K = np.array([[481.2, 0.0, 319.5], [0.0, -480.0, 239.5], [0.0, 0.0, 1.0]])
-    rows = np.loadtxt(folder / "pose.txt", ndmin=2)
-    from scipy.spatial.transform import Rotation
+    from labkit.sequences import open_sequence
 
-    poses = np.tile(np.eye(4), (len(rows), 1, 1))
-    poses[:, :3, :3] = Rotation.from_quat(rows[:, 3:7]).as_matrix()
-    poses[:, :3, 3] = rows[:, :3]
-    intr, poses_rh = left_handed_to_opencv(K, poses, 640, 480)
-    frames = []
-    for i, T in enumerate(poses_rh, start=1):
-        frames.append(
-            Frame(
-                rgb=io.read_color(folder / "color" / f"{i}.png"),
-                depth=io.read_depth(folder / "depth" / f"{i}.png", io.DEPTH_SCALES["icl_nuim"]),
-                intrinsics=intr,
-                T_world_cam=T,
-                timestamp=float(i),
-                meta={"dataset": "icl_nuim", "index": i},
-            )
-        )
+    seq = open_sequence(require("icl_nuim"), "icl-nuim")
+    frames = list(seq)
+    for f in frames:
+        f.meta["dataset"] = "icl_nuim"
     return frames
+
+
+def shelf_bin_sequence(**kw):
+    """The tsdf-fusion shelf-bin sequence as a :class:`labkit.sequences.Sequence`.
+
+    50 frames (numbers 15, 17, ..., 113), depth in millimetres, arm poses as ground truth
+    (frame 15 = identity), intrinsics from ``intrinsics.K.txt``. Keyword arguments go to
+    :func:`labkit.sequences.open_sequence` (``stride``, ``max_frames``, ...).
+    """
+    from labkit.sequences import open_sequence
+
+    return open_sequence(require("shelf_bin"), "frames", **kw)
 
 
 def pcl_kinect_frames() -> list[Frame]:
