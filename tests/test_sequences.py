@@ -413,3 +413,16 @@ def test_check_color_registration_on_rendered_frames(tmp_path):
         S.open_sequence(S.write_sequence(tmp_path / "shifted", shifted, "redwood"))
     )
     assert bad.registered is False and bad.shift_px[0] in (7, 8, 9)
+
+
+def test_rgbd_match_must_pair_in_order(tmp_path):
+    folder = S.write_sequence(tmp_path / "r", _frames(3), "redwood")
+    lines = (folder / "rgbd.match").read_text().splitlines()
+    d, c = lines[1].split(), lines[2].split()
+    lines[1], lines[2] = f"{d[0]} {c[1]}", f"{c[0]} {d[1]}"  # colour 2 with depth 1, ...
+    (folder / "rgbd.match").write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError, match=r"rgbd\.match:3: colour file 00001\.png"):
+        S.open_sequence(folder)
+    (folder / "rgbd.match").unlink()  # without it, files pair by number
+    seq = S.open_sequence(folder)
+    assert [f.meta["color_file"][-9:] for f in seq] == ["00000.png", "00001.png", "00002.png"]
