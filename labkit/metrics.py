@@ -23,6 +23,8 @@ __all__ = [
     "wall_rms",
     "seam_gap_mm",
     "drift_per_2m_mm",
+    "align_umeyama",
+    "trajectory_errors",
 ]
 
 
@@ -245,3 +247,109 @@ def drift_per_2m_mm(estimated_positions, true_positions) -> float:
     if not np.any(ok):
         return float("nan")
     return 1000 * float(np.mean(err[ok] * 2.0 / path[ok]))
+
+
+# --------------------------------------------------------------------------------------------
+# Trajectories (TUM RGB-D benchmark definitions, Sturm et al. 2012)
+# --------------------------------------------------------------------------------------------
+
+
+def _positions(poses) -> np.ndarray:
+    P = np.asarray(poses, dtype=np.float64)
+    if P.ndim != 3 or P.shape[1:] != (4, 4):
+        raise ConfigError(f"poses have shape {P.shape}: expected (N, 4, 4) camera-to-world")
+    return P
+
+
+def align_umeyama(estimated, reference, *, with_scale: bool = False) -> np.ndarray:
+    """The similarity (rigid unless ``with_scale``) that best maps estimated camera centres
+    onto the reference ones in the least-squares sense (Umeyama 1991).
+
+    Parameters
+    ----------
+    estimated, reference : (N, 4, 4) camera-to-world poses (or (N, 3) positions), N >= 3
+
+    Returns
+    -------
+    (4, 4) float64 ``S`` with ``S @ estimated[i]`` aligned to ``reference[i]``.
+    """
+    a = np.asarray(estimated, dtype=np.float64)
+    b = np.asarray(reference, dtype=np.float64)
+    a = a[:, :3, 3] if a.ndim == 3 else a
+    b = b[:, :3, 3] if b.ndim == 3 else b
+    if a.shape != b.shape or a.ndim != 2 or a.shape[1] != 3:
+        raise ConfigError(f"trajectories of shapes {a.shape} and {b.shape}: expected equal (N, 3)")
+    if len(a) < 3:
+        raise ConfigError(f"aligning trajectories needs at least 3 poses, got {len(a)}")
+    ma, mb = a.mean(0), b.mean(0)
+    A, B = a - ma, b - mb
+    U, D, Vt = np.linalg.svd(B.T @ A / len(a))
+    S = np.eye(3)
+    if np.linalg.det(U) * np.linalg.det(Vt) < 0:
+        S[2, 2] = -1.0
+    R = U @ S @ Vt
+    scale = float(np.trace(np.diag(D) @ S) / A.var(0).sum()) if with_scale else 1.0
+    T = np.eye(4)
+    T[:3, :3] = scale * R
+    T[:3, 3] = mb - scale * R @ ma
+    return T
+
+
+def _rot_angle_deg(R: np.ndarray) -> np.ndarray:
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1.0) / 2.0
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def trajectory_errors(estimated, reference, *, valid=None, delta: int = 1) -> dict[str, float]:
+    """Absolute trajectory error and relative pose error of an estimated trajectory.
+
+    Definitions of the TUM RGB-D benchmark: the ATE is measured on camera centres after the
+    rigid (SE(3), no scale) Umeyama alignment of the estimate onto the reference; the RPE
+    compares relative motions over ``delta`` frames, ``E_i = (Q_i^-1 Q_{i+d})^-1
+    (P_i^-1 P_{i+d})``, translational part in metres and rotation angle in degrees (RMSE over
+    all pairs; independent of any alignment).
+
+    Parameters
+    ----------
+    estimated, reference : (N, 4, 4) camera-to-world poses, frame for frame
+    valid : (N,) bool, optional
+        Frames that have a reference pose (others are left out of both errors).
+    delta : int, frames
+        Step of the relative pose error.
+
+    Returns
+    -------
+    dict with ``ate_rmse_m``, ``ate_mean_m``, ``ate_median_m``, ``ate_max_m``,
+    ``rpe_trans_m``, ``rpe_rot_deg``, ``rpe_delta_frames``, ``gt_frames``, ``path_length_m``
+    (of the reference).
+    """
+    P, Q = _positions(estimated), _positions(reference)
+    if P.shape != Q.shape:
+        raise ConfigError(f"{len(P)} estimated poses for {len(Q)} reference poses")
+    ok = np.ones(len(P), bool) if valid is None else np.asarray(valid, bool)
+    if ok.shape != (len(P),):
+        raise ConfigError(f"valid has shape {ok.shape}: expected ({len(P)},)")
+    if delta < 1:
+        raise ConfigError(f"delta={delta}: must be >= 1 frame")
+    idx = np.flatnonzero(ok)
+    S = align_umeyama(P[idx], Q[idx])
+    aligned = P[idx, :3, 3] @ S[:3, :3].T + S[:3, 3]
+    err = np.linalg.norm(aligned - Q[idx, :3, 3], axis=1)
+    pairs = [(i, i + delta) for i in range(len(P) - delta) if ok[i] and ok[i + delta]]
+    out = {
+        "ate_rmse_m": float(np.sqrt(np.mean(err**2))),
+        "ate_mean_m": float(err.mean()),
+        "ate_median_m": float(np.median(err)),
+        "ate_max_m": float(err.max()),
+        "gt_frames": int(len(idx)),
+        "rpe_delta_frames": int(delta),
+        "path_length_m": float(np.linalg.norm(np.diff(Q[idx, :3, 3], axis=0), axis=1).sum()),
+    }
+    if pairs:
+        i, j = np.array(pairs).T
+        rel_p = np.linalg.inv(P[i]) @ P[j]
+        rel_q = np.linalg.inv(Q[i]) @ Q[j]
+        E = np.linalg.inv(rel_q) @ rel_p
+        out["rpe_trans_m"] = float(np.sqrt(np.mean(np.sum(E[:, :3, 3] ** 2, axis=1))))
+        out["rpe_rot_deg"] = float(np.sqrt(np.mean(_rot_angle_deg(E[:, :3, :3]) ** 2)))
+    return out

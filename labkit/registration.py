@@ -20,6 +20,7 @@ __all__ = [
     "icp",
     "refine",
     "refine_multiscale",
+    "refine_schedule",
     "project_to_yaw",
     "pose_graph",
     "correction_size",
@@ -291,4 +292,86 @@ def refine_multiscale(
         dt,
         dr,
         last.information,
+    )
+
+
+def refine_schedule(
+    source,
+    target,
+    init: np.ndarray,
+    *,
+    schedule,
+    min_fitness: float = 0.3,
+    max_correction_m: float | None = None,
+    max_correction_deg: float | None = None,
+    max_rmse_m: float | None = None,
+    information: bool = False,
+    label: str = "",
+) -> IcpResult:
+    """Gated point-to-plane ICP at one resolution with shrinking correspondence distances.
+
+    Unlike :func:`refine_multiscale` nothing is down-sampled or re-estimated here: the clouds
+    come prepared (down-sampled once, target normals estimated once), and ``schedule`` is a
+    list of ``(threshold_m, iterations)`` run coarse to fine, each level starting from the
+    previous one's pose and stopping early when Open3D's convergence criteria are met.
+
+    The gates apply to the finest level: ``fitness >= min_fitness``, ``inlier_rmse <=
+    max_rmse_m`` and the correction against ``init`` within ``max_correction_m`` /
+    ``max_correction_deg``. A rejected refinement is logged and ``init`` kept. With
+    ``information=True`` the 6x6 information matrix of the final pose is computed (at the
+    finest threshold), for pose-graph edges.
+    """
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    init = np.asarray(init, dtype=np.float64)
+    if not schedule:
+        raise ConfigError("refine_schedule needs at least one (threshold_m, iterations) level")
+    if len(source.points) < 3 or len(target.points) < 3:
+        return IcpResult(init, init, 0.0, float("inf"), False, "empty cloud")
+    if not target.has_normals():
+        raise ConfigError("refine_schedule: the target cloud needs normals (estimate them once)")
+    current, res = init, None
+    for thr, iters in schedule:
+        if thr <= 0 or iters < 1:
+            raise ConfigError(f"schedule level ({thr}, {iters}): threshold > 0, iterations >= 1")
+        res = reg.registration_icp(
+            source,
+            target,
+            float(thr),
+            current,
+            reg.TransformationEstimationPointToPlane(),
+            reg.ICPConvergenceCriteria(1e-6, 1e-6, int(iters)),
+        )
+        current = np.array(res.transformation, dtype=np.float64)  # a copy, not a view
+    dt, dr = correction_size(init, current)
+    reason = ""
+    if res.fitness < min_fitness:
+        reason = f"fitness {res.fitness:.3f} < {min_fitness}"
+    elif max_rmse_m is not None and res.inlier_rmse > max_rmse_m:
+        reason = f"inlier RMSE {1000 * res.inlier_rmse:.1f} mm > {1000 * max_rmse_m:.1f} mm"
+    elif max_correction_m is not None and dt > max_correction_m:
+        reason = f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
+    elif max_correction_deg is not None and dr > max_correction_deg:
+        reason = f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    accepted = not reason
+    if not accepted:
+        log.info("ICP refinement %s rejected: %s", label, reason)
+    info = None
+    if information:
+        info = np.asarray(
+            reg.get_information_matrix_from_point_clouds(
+                source, target, float(schedule[-1][0]), current if accepted else init
+            )
+        )
+    return IcpResult(
+        current if accepted else init,
+        current,
+        float(res.fitness),
+        float(res.inlier_rmse),
+        accepted,
+        reason,
+        dt,
+        dr,
+        info,
     )

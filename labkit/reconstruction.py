@@ -1,0 +1,839 @@
+"""Reconstruction of real RGB-D sequences: odometry, keyframes, loop closure, TSDF.
+
+Each stage is a plain function a notebook cell can call:
+
+- :func:`prepare_frame`: a frame's camera-frame cloud, down-sampled once to the ICP voxel,
+  normals estimated once (oriented to the camera) and colours kept when registered;
+- :func:`run_odometry`: frame-to-model tracking, each frame registered by gated point-to-plane
+  ICP (:func:`labkit.registration.refine_schedule`) against a local map made of the last few
+  keyframes, from a constant-velocity prediction; new keyframes on motion; optional
+  streaming into a TSDF volume (``on_frame``). ``odometry="hybrid"`` uses Open3D's
+  frame-to-frame hybrid RGB-D odometry instead (registered colour needed);
+- :func:`detect_loop_closures`: keyframe pairs that are close in space but far apart in the
+  sequence, verified by gated ICP; rejected edges are logged with their reason;
+- :func:`optimize_trajectory`: the pose graph (:func:`labkit.registration.pose_graph`) over the
+  keyframes, its correction carried to every frame through its keyframe;
+- :func:`integrate`: a :class:`labkit.fusion.TsdfVolume` from frames and poses;
+- :func:`reconstruct`: all of it on a sequence (:func:`labkit.sequences.open_sequence`).
+
+Scale-dependent settings (ICP voxel, keyframe spacing, loop radius, TSDF voxel) follow from
+the scene itself unless given: the ICP voxel is chosen on the first frame so that a frame
+holds about ``icp_points`` points, the others are multiples of the scene's median depth or of
+that voxel. Nothing is tuned to one recording.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import time
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from labkit.camera import Frame, Intrinsics, invert, pixel_rays
+from labkit.errors import ConfigError
+from labkit.registration import IcpResult, correction_size, pose_graph, refine_schedule
+
+__all__ = [
+    "ReconstructionParams",
+    "PreparedFrame",
+    "Keyframe",
+    "OdometryResult",
+    "LoopEdge",
+    "Reconstruction",
+    "scene_depth",
+    "choose_voxel",
+    "prepare_frame",
+    "LocalMap",
+    "run_odometry",
+    "detect_loop_closures",
+    "optimize_trajectory",
+    "integrate",
+    "reconstruct",
+]
+
+log = logging.getLogger(__name__)
+
+ODOMETRY_METHODS = ("icp", "hybrid")
+MOTION_MODELS = ("static", "constant_velocity")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconstructionParams:
+    """Every setting of :func:`reconstruct` (one source of defaults).
+
+    Lengths that are ``None`` are derived from the scene (see the module docstring).
+
+    Attributes
+    ----------
+    odometry : {"icp", "hybrid"}
+        Frame-to-model point-to-plane ICP (default), or Open3D's frame-to-frame hybrid RGB-D
+        odometry (photometric + geometric; needs colour registered to depth).
+    motion_model : {"static", "constant_velocity"}
+        ICP's initial guess: the last pose, or the last motion repeated; the other one is
+        tried when the first fails. "static" is the default because frame-to-model ICP
+        from a constant-velocity guess proved unstable on the shelf-bin sequence (an
+        error of 1e-16 in the guess grew to 3 cm of drift).
+    icp_points : int
+        Point budget of a frame's ICP cloud; sets the ICP voxel when ``voxel_m`` is None.
+    voxel_m : float or None, metres
+        ICP voxel.
+    icp_schedule : ((threshold_voxels, iterations), ...)
+        Coarse-to-fine correspondence distances in ICP voxels.
+    normals_radius_voxels, normals_max_nn : normal estimation (hybrid KD-tree search).
+    min_fitness : float
+        Tracking gate: share of a frame's points with a model point within the finest
+        threshold. Below it the frame keeps its predicted pose and counts as lost.
+    max_step_m, max_step_deg : gate on the ICP correction of the constant-velocity
+        prediction; ``max_step_m`` None: 0.25 x the scene depth.
+    local_map_keyframes : int
+        Keyframes that make up the model a frame is tracked against.
+    keyframe_step : float
+        A new keyframe when the camera moved more than this fraction of the scene depth...
+    keyframe_step_deg : float
+        ...or turned more than this since the last keyframe.
+    loop_closure : bool
+    loop_radius : float
+        Candidate pairs: camera centres closer than this fraction of the scene depth...
+    loop_max_angle_deg : float
+        ...with optical axes within this angle...
+    loop_min_gap : int
+        ...and at least this many keyframes apart.
+    loop_max_candidates : int
+        Candidates tried per keyframe, nearest first.
+    loop_min_fitness : float
+        Verification gate of a loop edge (finest threshold).
+    loop_max_correction : float
+        Largest accepted loop correction of the odometry, as a fraction of the scene depth
+        (rotation: ``loop_max_correction_deg``).
+    loop_max_correction_deg : float
+    depth_min_m, depth_max_m : depth used, metres.
+    tsdf_voxel_m : float or None, metres
+        TSDF voxel; None: half the ICP voxel.
+    tsdf_trunc_voxels : float
+    tsdf_min_observations : int
+        Voxels seen fewer times are left out of the mesh.
+    device : "auto", "cpu" or "cuda:0" for the TSDF volume.
+    """
+
+    odometry: str = "icp"
+    motion_model: str = "static"
+    icp_points: int = 6000
+    voxel_m: float | None = None
+    icp_schedule: tuple[tuple[float, int], ...] = ((4.0, 20), (2.0, 20), (1.0, 15))
+    normals_radius_voxels: float = 3.0
+    normals_max_nn: int = 30
+    min_fitness: float = 0.3
+    max_step_m: float | None = None
+    max_step_deg: float = 20.0
+    local_map_keyframes: int = 4
+    keyframe_step: float = 0.05
+    keyframe_step_deg: float = 4.0
+    loop_closure: bool = True
+    loop_radius: float = 0.5
+    loop_max_angle_deg: float = 45.0
+    loop_min_gap: int = 5
+    loop_max_candidates: int = 3
+    loop_min_fitness: float = 0.5
+    loop_max_correction: float = 0.1
+    loop_max_correction_deg: float = 10.0
+    depth_min_m: float = 0.1
+    depth_max_m: float = 4.0
+    tsdf_voxel_m: float | None = None
+    tsdf_trunc_voxels: float = 4.0
+    tsdf_min_observations: int = 1
+    device: str = "auto"
+
+    def __post_init__(self) -> None:
+        if self.odometry not in ODOMETRY_METHODS:
+            raise ConfigError(f"odometry={self.odometry!r}: choose one of {ODOMETRY_METHODS}")
+        if self.motion_model not in MOTION_MODELS:
+            raise ConfigError(
+                f"motion_model={self.motion_model!r}: choose one of {MOTION_MODELS}"
+            )
+        positive = (
+            "icp_points normals_radius_voxels normals_max_nn max_step_deg local_map_keyframes "
+            "keyframe_step keyframe_step_deg loop_radius loop_max_angle_deg loop_max_candidates "
+            "loop_max_correction loop_max_correction_deg depth_max_m tsdf_trunc_voxels "
+            "tsdf_min_observations"
+        ).split()
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ConfigError(f"reconstruction {name}={value!r}: must be a positive number")
+        for name in ("voxel_m", "max_step_m", "tsdf_voxel_m"):
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+                raise ConfigError(f"reconstruction {name}={value!r}: a positive length or None")
+        for name in ("min_fitness", "loop_min_fitness"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"reconstruction {name}={getattr(self, name)!r}: in [0, 1]")
+        if not 0 <= self.depth_min_m < self.depth_max_m:
+            raise ConfigError(
+                f"depth_min_m={self.depth_min_m}, depth_max_m={self.depth_max_m}: need "
+                "0 <= depth_min_m < depth_max_m"
+            )
+        sched = tuple((float(t), int(i)) for t, i in self.icp_schedule)
+        if not sched or any(t <= 0 or i < 1 for t, i in sched):
+            raise ConfigError(
+                f"icp_schedule={self.icp_schedule!r}: a list of (threshold_voxels > 0, "
+                "iterations >= 1), coarse to fine"
+            )
+        object.__setattr__(self, "icp_schedule", sched)
+        if not isinstance(self.loop_min_gap, int) or self.loop_min_gap < 1:
+            raise ConfigError(f"loop_min_gap={self.loop_min_gap!r}: an integer >= 1")
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> ReconstructionParams:
+        """From a config dict (TOML values; unknown keys are refused, naming the known)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(config) - names)
+        if unknown:
+            raise ConfigError(f"unknown reconstruction settings {unknown}; known: {sorted(names)}")
+        values = dict(config)
+        for key in ("voxel_m", "max_step_m", "tsdf_voxel_m"):
+            if values.get(key) in (0, 0.0, "auto", "none", ""):
+                values[key] = None
+        if "icp_schedule" in values:
+            values["icp_schedule"] = tuple(tuple(level) for level in values["icp_schedule"])
+        return cls(**values)
+
+
+# --------------------------------------------------------------------------------------------
+# Frames
+# --------------------------------------------------------------------------------------------
+
+
+def scene_depth(frame: Frame, depth_max_m: float | None = None) -> float:
+    """Median valid depth (metres) of a frame: the scale the derived settings follow."""
+    d = frame.depth[frame.depth > 0]
+    if depth_max_m is not None:
+        d = d[d <= depth_max_m]
+    if d.size == 0:
+        raise ConfigError(
+            f"frame {frame.meta.get('name', '')!r} has no valid depth"
+            + (f" within {depth_max_m} m (raise depth_max_m)" if depth_max_m else "")
+        )
+    return float(np.median(d))
+
+
+_RAYS: dict[tuple[Intrinsics, int], np.ndarray] = {}
+
+
+def _rays(intrinsics: Intrinsics, stride: int) -> np.ndarray:
+    key = (intrinsics, stride)
+    if key not in _RAYS:
+        if len(_RAYS) > 8:
+            _RAYS.clear()
+        _RAYS[key] = pixel_rays(intrinsics, stride)
+    return _RAYS[key]
+
+
+def _camera_points(frame: Frame, depth_min: float, depth_max: float, stride: int = 1):
+    """Camera-frame points (float64) and colours (float64 in [0, 1] or None) of valid pixels."""
+    z = frame.depth[::stride, ::stride]
+    valid = (z > depth_min) & (z <= depth_max)
+    rays = _rays(frame.intrinsics, stride)[valid]
+    zz = z[valid].astype(np.float64)
+    pts = np.empty((zz.size, 3))
+    pts[:, :2] = rays * zz[:, None]
+    pts[:, 2] = zz
+    cols = None
+    if frame.rgb is not None:
+        cols = frame.rgb[::stride, ::stride][valid].astype(np.float64) / 255.0
+    return pts, cols
+
+
+def choose_voxel(frame: Frame, points: int = 6000, *, depth_max_m: float = 4.0) -> float:
+    """The voxel (metres) at which ``frame``'s cloud holds about ``points`` points.
+
+    A fixed point budget keeps ICP's cost and its conditioning the same from a table-top
+    scan (millimetre voxels) to a room (centimetres). Found by bisection on a log scale.
+    """
+    import open3d as o3d
+
+    pts, _ = _camera_points(frame, 0.0, depth_max_m)
+    if len(pts) < 3 * points:
+        raise ConfigError(
+            f"frame {frame.meta.get('name', '')!r} has {len(pts)} valid depth pixels within "
+            f"{depth_max_m} m: fewer than 3 x icp_points={points}; lower icp_points"
+        )
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    lo, hi = math.log(1e-4), math.log(1.0)
+    for _ in range(18):
+        mid = 0.5 * (lo + hi)
+        n = len(pcd.voxel_down_sample(math.exp(mid)).points)
+        if n > points:
+            lo = mid
+        else:
+            hi = mid
+    return float(math.exp(0.5 * (lo + hi)))
+
+
+@dataclasses.dataclass
+class PreparedFrame:
+    """A frame ready for registration: camera-frame cloud with normals (and colours)."""
+
+    index: int
+    cloud: Any  # open3d.geometry.PointCloud, camera frame
+    timestamp: float = 0.0
+
+
+def prepare_frame(
+    frame: Frame,
+    voxel_m: float,
+    *,
+    index: int = 0,
+    depth_min_m: float = 0.1,
+    depth_max_m: float = 4.0,
+    normals_radius_voxels: float = 3.0,
+    normals_max_nn: int = 30,
+    use_color: bool = False,
+) -> PreparedFrame:
+    """Down-sample a frame's cloud to ``voxel_m`` and estimate its normals, once.
+
+    Pixels are subsampled first with the largest stride (at most 4) whose sample spacing at
+    the scene's depth stays under a third of the voxel (spacing grows as one over the square
+    root of the share of valid pixels), so the voxel grid still sees every cell.
+    """
+    import open3d as o3d
+
+    f = frame.intrinsics.fx
+    near = max(depth_min_m, 1e-3)
+    valid = max(float(np.mean(frame.depth > 0)), 1e-3)
+    # sample spacing (pixels) grows as 1/sqrt(valid share) on sparse depth
+    spacing = voxel_m * f * math.sqrt(valid) / (3.0 * max(scene_depth(frame), near))
+    stride = max(1, min(4, int(spacing)))
+    pts, cols = _camera_points(frame, depth_min_m, depth_max_m, stride)
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+    if use_color and cols is not None:
+        pcd.colors = o3d.utility.Vector3dVector(cols)
+    pcd = pcd.voxel_down_sample(voxel_m)
+    if len(pcd.points) >= 3:
+        pcd.estimate_normals(
+            o3d.geometry.KDTreeSearchParamHybrid(normals_radius_voxels * voxel_m, normals_max_nn)
+        )
+        pcd.orient_normals_towards_camera_location(np.zeros(3))
+    return PreparedFrame(index, pcd, float(frame.timestamp))
+
+
+# --------------------------------------------------------------------------------------------
+# Odometry
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Keyframe:
+    """A keyframe: its frame index, odometry pose and camera-frame cloud."""
+
+    index: int
+    T_world_cam: np.ndarray
+    cloud: Any
+
+
+class LocalMap:
+    """The model a frame is tracked against: the last ``size`` keyframes' clouds in the
+    world frame, merged and down-sampled to the ICP voxel (normals carried along)."""
+
+    def __init__(self, voxel_m: float, size: int = 4):
+        self.voxel_m = float(voxel_m)
+        self.size = int(size)
+        self._parts: list[Any] = []
+        self.cloud = None
+
+    def add(self, keyframe: Keyframe) -> None:
+        import copy
+
+        import open3d as o3d
+
+        self._parts.append(copy.deepcopy(keyframe.cloud).transform(keyframe.T_world_cam))
+        self._parts = self._parts[-self.size :]
+        merged = o3d.geometry.PointCloud()
+        for part in self._parts:
+            merged += part
+        merged = merged.voxel_down_sample(self.voxel_m)
+        merged.normalize_normals()
+        self.cloud = merged
+
+
+@dataclasses.dataclass
+class OdometryResult:
+    """What :func:`run_odometry` returns.
+
+    Attributes
+    ----------
+    poses : (N, 4, 4) T_world_cam of every frame (frame 0 at the identity, or at ``T0``)
+    tracked : (N,) bool, the ICP refinement was accepted (False: the prediction was kept)
+    fitness, rmse_m : (N,) of each frame's final ICP level
+    keyframes : list of Keyframe
+    keyframe_of : (N,) int, index into ``keyframes`` of the keyframe each frame follows
+    voxel_m, scene_depth_m : the derived scale
+    time_s : seconds in odometry (preparation + registration)
+    """
+
+    poses: np.ndarray
+    tracked: np.ndarray
+    fitness: np.ndarray
+    rmse_m: np.ndarray
+    keyframes: list[Keyframe]
+    keyframe_of: np.ndarray
+    voxel_m: float
+    scene_depth_m: float
+    time_s: float
+
+    @property
+    def lost_frames(self) -> int:
+        return int((~self.tracked[1:]).sum())
+
+
+def _needs_keyframe(T_kf: np.ndarray, T: np.ndarray, step_m: float, step_deg: float) -> bool:
+    dt, dr = correction_size(T_kf, T)
+    return dt > step_m or dr > step_deg
+
+
+class _Tracker:
+    """The per-frame state of frame-to-model odometry."""
+
+    def __init__(self, params: ReconstructionParams, voxel: float, depth: float, T0):
+        self.p = params
+        self.voxel = voxel
+        self.depth = depth
+        self.map = LocalMap(voxel, params.local_map_keyframes)
+        self.keyframes: list[Keyframe] = []
+        self.poses: list[np.ndarray] = []
+        self.stats: list[tuple[bool, float, float]] = []
+        self.kf_of: list[int] = []
+        self.T0 = np.eye(4) if T0 is None else np.asarray(T0, np.float64)
+        self.max_step_m = params.max_step_m or 0.25 * depth
+        self._hybrid_prev = None
+
+    def _predict(self, model: str) -> np.ndarray:
+        """The initial guess: the last pose ("static"), or the last motion repeated
+        ("constant_velocity", when the last two frames were tracked)."""
+        if not self.poses:
+            return self.T0
+        if model == "static" or len(self.poses) == 1 or not (
+            self.stats[-1][0] and self.stats[-2][0]
+        ):
+            return self.poses[-1]
+        velocity = invert(self.poses[-2]) @ self.poses[-1]
+        return self.poses[-1] @ velocity
+
+    def _icp(self, prepared: PreparedFrame, init: np.ndarray) -> IcpResult:
+        return refine_schedule(
+            prepared.cloud,
+            self.map.cloud,
+            init,
+            schedule=[(m * self.voxel, it) for m, it in self.p.icp_schedule],
+            min_fitness=self.p.min_fitness,
+            max_correction_m=self.max_step_m,
+            max_correction_deg=self.p.max_step_deg,
+            label=f"frame {prepared.index}",
+        )
+
+    def _add_keyframe(self, prepared: PreparedFrame, T: np.ndarray) -> None:
+        kf = Keyframe(prepared.index, T, prepared.cloud)
+        self.keyframes.append(kf)
+        self.map.add(kf)
+
+    def _hybrid_step(self, frame: Frame, T_pred: np.ndarray) -> IcpResult:
+        import open3d as o3d
+
+        odo = o3d.pipelines.odometry
+        rgbd = o3d.geometry.RGBDImage.create_from_color_and_depth(
+            o3d.geometry.Image(np.ascontiguousarray(frame.rgb)),
+            o3d.geometry.Image(np.ascontiguousarray(frame.depth)),
+            depth_scale=1.0,
+            depth_trunc=self.p.depth_max_m,
+            convert_rgb_to_intensity=True,
+        )
+        prev, self._hybrid_prev = self._hybrid_prev, rgbd
+        if prev is None:
+            return IcpResult(T_pred, T_pred, 1.0, 0.0, True)
+        init = invert(self.poses[-1]) @ T_pred
+        ok, T_rel, _ = odo.compute_rgbd_odometry(
+            rgbd,
+            prev,
+            frame.intrinsics.to_open3d(),
+            init,
+            odo.RGBDOdometryJacobianFromHybridTerm(),
+            odo.OdometryOption(depth_min=self.p.depth_min_m, depth_max=self.p.depth_max_m),
+        )
+        T = self.poses[-1] @ np.asarray(T_rel)
+        if not ok:
+            return IcpResult(T_pred, T, 0.0, float("inf"), False, "hybrid odometry failed")
+        return IcpResult(T, T, 1.0, 0.0, True)
+
+    def step(self, frame: Frame, prepared: PreparedFrame) -> np.ndarray:
+        T_pred = self._predict(self.p.motion_model)
+        if not self.keyframes:
+            res = IcpResult(T_pred, T_pred, 1.0, 0.0, True)
+        elif self.p.odometry == "hybrid":
+            res = self._hybrid_step(frame, T_pred)
+        else:
+            res = self._icp(prepared, T_pred)
+            other = "constant_velocity" if self.p.motion_model == "static" else "static"
+            T_alt = self._predict(other)
+            if not res.accepted and not np.array_equal(T_pred, T_alt):
+                # try the other motion model before giving the frame up
+                retry = self._icp(prepared, T_alt)
+                if retry.accepted or retry.fitness > res.fitness:
+                    res = retry
+        if not res.accepted:
+            log.warning("tracking lost at frame %d: %s", prepared.index, res.reason)
+        if self.p.odometry == "hybrid" and not self.keyframes:
+            self._hybrid_step(frame, T_pred)
+        T = res.transformation
+        self.poses.append(T)
+        self.stats.append((res.accepted, res.fitness, res.inlier_rmse))
+        if not self.keyframes or _needs_keyframe(
+            self.keyframes[-1].T_world_cam,
+            T,
+            self.p.keyframe_step * self.depth,
+            self.p.keyframe_step_deg,
+        ):
+            self._add_keyframe(prepared, T)
+        self.kf_of.append(len(self.keyframes) - 1)
+        return T
+
+
+def _progress(iterable, total: int | None, desc: str, progress: bool | None):
+    import sys
+
+    from tqdm.auto import tqdm
+
+    disable = (not sys.stderr.isatty()) if progress is None else not progress
+    return tqdm(iterable, total=total, desc=desc, unit="frame", disable=disable, leave=False)
+
+
+def run_odometry(
+    frames: Iterable[Frame],
+    params: ReconstructionParams | None = None,
+    *,
+    T0: np.ndarray | None = None,
+    on_frame: Callable[[Frame, np.ndarray], None] | None = None,
+    on_scale: Callable[[float, float], None] | None = None,
+    progress: bool | None = None,
+    total: int | None = None,
+) -> OdometryResult:
+    """Frame-to-model odometry over ``frames`` (see the module docstring).
+
+    Parameters
+    ----------
+    frames : iterable of Frame (their ``T_world_cam`` is ignored)
+    params : ReconstructionParams
+    T0 : (4, 4) pose of the first frame (default identity)
+    on_frame : called as ``on_frame(frame, T_world_cam)`` after each frame is tracked (for
+        streaming into a TSDF volume); the frame can then be dropped.
+    on_scale : called once as ``on_scale(voxel_m, scene_depth_m)`` when the first frame has
+        set the scale.
+    progress : show a progress bar (default: only on a terminal)
+    total : number of frames, for the progress bar (``len(frames)`` when it has one)
+    """
+    p = params or ReconstructionParams()
+    t0 = time.perf_counter()
+    tracker = None
+    t_cb = 0.0
+    use_color = False
+    if total is None and hasattr(frames, "__len__"):
+        total = len(frames)  # type: ignore[arg-type]
+    for i, frame in enumerate(_progress(frames, total, "odometry", progress)):
+        if tracker is None:
+            if p.odometry == "hybrid" and frame.rgb is None:
+                raise ConfigError(
+                    "odometry='hybrid' needs colour registered to depth; this sequence has "
+                    "none (or it is not registered): use odometry='icp'"
+                )
+            depth = scene_depth(frame, p.depth_max_m)
+            voxel = p.voxel_m or choose_voxel(frame, p.icp_points, depth_max_m=p.depth_max_m)
+            tracker = _Tracker(p, voxel, depth, T0)
+            log.info("odometry: scene depth %.3f m, ICP voxel %.4f m", depth, voxel)
+            if on_scale is not None:
+                on_scale(voxel, depth)
+        prepared = prepare_frame(
+            frame,
+            tracker.voxel,
+            index=i,
+            depth_min_m=p.depth_min_m,
+            depth_max_m=p.depth_max_m,
+            normals_radius_voxels=p.normals_radius_voxels,
+            normals_max_nn=p.normals_max_nn,
+            use_color=use_color,
+        )
+        T = tracker.step(frame, prepared)
+        if on_frame is not None:
+            tc = time.perf_counter()
+            on_frame(frame, T)
+            t_cb += time.perf_counter() - tc
+    if tracker is None:
+        raise ConfigError("run_odometry: the sequence has no frames")
+    stats = np.array(tracker.stats, dtype=np.float64)
+    return OdometryResult(
+        poses=np.array(tracker.poses),
+        tracked=stats[:, 0].astype(bool),
+        fitness=stats[:, 1],
+        rmse_m=stats[:, 2],
+        keyframes=tracker.keyframes,
+        keyframe_of=np.array(tracker.kf_of),
+        voxel_m=tracker.voxel,
+        scene_depth_m=tracker.depth,
+        time_s=time.perf_counter() - t0 - t_cb,
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# Loop closure and the pose graph
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class LoopEdge:
+    """A verified (or rejected) constraint between keyframes ``i < j``: ``T_i_j`` is j's
+    pose in i's frame."""
+
+    i: int
+    j: int
+    T_i_j: np.ndarray
+    information: np.ndarray | None
+    fitness: float
+    rmse_m: float
+    accepted: bool
+    reason: str = ""
+
+
+def _loop_candidates(keyframes: Sequence[Keyframe], p: ReconstructionParams, depth: float):
+    centres = np.array([kf.T_world_cam[:3, 3] for kf in keyframes])
+    axes = np.array([kf.T_world_cam[:3, 2] for kf in keyframes])
+    radius = p.loop_radius * depth
+    cos_max = math.cos(math.radians(p.loop_max_angle_deg))
+    pairs = []
+    for j in range(len(keyframes)):
+        i_max = j - p.loop_min_gap
+        if i_max < 0:
+            continue
+        d = np.linalg.norm(centres[: i_max + 1] - centres[j], axis=1)
+        ok = (d < radius) & (axes[: i_max + 1] @ axes[j] > cos_max)
+        near = np.flatnonzero(ok)
+        near = near[np.argsort(d[near])][: p.loop_max_candidates]
+        pairs.extend((int(i), j) for i in near)
+    return pairs
+
+
+def detect_loop_closures(
+    keyframes: Sequence[Keyframe],
+    params: ReconstructionParams | None = None,
+    *,
+    voxel_m: float,
+    scene_depth_m: float,
+) -> list[LoopEdge]:
+    """Loop-closure edges between keyframes, each verified by gated ICP from the odometry's
+    relative pose. Returns every tried edge; ``accepted`` says which passed (the others are
+    logged with their reason)."""
+    p = params or ReconstructionParams()
+    edges = []
+    schedule = [(m * voxel_m, it) for m, it in ((8.0, 20),) + tuple(p.icp_schedule)]
+    for i, j in _loop_candidates(keyframes, p, scene_depth_m):
+        a, b = keyframes[i], keyframes[j]
+        init = invert(a.T_world_cam) @ b.T_world_cam
+        res = refine_schedule(
+            b.cloud,
+            a.cloud,
+            init,
+            schedule=schedule,
+            min_fitness=p.loop_min_fitness,
+            max_rmse_m=voxel_m,
+            max_correction_m=p.loop_max_correction * scene_depth_m,
+            max_correction_deg=p.loop_max_correction_deg,
+            information=True,
+            label=f"loop {a.index}-{b.index}",
+        )
+        if not res.accepted:
+            log.info("loop edge %d-%d rejected: %s", a.index, b.index, res.reason)
+        edges.append(
+            LoopEdge(
+                i, j, res.transformation, res.information, res.fitness, res.inlier_rmse,
+                res.accepted, res.reason,
+            )
+        )
+    return edges
+
+
+def optimize_trajectory(
+    odometry: OdometryResult,
+    loop_edges: Sequence[LoopEdge],
+    *,
+    max_correspondence_m: float | None = None,
+) -> np.ndarray:
+    """Pose graph over the keyframes (odometry edges between consecutive keyframes, the
+    accepted loop edges as prunable ones); every frame then moves with its keyframe.
+
+    Returns
+    -------
+    (N, 4, 4) optimised T_world_cam of every frame (the odometry's when no loop edge was
+    accepted).
+    """
+    import open3d as o3d
+
+    accepted = [e for e in loop_edges if e.accepted]
+    kfs = odometry.keyframes
+    if not accepted or len(kfs) < 2:
+        return odometry.poses.copy()
+    thr = max_correspondence_m or 2.0 * odometry.voxel_m
+    reg = o3d.pipelines.registration
+    edges = []
+    for k in range(len(kfs) - 1):
+        a, b = kfs[k], kfs[k + 1]
+        T_ab = invert(a.T_world_cam) @ b.T_world_cam
+        info = reg.get_information_matrix_from_point_clouds(b.cloud, a.cloud, thr, T_ab)
+        edges.append((k, k + 1, T_ab, np.asarray(info), False))
+    edges += [(e.i, e.j, e.T_i_j, e.information, True) for e in accepted]
+    nodes = pose_graph(
+        [kf.T_world_cam for kf in kfs], edges, max_correspondence_m=thr, reference=0
+    )
+    correction = [n @ invert(kf.T_world_cam) for n, kf in zip(nodes, kfs, strict=True)]
+    return np.array(
+        [correction[k] @ T for k, T in zip(odometry.keyframe_of, odometry.poses, strict=True)]
+    )
+
+
+# --------------------------------------------------------------------------------------------
+# TSDF and the whole pipeline
+# --------------------------------------------------------------------------------------------
+
+
+def _volume(params: ReconstructionParams, voxel_m: float):
+    from labkit.fusion import TsdfVolume
+
+    return TsdfVolume(
+        params.tsdf_voxel_m or 0.5 * voxel_m,
+        trunc_voxels=params.tsdf_trunc_voxels,
+        depth_max_m=params.depth_max_m,
+        device=params.device,
+    )
+
+
+def integrate(
+    frames: Iterable[Frame],
+    poses: np.ndarray,
+    params: ReconstructionParams | None = None,
+    *,
+    voxel_m: float,
+    progress: bool | None = None,
+):
+    """A :class:`labkit.fusion.TsdfVolume` of ``frames`` at ``poses`` (frame for frame);
+    ``voxel_m`` is the ICP voxel (the TSDF voxel defaults to half of it)."""
+    p = params or ReconstructionParams()
+    vol = _volume(p, voxel_m)
+    for frame, T in zip(_progress(frames, len(poses), "TSDF", progress), poses, strict=False):
+        vol.integrate(frame, T)
+    if vol.frames_integrated != len(poses):
+        raise ConfigError(f"integrate: {len(poses)} poses but {vol.frames_integrated} frames")
+    return vol
+
+
+@dataclasses.dataclass
+class Reconstruction:
+    """The result of :func:`reconstruct`.
+
+    Attributes
+    ----------
+    poses : (N, 4, 4) final T_world_cam per frame
+    odometry : OdometryResult (its ``poses`` before loop closure)
+    loop_edges : every loop edge tried (``accepted`` says which were used)
+    volume : labkit.fusion.TsdfVolume
+    timings : seconds per stage (``odometry``, ``loop_closure``, ``tsdf``, ``total``)
+    reintegrated : whether the TSDF was rebuilt after the pose graph moved frames
+    """
+
+    poses: np.ndarray
+    odometry: OdometryResult
+    loop_edges: list[LoopEdge]
+    volume: Any
+    timings: dict[str, float]
+    reintegrated: bool
+    params: ReconstructionParams
+
+    @property
+    def accepted_loops(self) -> list[LoopEdge]:
+        return [e for e in self.loop_edges if e.accepted]
+
+    def mesh(self):
+        return self.volume.mesh(min_observations=self.params.tsdf_min_observations)
+
+    def summary(self) -> dict[str, Any]:
+        """Flat numbers: frames, keyframes, loop edges, lost frames, timings, scale."""
+        n = len(self.poses)
+        total = self.timings["total"]
+        return {
+            "frames": n,
+            "keyframes": len(self.odometry.keyframes),
+            "loop_edges": len(self.accepted_loops),
+            "loop_edges_rejected": len(self.loop_edges) - len(self.accepted_loops),
+            "lost_frames": self.odometry.lost_frames,
+            "icp_voxel_m": self.odometry.voxel_m,
+            "tsdf_voxel_m": self.volume.voxel_m,
+            "scene_depth_m": self.odometry.scene_depth_m,
+            "odometry": self.params.odometry,
+            "reintegrated": self.reintegrated,
+            "time_odometry_s": self.timings["odometry"],
+            "time_loop_closure_s": self.timings["loop_closure"],
+            "time_tsdf_s": self.timings["tsdf"],
+            "time_total_s": total,
+            "time_per_frame_s": total / n,
+            "frames_per_second": n / total if total > 0 else float("nan"),
+        }
+
+
+def reconstruct(
+    sequence: Sequence[Frame],
+    params: ReconstructionParams | None = None,
+    *,
+    progress: bool | None = None,
+) -> Reconstruction:
+    """Odometry with streaming TSDF, loop closure and pose graph on a sequence of frames.
+
+    The TSDF is integrated while tracking (one pass, frames dropped after use); when the
+    pose graph then moves some frame by more than half a TSDF voxel, the volume is rebuilt
+    from the optimised poses in a second pass over ``sequence`` (which must then be
+    iterable twice, as every :class:`labkit.sequences.Sequence` is).
+    """
+    p = params or ReconstructionParams()
+    t0 = time.perf_counter()
+    state: dict[str, Any] = {}
+    t_tsdf = [0.0]
+
+    def on_scale(voxel_m: float, depth_m: float) -> None:
+        state["volume"] = _volume(p, voxel_m)
+
+    def on_frame(frame: Frame, T: np.ndarray) -> None:
+        tc = time.perf_counter()
+        state["volume"].integrate(frame, T)
+        t_tsdf[0] += time.perf_counter() - tc
+
+    odo = run_odometry(sequence, p, on_frame=on_frame, on_scale=on_scale, progress=progress)
+    t1 = time.perf_counter()
+    edges: list[LoopEdge] = []
+    poses = odo.poses
+    if p.loop_closure:
+        edges = detect_loop_closures(
+            odo.keyframes, p, voxel_m=odo.voxel_m, scene_depth_m=odo.scene_depth_m
+        )
+        poses = optimize_trajectory(odo, edges)
+    t2 = time.perf_counter()
+    volume = state["volume"]
+    moved = max(correction_size(a, b)[0] for a, b in zip(odo.poses, poses, strict=True))
+    reintegrated = moved > 0.5 * volume.voxel_m
+    if reintegrated:
+        volume = integrate(sequence, poses, p, voxel_m=odo.voxel_m, progress=progress)
+        t_tsdf[0] += time.perf_counter() - t2
+    t3 = time.perf_counter()
+    timings = {
+        "odometry": odo.time_s,
+        "loop_closure": t2 - t1,
+        "tsdf": t_tsdf[0],
+        "total": t3 - t0,
+    }
+    return Reconstruction(poses, odo, edges, volume, timings, reintegrated, p)
