@@ -8,6 +8,10 @@ datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
                                         train the built-in monocular depth members
+reconstruct SOURCE [--format F] [--depth-scale S] [--intrinsics FILE] [--out DIR]
+            [--set key=value ...] [--quick]
+                                        reconstruct a real RGB-D sequence (TUM, Redwood,
+                                        3DMatch/7-Scenes frames, ICL-NUIM, capture, bag/db3)
 """
 
 from __future__ import annotations
@@ -91,6 +95,32 @@ def _cmd_train_depth(args: argparse.Namespace) -> int:
     )
 
 
+def _cmd_reconstruct(args: argparse.Namespace) -> int:
+    from labkit.reconstruct import run
+
+    out = Path(args.out or f"reports/reconstruct/{Path(args.source).resolve().name}")
+    metrics = run(
+        args.source,
+        out,
+        format=args.format,
+        depth_scale=args.depth_scale,
+        intrinsics=args.intrinsics,
+        quick=args.quick,
+        overrides=_overrides(args.set),
+    )
+    keys = [
+        "sequence_format", "frames", "keyframes", "loop_edges", "lost_frames", "mesh_vertices",
+        "time_per_frame_s", "frames_per_second", "ate_rmse_m", "ate_max_m", "rpe_trans_m",
+        "rpe_rot_deg", "odometry_ate_rmse_m",
+    ]
+    for key in keys:
+        if key in metrics:
+            value = metrics[key]
+            print(f"{key:<20}  {value:.4g}" if isinstance(value, float) else f"{key:<20}  {value}")
+    print(f"wrote {out / 'metrics.json'}, trajectory.txt, mesh.ply, cloud.ply, trajectory.png")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m labkit",
@@ -132,6 +162,25 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a value of experiments/train_depth.toml (e.g. device=cuda), repeatable",
     )
     t.set_defaults(func=_cmd_train_depth)
+    c = sub.add_parser("reconstruct", help="reconstruct a real RGB-D sequence")
+    c.add_argument("source", help="a sequence folder (or a .bag/.db3 recording)")
+    c.add_argument(
+        "--format",
+        default="auto",
+        help="tum, redwood, frames, icl-nuim, capture, bag (default: recognised from the files)",
+    )
+    c.add_argument("--depth-scale", type=float, help="depth units per metre (format default)")
+    c.add_argument("--intrinsics", help="calibration.npz, Open3D camera JSON or a 3x3 K file")
+    c.add_argument("--out", help="output folder (default reports/reconstruct/<name>)")
+    c.add_argument("--quick", action="store_true", help="the first few frames only")
+    c.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a reconstruction setting (TOML syntax), e.g. loop_closure=false; repeatable",
+    )
+    c.set_defaults(func=_cmd_reconstruct)
     return p
 
 

@@ -1,0 +1,210 @@
+"""``python -m labkit reconstruct SOURCE``: a real RGB-D sequence in, a run folder out.
+
+The folder gets ``trajectory.txt`` (TUM format, the final poses), ``trajectory_odometry.txt``
+(before loop closure), ``mesh.ply`` (TSDF), ``cloud.ply`` (the keyframes' ICP clouds at their
+final poses), ``trajectory.png`` and ``metrics.json``: ``frames``, ``keyframes``,
+``loop_edges``, ``time_per_frame_s``, ``mesh_vertices`` and, where the sequence has ground
+truth, ``ate_rmse_m``, ``ate_max_m``, ``rpe_trans_m``, ``rpe_rot_deg`` (TUM benchmark
+definitions, SE(3) Umeyama alignment, no scale) and the same for the odometry alone
+(``odometry_ate_rmse_m`` ...).
+
+Settings: ``experiments/reconstruct.toml`` (sequence keys and a ``[quick]`` table) and every
+field of :class:`labkit.reconstruction.ReconstructionParams`, each checked against the type
+of its default.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from labkit.errors import ConfigError
+from labkit.experiment import CONFIG_DIR, tomllib, write_metrics
+from labkit.reconstruction import Reconstruction, ReconstructionParams, reconstruct
+
+__all__ = ["SEQUENCE_KEYS", "load_settings", "write_outputs", "run"]
+
+#: keys of reconstruct.toml that describe how the sequence is read (the rest are params)
+SEQUENCE_KEYS = {"stride": 1, "max_frames": 0}
+
+
+def _check_type(key: str, value: Any, default: Any) -> Any:
+    def bad(kind: str) -> ConfigError:
+        return ConfigError(
+            f"--set {key}={value!r}: expected {kind} like its default {default!r} "
+            "(TOML spelling: true/false, 3, 0.5, \"text\", [1, 2])"
+        )
+
+    if isinstance(default, bool):
+        if not isinstance(value, bool):
+            raise bad("a boolean")
+    elif isinstance(default, int):
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise bad("an integer")
+    elif isinstance(default, float) or default is None:
+        if value is None and default is None:
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise bad("a number")
+        return float(value)
+    elif isinstance(default, str):
+        if not isinstance(value, str):
+            raise bad("a string")
+    elif isinstance(default, tuple) and not isinstance(value, (list, tuple)):
+        raise bad("a list")
+    return value
+
+
+def load_settings(
+    overrides: dict[str, Any] | None = None, *, quick: bool = False, config_dir: Path | None = None
+) -> tuple[dict[str, Any], ReconstructionParams]:
+    """Sequence settings and reconstruction parameters from ``reconstruct.toml``, its
+    ``[quick]`` table when ``quick``, then ``overrides`` (unknown keys and wrong types are
+    refused, naming the key, the known keys and the TOML spelling)."""
+    path = (config_dir or CONFIG_DIR) / "reconstruct.toml"
+    raw: dict[str, Any] = {}
+    if path.is_file():
+        with path.open("rb") as fh:
+            raw = tomllib.load(fh)
+    quick_values = raw.pop("quick", {})
+    merged = {**raw, **(quick_values if quick else {})}
+    defaults = {f.name: f.default for f in dataclasses.fields(ReconstructionParams)}
+    known = {**SEQUENCE_KEYS, **defaults}
+    for key, value in (overrides or {}).items():
+        if key not in known:
+            raise ConfigError(f"--set {key}=...: no such setting; known: {sorted(known)}")
+        merged[key] = value
+    for key in merged:
+        if key not in known:
+            raise ConfigError(f"{path}: unknown key {key!r}; known: {sorted(known)}")
+        merged[key] = _check_type(key, merged[key], known[key])
+    seq = {k: merged.pop(k, v) for k, v in SEQUENCE_KEYS.items()}
+    if seq["stride"] < 1 or seq["max_frames"] < 0:
+        raise ConfigError(
+            f"stride={seq['stride']}, max_frames={seq['max_frames']}: stride >= 1, "
+            "max_frames >= 0 (0: every frame)"
+        )
+    return seq, ReconstructionParams.from_config(merged)
+
+
+def _plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, valid, title: str):
+    import matplotlib.pyplot as plt
+
+    from labkit.metrics import align_umeyama
+    from labkit.plots import save
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
+    e = est[:, :3, 3]
+    if gt is not None and np.count_nonzero(valid) >= 3:
+        S = align_umeyama(est[valid], gt[valid])
+        e = e @ S[:3, :3].T + S[:3, 3]
+        g = gt[valid, :3, 3]
+    else:
+        g = None
+    for ax, (a, b, name) in zip(axes, ((0, 1, "x-y"), (0, 2, "x-z")), strict=True):
+        if g is not None:
+            ax.plot(g[:, a], g[:, b], "k-", lw=2, label="ground truth")
+        ax.plot(e[:, a], e[:, b], "-", color="tab:red", lw=1.2, label="labkit (aligned)")
+        ax.plot(e[:1, a], e[:1, b], "o", color="tab:red")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("xyz"[a] + " (m)")
+        ax.set_ylabel("xyz"[b] + " (m)")
+        ax.set_title(name)
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    fig.suptitle(title, fontsize=10)
+    save(fig, path)
+    plt.close(fig)
+
+
+def _keyframe_cloud(rec: Reconstruction):
+    import copy
+
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud()
+    for kf in rec.odometry.keyframes:
+        cloud += copy.deepcopy(kf.cloud).transform(rec.poses[kf.index])
+    return cloud.voxel_down_sample(rec.odometry.voxel_m)
+
+
+def write_outputs(rec: Reconstruction, sequence, out_dir: Path) -> dict[str, Any]:
+    """Write the run folder's files; returns the metrics (also written as metrics.json)."""
+    from labkit import io
+    from labkit.metrics import trajectory_errors
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ts = np.asarray(sequence.timestamps, dtype=np.float64)
+    io.write_tum_trajectory(out_dir / "trajectory.txt", ts, rec.poses)
+    io.write_tum_trajectory(out_dir / "trajectory_odometry.txt", ts, rec.odometry.poses)
+    mesh = rec.mesh()
+    io.write_mesh(out_dir / "mesh.ply", mesh)
+    io.write_point_cloud(out_dir / "cloud.ply", _keyframe_cloud(rec))
+    metrics: dict[str, Any] = dict(rec.summary())
+    metrics["mesh_vertices"] = len(mesh.vertices)
+    metrics["mesh_triangles"] = len(mesh.triangles)
+    gt = getattr(sequence, "ground_truth", None)
+    valid = getattr(sequence, "gt_valid", None)
+    metrics["ground_truth_frames"] = int(np.count_nonzero(valid)) if gt is not None else 0
+    if gt is not None and np.count_nonzero(valid) >= 3:
+        gt_arr = np.where(np.asarray(valid)[:, None, None], gt, np.eye(4))
+        final = trajectory_errors(rec.poses, gt_arr, valid=valid)
+        odo = trajectory_errors(rec.odometry.poses, gt_arr, valid=valid)
+        metrics.update(final)
+        kept = ("ate", "rpe_trans", "rpe_rot")
+        metrics.update({f"odometry_{k}": v for k, v in odo.items() if k.startswith(kept)})
+    else:
+        gt_arr = None
+    title = f"{Path(str(sequence.path)).name}: {len(rec.poses)} frames"
+    if "ate_rmse_m" in metrics:
+        title += f", ATE {1000 * metrics['ate_rmse_m']:.1f} mm"
+    _plot_trajectory(out_dir / "trajectory.png", rec.poses, gt_arr, valid, title)
+    return metrics
+
+
+def run(
+    source: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    *,
+    format: str = "auto",
+    depth_scale: float | None = None,
+    intrinsics: str | os.PathLike | None = None,
+    quick: bool = False,
+    overrides: dict[str, Any] | None = None,
+    progress: bool | None = None,
+) -> dict[str, Any]:
+    """Open ``source`` with :func:`labkit.sequences.open_sequence`, reconstruct it and write
+    the run folder ``out_dir``; returns the metrics."""
+    from labkit.sequences import open_sequence
+
+    t0 = time.perf_counter()
+    seq_cfg, params = load_settings(overrides, quick=quick)
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: is a file; give a folder")
+    seq = open_sequence(
+        source,
+        format=format,
+        depth_scale=depth_scale,
+        intrinsics=intrinsics,
+        stride=seq_cfg["stride"],
+        max_frames=seq_cfg["max_frames"] or None,
+    )
+    rec = reconstruct(seq, params, progress=progress)
+    metrics = write_outputs(rec, seq, out)
+    metrics.update(
+        {
+            "source": str(source),
+            "sequence_format": seq.format,
+            "quick": bool(quick),
+            "color_registered": bool(seq.color_registered),
+            "time_run_s": time.perf_counter() - t0,
+        }
+    )
+    write_metrics(out, metrics)
+    return metrics
