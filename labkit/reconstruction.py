@@ -86,20 +86,21 @@ class ReconstructionParams:
     normals_radius_voxels, normals_max_nn : normal estimation (hybrid KD-tree search).
     min_fitness : float
         Tracking gate: share of a frame's points with a model point within the finest
-        threshold. Below it the frame keeps its predicted pose and counts as lost.
+        threshold. Below it the frame holds the last pose and counts as lost.
     max_step_m, max_step_deg : gate on the ICP correction of the constant-velocity
         prediction; ``max_step_m`` None: 0.25 x the scene depth.
     local_map_keyframes : int
         Keyframes that make up the model a frame is tracked against.
     keyframe_step : float
         A new keyframe when the camera moved more than this fraction of the scene depth...
-    keyframe_step_deg : float
-        ...or turned more than this since the last keyframe.
+    keyframe_step_deg : float or None, degrees
+        ...or turned more than this since the last keyframe; None: 15 % of the camera's
+        smaller field of view (about 85 % overlap with the last keyframe).
     loop_closure : bool
     loop_radius : float
         Candidate pairs: camera centres closer than this fraction of the scene depth...
-    loop_max_angle_deg : float
-        ...with optical axes within this angle...
+    loop_max_angle_deg : float or None, degrees
+        ...with optical axes within this angle (None: half the smaller field of view)...
     loop_min_gap : int
         ...and at least this many keyframes apart.
     loop_max_candidates : int
@@ -131,13 +132,13 @@ class ReconstructionParams:
     max_step_deg: float = 20.0
     local_map_keyframes: int = 4
     keyframe_step: float = 0.05
-    keyframe_step_deg: float = 4.0
+    keyframe_step_deg: float | None = None
     loop_closure: bool = True
     loop_radius: float = 0.5
-    loop_max_angle_deg: float = 45.0
+    loop_max_angle_deg: float | None = None
     loop_min_gap: int = 5
     loop_max_candidates: int = 3
-    loop_min_fitness: float = 0.5
+    loop_min_fitness: float = 0.3
     loop_max_correction: float = 0.1
     loop_max_correction_deg: float = 10.0
     depth_min_m: float = 0.1
@@ -156,7 +157,7 @@ class ReconstructionParams:
             )
         positive = (
             "icp_points normals_radius_voxels normals_max_nn max_step_deg local_map_keyframes "
-            "keyframe_step keyframe_step_deg loop_radius loop_max_angle_deg loop_max_candidates "
+            "keyframe_step loop_radius loop_max_candidates "
             "loop_max_correction loop_max_correction_deg depth_max_m tsdf_trunc_voxels "
             "tsdf_min_observations"
         ).split()
@@ -164,7 +165,9 @@ class ReconstructionParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
                 raise ConfigError(f"reconstruction {name}={value!r}: must be a positive number")
-        for name in ("voxel_m", "max_step_m", "tsdf_voxel_m"):
+        for name in (
+            "voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg"
+        ):
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and value > 0):
                 raise ConfigError(f"reconstruction {name}={value!r}: a positive length or None")
@@ -194,7 +197,9 @@ class ReconstructionParams:
         if unknown:
             raise ConfigError(f"unknown reconstruction settings {unknown}; known: {sorted(names)}")
         values = dict(config)
-        for key in ("voxel_m", "max_step_m", "tsdf_voxel_m"):
+        for key in (
+            "voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg"
+        ):
             if values.get(key) in (0, 0.0, "auto", "none", ""):
                 values[key] = None
         if "icp_schedule" in values:
@@ -371,6 +376,7 @@ class OdometryResult:
     keyframes : list of Keyframe
     keyframe_of : (N,) int, index into ``keyframes`` of the keyframe each frame follows
     voxel_m, scene_depth_m : the derived scale
+    fov_deg : the camera's smaller field of view (degrees), which angular settings follow
     time_s : seconds in odometry (preparation + registration)
     """
 
@@ -383,6 +389,7 @@ class OdometryResult:
     voxel_m: float
     scene_depth_m: float
     time_s: float
+    fov_deg: float = 60.0
 
     @property
     def lost_frames(self) -> int:
@@ -397,8 +404,12 @@ def _needs_keyframe(T_kf: np.ndarray, T: np.ndarray, step_m: float, step_deg: fl
 class _Tracker:
     """The per-frame state of frame-to-model odometry."""
 
-    def __init__(self, params: ReconstructionParams, voxel: float, depth: float, T0):
+    def __init__(
+        self, params: ReconstructionParams, voxel: float, depth: float, T0, fov_deg: float
+    ):
         self.p = params
+        self.fov_deg = float(fov_deg)
+        self.kf_step_deg = params.keyframe_step_deg or 0.15 * self.fov_deg
         self.voxel = voxel
         self.depth = depth
         self.map = LocalMap(voxel, params.local_map_keyframes)
@@ -486,14 +497,15 @@ class _Tracker:
             log.warning("tracking lost at frame %d: %s", prepared.index, res.reason)
         if self.p.odometry == "hybrid" and not self.keyframes:
             self._hybrid_step(frame, T_pred)
-        T = res.transformation
+        # a lost frame holds the last pose (a guess beyond it would only compound)
+        T = res.transformation if res.accepted or not self.poses else self.poses[-1]
         self.poses.append(T)
         self.stats.append((res.accepted, res.fitness, res.inlier_rmse))
         if not self.keyframes or _needs_keyframe(
             self.keyframes[-1].T_world_cam,
             T,
             self.p.keyframe_step * self.depth,
-            self.p.keyframe_step_deg,
+            self.kf_step_deg,
         ):
             self._add_keyframe(prepared, T)
         self.kf_of.append(len(self.keyframes) - 1)
@@ -549,7 +561,8 @@ def run_odometry(
                 )
             depth = scene_depth(frame, p.depth_max_m)
             voxel = p.voxel_m or choose_voxel(frame, p.icp_points, depth_max_m=p.depth_max_m)
-            tracker = _Tracker(p, voxel, depth, T0)
+            fov = min(frame.intrinsics.hfov_deg, frame.intrinsics.vfov_deg)
+            tracker = _Tracker(p, voxel, depth, T0, fov)
             log.info("odometry: scene depth %.3f m, ICP voxel %.4f m", depth, voxel)
             if on_scale is not None:
                 on_scale(voxel, depth)
@@ -581,6 +594,7 @@ def run_odometry(
         voxel_m=tracker.voxel,
         scene_depth_m=tracker.depth,
         time_s=time.perf_counter() - t0 - t_cb,
+        fov_deg=tracker.fov_deg,
     )
 
 
@@ -604,11 +618,13 @@ class LoopEdge:
     reason: str = ""
 
 
-def _loop_candidates(keyframes: Sequence[Keyframe], p: ReconstructionParams, depth: float):
+def _loop_candidates(
+    keyframes: Sequence[Keyframe], p: ReconstructionParams, depth: float, fov_deg: float
+):
     centres = np.array([kf.T_world_cam[:3, 3] for kf in keyframes])
     axes = np.array([kf.T_world_cam[:3, 2] for kf in keyframes])
     radius = p.loop_radius * depth
-    cos_max = math.cos(math.radians(p.loop_max_angle_deg))
+    cos_max = math.cos(math.radians(p.loop_max_angle_deg or 0.5 * fov_deg))
     pairs = []
     for j in range(len(keyframes)):
         i_max = j - p.loop_min_gap
@@ -628,6 +644,7 @@ def detect_loop_closures(
     *,
     voxel_m: float,
     scene_depth_m: float,
+    fov_deg: float = 60.0,
 ) -> list[LoopEdge]:
     """Loop-closure edges between keyframes, each verified by gated ICP from the odometry's
     relative pose. Returns every tried edge; ``accepted`` says which passed (the others are
@@ -635,7 +652,7 @@ def detect_loop_closures(
     p = params or ReconstructionParams()
     edges = []
     schedule = [(m * voxel_m, it) for m, it in ((8.0, 20),) + tuple(p.icp_schedule)]
-    for i, j in _loop_candidates(keyframes, p, scene_depth_m):
+    for i, j in _loop_candidates(keyframes, p, scene_depth_m, fov_deg):
         a, b = keyframes[i], keyframes[j]
         init = invert(a.T_world_cam) @ b.T_world_cam
         res = refine_schedule(
@@ -819,7 +836,11 @@ def reconstruct(
     poses = odo.poses
     if p.loop_closure:
         edges = detect_loop_closures(
-            odo.keyframes, p, voxel_m=odo.voxel_m, scene_depth_m=odo.scene_depth_m
+            odo.keyframes,
+            p,
+            voxel_m=odo.voxel_m,
+            scene_depth_m=odo.scene_depth_m,
+            fov_deg=odo.fov_deg,
         )
         poses = optimize_trajectory(odo, edges)
     t2 = time.perf_counter()
