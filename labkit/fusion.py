@@ -170,21 +170,23 @@ class TsdfVolume:
         T = frame.T_world_cam if T_world_cam is None else np.asarray(T_world_cam, np.float64)
         K = o3c.Tensor(intr.K, o3c.float64)
         ext = o3c.Tensor(invert(T), o3c.float64)
-        depth = o3d.t.geometry.Image(
-            o3c.Tensor(np.ascontiguousarray(frame.depth, dtype=np.float32))
-        ).to(self.device)
+        on_cpu = self.device.get_type() == o3c.Device.DeviceType.CPU
+
+        def image(a: np.ndarray):
+            img = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(a)))
+            return img if on_cpu else img.to(self.device)
+
+        depth = image(frame.depth.astype(np.float32, copy=False))
         blocks = self._grid.compute_unique_block_coordinates(
             depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
         )
         if self.color:
-            rgb = frame.rgb if frame.rgb is not None else np.full(
-                frame.depth.shape + (3,), 128, np.uint8
-            )
-            col = o3d.t.geometry.Image(
-                o3c.Tensor(np.ascontiguousarray(rgb, dtype=np.float32) / 255.0)
-            ).to(self.device)
+            if frame.rgb is None:
+                col = np.full(frame.depth.shape + (3,), 0.5, np.float32)
+            else:
+                col = np.multiply(frame.rgb, np.float32(1 / 255.0), dtype=np.float32)
             self._grid.integrate(
-                blocks, depth, col, K, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
+                blocks, depth, image(col), K, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
             )
         else:
             self._grid.integrate(blocks, depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels)
