@@ -103,7 +103,9 @@ class TsdfVolume:
     block_resolution : int
         Voxels per block edge (16: blocks of 16^3 voxels).
     block_count : int
-        Initial capacity of the block hash map (grows when exceeded).
+        Initial capacity of the block hash map; it grows when exceeded. Each block holds
+        ``block_resolution^3`` voxels allocated up front (1000 blocks of 16^3 voxels with
+        colour: 82 MB), so a large initial count costs memory and seconds for nothing.
     device : "auto", "cpu" or "cuda:0"
         Where the volume lives; "auto" takes the GPU when Open3D has CUDA and one is visible.
     color : bool
@@ -122,7 +124,7 @@ class TsdfVolume:
         trunc_voxels: float = 4.0,
         depth_max_m: float = 6.0,
         block_resolution: int = 16,
-        block_count: int = 40000,
+        block_count: int = 1000,
         device: str | None = "auto",
         color: bool = True,
     ):
