@@ -12,7 +12,14 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["show_rgbd", "depth_colormap", "render_point_cloud", "save"]
+__all__ = [
+    "show_rgbd",
+    "depth_colormap",
+    "render_point_cloud",
+    "render_mesh",
+    "plot_trajectory",
+    "save",
+]
 
 
 def save(fig, path: str | Path | None, dpi: int = 120):
@@ -132,3 +139,85 @@ def render_point_cloud(
     plotter.screenshot(str(p))
     plotter.close()
     return p
+
+
+def render_mesh(
+    mesh,
+    path: str | Path,
+    *,
+    view: str = "camera",
+    window_size: tuple[int, int] = (900, 700),
+    title: str | None = None,
+    background: str = "white",
+) -> Path:
+    """Render an Open3D triangle mesh off screen to a PNG with pyvista (vertex colours when
+    it has them, else shaded grey).
+
+    ``view`` is ``"camera"`` (from behind the mesh along +z, image up -y: a mesh in the frame
+    of a sequence's first camera) or ``"iso"`` / ``"top"`` (z up).
+    """
+    import pyvista as pv
+
+    verts = np.asarray(mesh.vertices)
+    tris = np.asarray(mesh.triangles)
+    faces = np.hstack([np.full((len(tris), 1), 3), tris]).astype(np.int64).ravel()
+    poly = pv.PolyData(verts, faces)
+    plotter = pv.Plotter(off_screen=True, window_size=list(window_size))
+    plotter.set_background(background)
+    if mesh.has_vertex_colors():
+        poly["rgb"] = (np.clip(np.asarray(mesh.vertex_colors), 0, 1) * 255).astype(np.uint8)
+        plotter.add_mesh(poly, scalars="rgb", rgb=True, smooth_shading=True)
+    else:
+        plotter.add_mesh(poly, color="lightgrey", smooth_shading=True)
+    if title:
+        plotter.add_text(title, font_size=10, color="black")
+    lo, hi = np.percentile(verts, [2, 98], axis=0)
+    centre = 0.5 * (lo + hi)
+    extent = float((hi - lo).max()) or 1.0
+    if view == "camera":
+        pos, up = centre - np.array([0.0, 0.0, 1.6]) * extent, (0.0, -1.0, 0.0)
+    elif view == "top":
+        pos, up = centre + np.array([0.0, 0.0, 2.2]) * extent, (0.0, 1.0, 0.0)
+    else:
+        pos, up = centre + np.array([1.2, -1.2, 1.2]) * extent, (0.0, 0.0, 1.0)
+    plotter.camera_position = [tuple(pos), tuple(centre), up]
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    plotter.screenshot(str(p))
+    plotter.close()
+    return p
+
+
+def plot_trajectory(estimated, reference=None, *, valid=None, path=None, title: str = ""):
+    """Camera centres of an estimated trajectory, aligned (SE(3) Umeyama) onto the reference
+    when one is given, in two projections (x-y and x-z). Returns the figure."""
+    import matplotlib.pyplot as plt
+
+    from labkit.metrics import align_umeyama
+
+    est = np.asarray(estimated, dtype=np.float64)
+    e = est[:, :3, 3]
+    g = None
+    if reference is not None:
+        ok = np.ones(len(est), bool) if valid is None else np.asarray(valid, bool)
+        if ok.sum() >= 3:
+            ref = np.asarray(reference, dtype=np.float64)
+            S = align_umeyama(est[ok], ref[ok])
+            e = e @ S[:3, :3].T + S[:3, 3]
+            g = ref[ok, :3, 3]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
+    for ax, (a, b) in zip(axes, ((0, 1), (0, 2)), strict=True):
+        if g is not None:
+            ax.plot(g[:, a], g[:, b], "k-", lw=2, label="ground truth")
+        label = "estimated (aligned)" if g is not None else "estimated"
+        ax.plot(e[:, a], e[:, b], "-", color="tab:red", lw=1.2, label=label)
+        ax.plot(e[:1, a], e[:1, b], "o", color="tab:red")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_xlabel("xyz"[a] + " (m)")
+        ax.set_ylabel("xyz"[b] + " (m)")
+        ax.set_title("xyz"[a] + "-" + "xyz"[b])
+        ax.grid(alpha=0.3)
+    axes[0].legend(loc="best", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return save(fig, path)

@@ -92,36 +92,6 @@ def load_settings(
     return seq, ReconstructionParams.from_config(merged)
 
 
-def _plot_trajectory(path: Path, est: np.ndarray, gt: np.ndarray | None, valid, title: str):
-    import matplotlib.pyplot as plt
-
-    from labkit.metrics import align_umeyama
-    from labkit.plots import save
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
-    e = est[:, :3, 3]
-    if gt is not None and np.count_nonzero(valid) >= 3:
-        S = align_umeyama(est[valid], gt[valid])
-        e = e @ S[:3, :3].T + S[:3, 3]
-        g = gt[valid, :3, 3]
-    else:
-        g = None
-    for ax, (a, b, name) in zip(axes, ((0, 1, "x-y"), (0, 2, "x-z")), strict=True):
-        if g is not None:
-            ax.plot(g[:, a], g[:, b], "k-", lw=2, label="ground truth")
-        ax.plot(e[:, a], e[:, b], "-", color="tab:red", lw=1.2, label="labkit (aligned)")
-        ax.plot(e[:1, a], e[:1, b], "o", color="tab:red")
-        ax.set_aspect("equal", adjustable="datalim")
-        ax.set_xlabel("xyz"[a] + " (m)")
-        ax.set_ylabel("xyz"[b] + " (m)")
-        ax.set_title(name)
-        ax.grid(alpha=0.3)
-    axes[0].legend(loc="best", fontsize=8)
-    fig.suptitle(title, fontsize=10)
-    save(fig, path)
-    plt.close(fig)
-
-
 def _keyframe_cloud(rec: Reconstruction):
     import copy
 
@@ -163,7 +133,15 @@ def write_outputs(rec: Reconstruction, sequence, out_dir: Path) -> dict[str, Any
     title = f"{Path(str(sequence.path)).name}: {len(rec.poses)} frames"
     if "ate_rmse_m" in metrics:
         title += f", ATE {1000 * metrics['ate_rmse_m']:.1f} mm"
-    _plot_trajectory(out_dir / "trajectory.png", rec.poses, gt_arr, valid, title)
+    import matplotlib.pyplot as plt
+
+    from labkit.plots import plot_trajectory
+
+    fig = plot_trajectory(
+        rec.poses, gt_arr, valid=valid, path=out_dir / "trajectory.png", title=title
+    )
+    plt.close(fig)
+    write_metrics(out_dir, metrics)
     return metrics
 
 
