@@ -17,6 +17,7 @@ from pathlib import Path
 from labkit import io
 from labkit.camera import Frame, Intrinsics
 from labkit.errors import ConfigError, DatasetNotFoundError
+from labkit.sequences import TUM_INTRINSICS, open_sequence
 
 __all__ = [
     "DATASETS",
@@ -106,11 +107,6 @@ DATASETS: dict[str, Dataset] = {
     ]
 }
 
-TUM_INTRINSICS = {
-    "fr1": Intrinsics(640, 480, 517.3, 516.5, 318.6, 255.3),
-    "fr2": Intrinsics(640, 480, 520.9, 521.0, 325.1, 249.7),
-    "fr3": Intrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
-}
 
 
 def data_roots() -> list[Path]:
@@ -251,7 +247,6 @@ def icl_nuim_frames() -> list[Frame]:
     ``labkit.sequences.open_sequence(folder, "icl-nuim")``; each frame's ``T_world_cam`` is
     its ground-truth pose.
     """
-    from labkit.sequences import open_sequence
 
     seq = open_sequence(require("icl_nuim"), "icl-nuim")
     frames = list(seq)
@@ -267,7 +262,6 @@ def shelf_bin_sequence(**kw):
     (frame 15 = identity), intrinsics from ``intrinsics.K.txt``. Keyword arguments go to
     :func:`labkit.sequences.open_sequence` (``stride``, ``max_frames``, ...).
     """
-    from labkit.sequences import open_sequence
 
     return open_sequence(require("shelf_bin"), "frames", **kw)
 

@@ -117,6 +117,13 @@ _TUM_ASSOC = ("associations.txt", "assoc.txt", "association.txt")
 _K_FILES = ("camera-intrinsics.txt", "intrinsics.K.txt")
 _FRAME_RE = re.compile(r"^(frame-(\d+))\.depth\.png$")
 #: Redwood / Open3D's default PrimeSense camera.
+#: The TUM RGB-D benchmark's published colour-camera intrinsics per sensor (fr1, fr2, fr3).
+TUM_INTRINSICS = {
+    "fr1": Intrinsics(640, 480, 517.3, 516.5, 318.6, 255.3),
+    "fr2": Intrinsics(640, 480, 520.9, 521.0, 325.1, 249.7),
+    "fr3": Intrinsics(640, 480, 535.4, 539.2, 320.1, 247.6),
+}
+
 PRIMESENSE = Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
 #: ICL-NUIM's left-handed camera matrix (POV-Ray, negative fy).
 ICL_K = np.array([[481.2, 0.0, 319.5], [0.0, -480.0, 239.5], [0.0, 0.0, 1.0]])
@@ -851,7 +858,6 @@ def _tum_intrinsics(folder: Path) -> tuple[Callable[[int, int], Intrinsics] | No
     calib = folder / "calibration.npz"
     if calib.is_file():
         return (lambda w, h: io.load_calibration(calib)), str(calib)
-    from labkit.datasets import TUM_INTRINSICS
 
     for part in (folder.name, folder.parent.name):
         m = re.search(r"(?:freiburg|fr)([123])(?!\d)", part.lower())
