@@ -57,7 +57,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-ODOMETRY_METHODS = ("icp", "hybrid")
+ODOMETRY_METHODS = ("icp", "hybrid", "given")
 MOTION_MODELS = ("static", "constant_velocity")
 
 
@@ -69,9 +69,11 @@ class ReconstructionParams:
 
     Attributes
     ----------
-    odometry : {"icp", "hybrid"}
-        Frame-to-model point-to-plane ICP (default), or Open3D's frame-to-frame hybrid RGB-D
-        odometry (photometric + geometric; needs colour registered to depth).
+    odometry : {"icp", "hybrid", "given"}
+        Frame-to-model point-to-plane ICP (default), Open3D's frame-to-frame hybrid RGB-D
+        odometry (photometric + geometric; needs colour registered to depth), or "given":
+        each frame's own ``T_world_cam`` (a rig's or a dataset's poses) is used as it is, and
+        only keyframes, loop closure and the TSDF run.
     motion_model : {"static", "constant_velocity"}
         ICP's initial guess: the last pose, or the last motion repeated; the other one is
         tried when the first fails. "static" is the default because frame-to-model ICP
@@ -480,10 +482,15 @@ class _Tracker:
 
     def step(self, frame: Frame, prepared: PreparedFrame) -> np.ndarray:
         T_pred = self._predict(self.p.motion_model)
+        if self.p.odometry == "given" and not self.keyframes:
+            T_pred = np.asarray(frame.T_world_cam, dtype=np.float64)
         if not self.keyframes:
             res = IcpResult(T_pred, T_pred, 1.0, 0.0, True)
         elif self.p.odometry == "hybrid":
             res = self._hybrid_step(frame, T_pred)
+        elif self.p.odometry == "given":
+            T_given = np.asarray(frame.T_world_cam, dtype=np.float64)
+            res = IcpResult(T_given, T_given, 1.0, 0.0, True)
         else:
             res = self._icp(prepared, T_pred)
             other = "constant_velocity" if self.p.motion_model == "static" else "static"
@@ -539,7 +546,7 @@ def run_odometry(
     params : ReconstructionParams
     T0 : (4, 4) pose of the first frame (default identity)
     on_frame : called as ``on_frame(frame, T_world_cam)`` after each frame is tracked (for
-        streaming into a TSDF volume); the frame can then be dropped.
+        streaming into a TSDF volume; not for lost frames); the frame can then be dropped.
     on_scale : called once as ``on_scale(voxel_m, scene_depth_m)`` when the first frame has
         set the scale.
     progress : show a progress bar (default: only on a terminal)
@@ -577,7 +584,7 @@ def run_odometry(
             use_color=use_color,
         )
         T = tracker.step(frame, prepared)
-        if on_frame is not None:
+        if on_frame is not None and tracker.stats[-1][0]:
             tc = time.perf_counter()
             on_frame(frame, T)
             t_cb += time.perf_counter() - tc
@@ -738,16 +745,22 @@ def integrate(
     params: ReconstructionParams | None = None,
     *,
     voxel_m: float,
+    use: np.ndarray | None = None,
     progress: bool | None = None,
 ):
     """A :class:`labkit.fusion.TsdfVolume` of ``frames`` at ``poses`` (frame for frame);
-    ``voxel_m`` is the ICP voxel (the TSDF voxel defaults to half of it)."""
+    ``voxel_m`` is the ICP voxel (the TSDF voxel defaults to half of it); ``use`` (N,) bool
+    leaves frames out (the lost ones)."""
     p = params or ReconstructionParams()
     vol = _volume(p, voxel_m)
+    keep = np.ones(len(poses), bool) if use is None else np.asarray(use, bool)
+    seen = 0
     for frame, T in zip(_progress(frames, len(poses), "TSDF", progress), poses, strict=False):
-        vol.integrate(frame, T)
-    if vol.frames_integrated != len(poses):
-        raise ConfigError(f"integrate: {len(poses)} poses but {vol.frames_integrated} frames")
+        if keep[seen]:
+            vol.integrate(frame, T)
+        seen += 1
+    if seen != len(poses):
+        raise ConfigError(f"integrate: {len(poses)} poses but {seen} frames")
     return vol
 
 
@@ -848,7 +861,9 @@ def reconstruct(
     moved = max(correction_size(a, b)[0] for a, b in zip(odo.poses, poses, strict=True))
     reintegrated = moved > 0.5 * volume.voxel_m
     if reintegrated:
-        volume = integrate(sequence, poses, p, voxel_m=odo.voxel_m, progress=progress)
+        volume = integrate(
+            sequence, poses, p, voxel_m=odo.voxel_m, use=odo.tracked, progress=progress
+        )
         t_tsdf[0] += time.perf_counter() - t2
     t3 = time.perf_counter()
     timings = {

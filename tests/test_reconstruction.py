@@ -241,3 +241,21 @@ def test_cli_refuses_a_bad_setting_before_reading_anything(tmp_path, capsys):
     rc = main(["reconstruct", str(tmp_path), "--set", "loop_closure=yes"])
     assert rc == 2
     assert "loop_closure" in capsys.readouterr().err
+
+
+def test_given_poses_are_used_as_they_are_and_fused(loop_frames):
+    frames = loop_frames[:8]
+    gt = np.array([f.T_world_cam for f in frames])
+    rec = R.reconstruct(frames, R.ReconstructionParams(odometry="given", loop_closure=False),
+                        progress=False)
+    np.testing.assert_array_equal(rec.poses, gt)
+    assert trajectory_errors(rec.poses, gt)["ate_rmse_m"] < 1e-12
+    assert rec.volume.frames_integrated == 8
+
+
+def test_lost_frames_are_not_fused(loop_frames):
+    far = _twin_frames(_arc(37, 5.0)[-1:])[0]
+    frames = [loop_frames[0], loop_frames[1], far, loop_frames[2]]
+    rec = R.reconstruct(frames, R.ReconstructionParams(loop_closure=False), progress=False)
+    assert rec.odometry.lost_frames == 1
+    assert rec.volume.frames_integrated == 3
