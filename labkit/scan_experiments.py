@@ -32,6 +32,9 @@ __all__ = [
     "figure_metrics",
     "room_metrics",
     "mobile_metrics",
+    "room_mesh_metrics",
+    "mesh_methods",
+    "mesh_method_table",
     "fragments",
     "plot_views",
     "render_clouds",
@@ -329,42 +332,66 @@ def _plain_wall(scene, name: str, margin_m: float = 0.25):
     return n, offset, (lo, hi)
 
 
+def _wall_rms(points, scene, key: str) -> dict[str, float]:
+    """RMS of ``points`` on each plain wall of the scene to its true plane
+    (``wall_rms_<key><wall>_mm``) and the means over the walls to the true and to a fitted
+    plane (``wall_rms_<key>mm``, ``wall_rms_<key>fit_mm``); NaN without plain walls."""
+    m, rms, rms_fit = {}, [], []
+    for w in scene.meta.get("plain_walls", []):
+        n, off, bounds = _plain_wall(scene, w)
+        r = metrics.wall_rms(points, n, off, band_m=0.1, bounds=bounds)
+        m[f"wall_rms_{key}{w}_mm"] = r["wall_rms_mm"]
+        rms.append(r["wall_rms_mm"])
+        rms_fit.append(r["wall_rms_fit_mm"])
+    m[f"wall_rms_{key}mm"] = float(np.nanmean(rms)) if rms else float("nan")
+    m[f"wall_rms_{key}fit_mm"] = float(np.nanmean(rms_fit)) if rms else float("nan")
+    return m
+
+
+def room_mesh_metrics(
+    result: scans.ScanResult, scene, config: dict[str, Any], truth, gt_mesh=None
+) -> dict[str, Any]:
+    """What :func:`room_metrics` measures on a scan's mesh, from 400 000 points sampled on it
+    (seed ``config["seed"]``): accuracy, completeness and F-score against the ``truth``
+    samples at ``tau_mm`` (``mesh_*`` keys, with ``mesh_method`` and ``mesh_triangles``) and
+    the plain walls' RMS to the true and to a fitted plane (``wall_rms_*``). Empty without
+    a mesh; NaN values are left out."""
+    from labkit.meshing import mesh_points
+
+    if result.mesh is None or len(result.mesh.triangles) == 0:
+        return {}
+    gt_mesh = gt_mesh if gt_mesh is not None else scene.mesh()
+    pts = mesh_points(result.mesh, 400_000, config["seed"])
+    mm = metrics.reconstruction_metrics(pts, truth, config["tau_mm"] / 1000, gt_mesh=gt_mesh)
+    m = {
+        "mesh_method": result.mesh_method,
+        "mesh_accuracy_mm": mm["accuracy_mm"],
+        "mesh_accuracy_median_mm": mm["accuracy_median_mm"],
+        "mesh_completeness_pct": mm["completeness_pct"],
+        "mesh_fscore": mm["fscore"],
+        "mesh_triangles": int(len(result.mesh.triangles)),
+    } | _wall_rms(pts, scene, "")
+    return {k: v for k, v in m.items() if not (isinstance(v, float) and np.isnan(v))}
+
+
 def room_metrics(
     result: scans.ScanResult, scene, config: dict[str, Any], truth=None
 ) -> dict[str, Any]:
-    """Room/mobile metrics: accuracy, completeness, F-score at 10 mm, 5 cm voxel gap, wall RMS
-    on the mesh and the cloud (to the true and to a fitted plane)."""
+    """Room/mobile metrics: accuracy, completeness, F-score at 10 mm and 5 cm voxel gap of the
+    cloud; accuracy, completeness and F-score of the mesh (``mesh_*``, with ``mesh_method``,
+    :func:`room_mesh_metrics`); wall RMS on the mesh and the cloud (to the true and to a
+    fitted plane)."""
     samples = (
         truth
         if truth is not None
         else scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     )
     tau = config["tau_mm"] / 1000
-    m = metrics.reconstruction_metrics(result.cloud, samples, tau, gt_mesh=scene.mesh())
+    gt_mesh = scene.mesh()
+    m = metrics.reconstruction_metrics(result.cloud, samples, tau, gt_mesh=gt_mesh)
     m["voxel_gap_pct"] = metrics.voxel_gap_pct(result.cloud, samples, 0.05)
-    walls = scene.meta.get("plain_walls", [])
-    rms, rms_fit, rms_cloud, rms_cloud_fit = [], [], [], []
-    mesh_pts = None
-    if result.mesh is not None and len(result.mesh.triangles):
-        from labkit.meshing import mesh_points
-
-        mesh_pts = mesh_points(result.mesh, 400_000, config["seed"])
-    for w in walls:
-        n, off, bounds = _plain_wall(scene, w)
-        c = metrics.wall_rms(result.cloud, n, off, band_m=0.1, bounds=bounds)
-        m[f"wall_rms_cloud_{w}_mm"] = c["wall_rms_mm"]
-        rms_cloud.append(c["wall_rms_mm"])
-        rms_cloud_fit.append(c["wall_rms_fit_mm"])
-        if mesh_pts is not None:
-            r = metrics.wall_rms(mesh_pts, n, off, band_m=0.1, bounds=bounds)
-            m[f"wall_rms_{w}_mm"] = r["wall_rms_mm"]
-            rms.append(r["wall_rms_mm"])
-            rms_fit.append(r["wall_rms_fit_mm"])
-    if rms:
-        m["wall_rms_mm"] = float(np.nanmean(rms))
-        m["wall_rms_fit_mm"] = float(np.nanmean(rms_fit))
-    m["wall_rms_cloud_mm"] = float(np.nanmean(rms_cloud)) if rms_cloud else float("nan")
-    m["wall_rms_cloud_fit_mm"] = float(np.nanmean(rms_cloud_fit)) if rms_cloud else float("nan")
+    m |= _wall_rms(result.cloud, scene, "cloud_")
+    m |= room_mesh_metrics(result, scene, config, samples, gt_mesh)
     m["icp_accepted"] = int(sum(r.accepted for r in result.icp))
     m["icp_rejected"] = int(sum(not r.accepted for r in result.icp))
     return (
@@ -503,7 +530,8 @@ def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str
     )
     io.write_point_cloud(out_dir / f"{name}_cloud.ply", result.cloud)
     if result.mesh is not None and len(result.mesh.triangles):
-        render_mesh(result.mesh, out_dir / f"{name}_mesh.png", view=view, title="Poisson mesh")
+        title = "TSDF mesh" if result.mesh_method == "tsdf" else "Poisson mesh"
+        render_mesh(result.mesh, out_dir / f"{name}_mesh.png", view=view, title=title)
         io.write_mesh(out_dir / f"{name}.stl", result.mesh)
         io.write_mesh(out_dir / f"{name}_mesh.ply", result.mesh)
 
@@ -511,11 +539,16 @@ def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str
 def scan_kwargs(config: dict[str, Any], experiment: str) -> dict[str, Any]:
     """The keyword arguments of ``scans.<experiment>_scan`` that a config sets (every config
     key named like one of the procedure's keyword parameters)."""
-    import inspect
-
     func = {"figure": scans.figure_scan, "room": scans.room_scan, "mobile": scans.mobile_scan}[
         experiment
     ]
+    return _config_kwargs(config, func)
+
+
+def _config_kwargs(config: dict[str, Any], func) -> dict[str, Any]:
+    """The config's values of ``func``'s keyword-only parameters (the keys it has)."""
+    import inspect
+
     params = inspect.signature(func).parameters
     return {
         k: config[k]
@@ -676,3 +709,48 @@ def static_vs_mobile(config: dict[str, Any], stops_list: Sequence[int] = (1, 2))
             )
         }
     return pd.DataFrame(rows).T
+
+
+#: The study's meshing (Poisson) first, then the alternative; column labels of the table.
+MESH_METHOD_LABELS = {"poisson": "poisson (the study's)", "tsdf": "tsdf"}
+
+
+def mesh_methods(result: scans.ScanResult, config: dict[str, Any]) -> dict[str, scans.ScanResult]:
+    """One scan meshed by every method of :data:`labkit.scans.MESH_METHODS`, by re-meshing
+    its captured frames at their final poses (:func:`labkit.scans.remesh`) rather than
+    scanning again; the method that made ``result.mesh`` keeps ``result`` itself. Meshing
+    settings (Poisson depth, TSDF voxel and truncation, depth_max_m) come from ``config``."""
+    kw = _config_kwargs(config, scans.remesh)
+    return {
+        method: result if result.mesh_method == method else scans.remesh(result, method, **kw)
+        for method in scans.MESH_METHODS
+    }
+
+
+def mesh_method_table(
+    results: dict[str, scans.ScanResult], scene, config: dict[str, Any], truth=None
+):
+    """The mesh metrics of each method side by side (columns: "poisson (the study's)",
+    "tsdf"; rows: mesh accuracy, completeness, F-score at ``tau_mm``, triangles, wall RMS to
+    the true and to a fitted plane, meshing time), measured as :func:`room_metrics` (or
+    :func:`mobile_metrics`) measures the scan's own mesh (:func:`room_mesh_metrics`)."""
+    import pandas as pd
+
+    if truth is None:
+        truth = scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    rows = (
+        "mesh_accuracy_mm",
+        "mesh_accuracy_median_mm",
+        "mesh_completeness_pct",
+        "mesh_fscore",
+        "mesh_triangles",
+        "wall_rms_mm",
+        "wall_rms_fit_mm",
+        "time_processing_mesh_s",
+    )
+    gt_mesh = scene.mesh()
+    cols = {}
+    for method, res in results.items():
+        m = room_mesh_metrics(res, scene, config, truth, gt_mesh) | _times(res)
+        cols[MESH_METHOD_LABELS.get(method, method)] = {k: m.get(k, float("nan")) for k in rows}
+    return pd.DataFrame(cols)

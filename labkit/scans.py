@@ -11,7 +11,10 @@
   every earlier error; the rover returns to the start and the pan head unwinds.
 
 Every stage is a plain function (capture, per-frame cloud, registration, fusion, meshing) that a
-notebook cell can call and inspect. The same calls drive the simulator
+notebook cell can call and inspect. The room and mobile scans mesh by the study's screened
+Poisson of the fused cloud (``mesh_method="poisson"``, the default) or by a TSDF volume of the
+frames at their final poses (``"tsdf"``, :func:`tsdf_mesh`); :func:`remesh` meshes a finished
+scan the other way without scanning again. The same calls drive the simulator
 (:class:`labkit.devices.sim.SimRig`), a playback camera with emulated serial devices, or the
 real rig: the procedures only use ``camera.capture()``, ``servo.rotate()``, ``servo.angle_deg``,
 ``rover.forward()/backward()/turn()/odometry()`` and the rig geometry (:mod:`labkit.rig`).
@@ -43,6 +46,10 @@ __all__ = [
     "register_sequential",
     "figure_scan",
     "mesh_cloud",
+    "MESH_METHODS",
+    "check_mesh_options",
+    "tsdf_mesh",
+    "remesh",
     "room_scan",
     "odometric_uncertainty_m",
     "mobile_scan",
@@ -90,6 +97,7 @@ class ScanResult:
     clouds : per-frame (or per-panorama) processed world-frame clouds, after refinement
     cloud : the fused cloud
     mesh : the mesh (None when meshing was off)
+    mesh_method : what made ``mesh``: "poisson" or "tsdf" (None without a mesh)
     poses : (N, 4, 4) final ``T_world_cam`` per frame (after any refinement)
     believed_poses : (N, 4, 4) poses from the commanded angles / odometry
     true_poses : (N, 4, 4) or None, ground truth (simulator only)
@@ -112,10 +120,22 @@ class ScanResult:
     timer: Timer
     time_acquisition_sim_s: float | None
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
+    mesh_method: str | None = None
 
 
 def _result(
-    frames, truths, poses, clouds, fused, mesh, icp_results, notes, timer, sim_time, extra=None
+    frames,
+    truths,
+    poses,
+    clouds,
+    fused,
+    mesh,
+    icp_results,
+    notes,
+    timer,
+    sim_time,
+    extra=None,
+    mesh_method: str = "poisson",
 ) -> ScanResult:
     """Assemble a ScanResult; true poses only when every frame has ground truth."""
     believed = np.array([f.T_world_cam for f in frames])
@@ -135,6 +155,7 @@ def _result(
         timer,
         sim_time,
         extra or {},
+        mesh_method if mesh is not None else None,
     )
 
 
@@ -376,6 +397,118 @@ def mesh_cloud(
     )
 
 
+#: What a room or mobile scan's mesh can be made by: the study's screened Poisson of the fused
+#: cloud, or a truncated signed distance volume of the frames at their final poses.
+MESH_METHODS = ("poisson", "tsdf")
+
+
+def check_mesh_options(
+    mesh_method: str, tsdf_voxel_m: float = 0.02, tsdf_trunc_voxels: float = 4.0
+) -> str:
+    """``mesh_method`` when it and the TSDF settings are valid, else a ConfigError naming the
+    key and what it may be (before a scan starts, not after its acquisition)."""
+    if mesh_method not in MESH_METHODS:
+        raise ConfigError(
+            f"mesh_method={mesh_method!r}: use 'poisson' (the study's screened Poisson of the "
+            "fused cloud) or 'tsdf' (a TSDF volume of the frames at their final poses)"
+        )
+    if not (isinstance(tsdf_voxel_m, int | float) and 0 < tsdf_voxel_m <= 0.5):
+        raise ConfigError(f"tsdf_voxel_m={tsdf_voxel_m!r}: a voxel edge in metres, in (0, 0.5]")
+    if not (isinstance(tsdf_trunc_voxels, int | float) and tsdf_trunc_voxels >= 1):
+        raise ConfigError(f"tsdf_trunc_voxels={tsdf_trunc_voxels!r}: must be >= 1 voxel")
+    return mesh_method
+
+
+def tsdf_mesh(
+    frames: Sequence[Frame],
+    poses: np.ndarray,
+    *,
+    voxel_m: float = 0.02,
+    trunc_voxels: float = 4.0,
+    depth_max_m: float = 6.0,
+    min_observations: int = 1,
+    device: str | None = "auto",
+):
+    """Integrate every frame at its final world pose into a :class:`labkit.fusion.TsdfVolume`
+    (depth beyond ``depth_max_m`` left out) and extract the mesh once.
+
+    Parameters
+    ----------
+    frames : the captured frames (their own ``T_world_cam`` is ignored)
+    poses : (N, 4, 4) float, ``T_world_cam`` per frame after every refinement
+    voxel_m : float, metres; trunc_voxels : truncation distance in voxels
+
+    Returns
+    -------
+    open3d.geometry.TriangleMesh (metres, world frame) with vertex colours and normals
+    """
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape != (len(frames), 4, 4):
+        raise ConfigError(f"tsdf_mesh: poses {poses.shape} for {len(frames)} frames")
+    # a small initial block table (it grows as needed): the default reserves gigabytes
+    volume = fusion.TsdfVolume(
+        voxel_m,
+        trunc_voxels=trunc_voxels,
+        depth_max_m=depth_max_m,
+        block_count=1000,
+        device=device,
+    )
+    for frame, T in zip(frames, poses, strict=True):
+        volume.integrate(frame, T)
+    return volume.mesh(min_observations=min_observations)
+
+
+def _scan_mesh(enabled: bool, method: str, timer: Timer, fused, frames, poses, poisson, tsdf):
+    """A scan's mesh, timed as its "mesh" stage (None when ``enabled`` is false): Poisson of
+    the fused cloud (``poisson``: :func:`labkit.meshing.poisson_mesh` keywords) or the TSDF of
+    the frames at ``poses`` (``tsdf``: :func:`tsdf_mesh` keywords)."""
+    if not enabled:
+        return None
+    from labkit.meshing import poisson_mesh
+
+    with timer.stage("mesh"):
+        if method == "tsdf":
+            return tsdf_mesh(frames, poses, **tsdf)
+        return poisson_mesh(fused, **poisson)
+
+
+def remesh(
+    result: ScanResult,
+    mesh_method: str,
+    *,
+    poisson_depth: int = 9,
+    density_quantile: float = 0.02,
+    smooth_iterations: int = 3,
+    tsdf_voxel_m: float = 0.02,
+    tsdf_trunc_voxels: float = 4.0,
+    depth_max_m: float = 6.0,
+) -> ScanResult:
+    """The same room or mobile scan meshed by ``mesh_method``, without scanning again.
+
+    Poisson meshes the fused cloud (``result.cloud``, as the scan does); the TSDF integrates
+    ``result.frames`` at ``result.poses`` (the final poses). Returns a copy of ``result``
+    with the new mesh, ``mesh_method`` and "mesh" time; everything else is shared.
+    """
+    check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
+    timer = Timer()
+    timer.times = {k: v for k, v in result.timer.times.items() if k != "mesh"}
+    mesh = _scan_mesh(
+        True,
+        mesh_method,
+        timer,
+        result.cloud,
+        result.frames,
+        result.poses,
+        poisson=dict(
+            depth=poisson_depth,
+            density_quantile=density_quantile,
+            smooth_iterations=smooth_iterations,
+        ),
+        tsdf=dict(voxel_m=tsdf_voxel_m, trunc_voxels=tsdf_trunc_voxels, depth_max_m=depth_max_m),
+    )
+    return dataclasses.replace(result, mesh=mesh, mesh_method=mesh_method, timer=timer)
+
+
 def figure_scan(
     camera: Any,
     servo: Any,
@@ -518,9 +651,12 @@ def room_scan(
     icp_against: str = "previous",
     icp_close_loop: bool = True,
     mesh: bool = True,
+    mesh_method: str = "poisson",
     poisson_depth: int = 9,
     density_quantile: float = 0.02,
     smooth_iterations: int = 3,
+    tsdf_voxel_m: float = 0.02,
+    tsdf_trunc_voxels: float = 4.0,
     T_world_base: np.ndarray | None = None,
     writer: Any = None,
 ) -> ScanResult:
@@ -534,8 +670,11 @@ def room_scan(
     before (``icp_against="previous"``, the study's; ``"accumulated"`` registers each sector
     to all sectors before it), restricted to a yaw about the pan axis (the only way a pan head
     can be wrong) and gated; with ``icp_close_loop`` the last sector is also registered to the
-    first and the residual yaw spread over the chain.
+    first and the residual yaw spread over the chain. The mesh: the study's screened Poisson of
+    the fused cloud (``mesh_method="poisson"``) or a TSDF volume (``tsdf_voxel_m``,
+    ``tsdf_trunc_voxels``) of the frames at their final poses (``"tsdf"``).
     """
+    check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
     if not 0 < step_deg <= 180:
         raise ConfigError(f"step_deg={step_deg}: must be in (0, 180]")
     stops = int(round(360.0 / step_deg))
@@ -582,18 +721,21 @@ def room_scan(
     centre = np.asarray(frames[0].T_world_cam)[:3, 3]
     with timer.stage("fusion"):
         fused = _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, [centre])
-    mesh_out = None
-    if mesh:
-        with timer.stage("mesh"):
-            from labkit.meshing import poisson_mesh
-
-            mesh_out = poisson_mesh(
-                fused,
-                depth=poisson_depth,
-                density_quantile=density_quantile,
-                smooth_iterations=smooth_iterations,
-            )
     poses = np.array([T @ f.T_world_cam for T, f in zip(corrections, frames, strict=True)])
+    mesh_out = _scan_mesh(
+        mesh,
+        mesh_method,
+        timer,
+        fused,
+        frames,
+        poses,
+        dict(
+            depth=poisson_depth,
+            density_quantile=density_quantile,
+            smooth_iterations=smooth_iterations,
+        ),
+        dict(voxel_m=tsdf_voxel_m, trunc_voxels=tsdf_trunc_voxels, depth_max_m=depth_max_m),
+    )
     return _result(
         frames,
         truths,
@@ -605,6 +747,7 @@ def room_scan(
         notes,
         timer,
         _sim_time(servo, camera),
+        mesh_method=mesh_method,
     )
 
 
@@ -686,9 +829,12 @@ def mobile_scan(
     pose_graph: bool = True,
     return_to_start: bool = True,
     mesh: bool = True,
+    mesh_method: str = "poisson",
     poisson_depth: int = 9,
     density_quantile: float = 0.02,
     smooth_iterations: int = 3,
+    tsdf_voxel_m: float = 0.02,
+    tsdf_trunc_voxels: float = 4.0,
     writer: Any = None,
 ) -> ScanResult:
     """Hop and spin: ``stops`` panoramas ``hop_m`` apart along the rover's heading.
@@ -702,10 +848,13 @@ def mobile_scan(
     so far, gated by fitness and by 3 sigma of that uncertainty. With ``pose_graph`` the stop
     poses are then optimised over odometry edges and every accepted ICP edge, so that a
     later stop registered against stop 0 does not inherit the errors in between. Finally
-    the rover drives back to the start.
+    the rover drives back to the start. The mesh: the study's Poisson of the fused cloud
+    (``mesh_method="poisson"``) or a TSDF volume (``tsdf_voxel_m``, ``tsdf_trunc_voxels``) of
+    every frame at its final pose (``"tsdf"``).
     """
     import open3d as o3d
 
+    check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
     if stops < 1:
         raise ConfigError(f"stops={stops}: must be >= 1")
     timer = Timer()
@@ -756,26 +905,16 @@ def mobile_scan(
         if sector_icp and len(cl) > 1:
             # the pan head's own error first: yaw-only sector-to-sector ICP about the pan axis
             with timer.stage("sector_icp"):
-                pivot = (
-                    T_odo
-                    @ np.r_[
-                        getattr(rig, "mount_x_m", 0.0), getattr(rig, "mount_y_m", 0.0), 0.0, 1.0
-                    ]
-                )[:3]
-                corr, res_s = register_sequential(
+                corr, res_s = _sector_refine(
                     cl,
-                    threshold_m=2 * icp_voxel_m,
-                    max_iterations=sector_icp_iterations,
-                    min_fitness=0.3,
-                    max_correction_deg=sector_icp_max_correction_deg,
-                    against="previous",
-                    voxel_m=icp_voxel_m,
-                    yaw_pivot=pivot,
+                    f_s,
+                    rig,
+                    T_odo,
+                    icp_voxel_m,
+                    sector_icp_iterations,
+                    sector_icp_max_correction_deg,
                     close_loop=pan_stops * pan_step_deg >= 360.0 - 1e-6,
                 )
-                for j, (T, f) in enumerate(zip(corr, f_s, strict=True)):
-                    f.meta["sector_correction"] = T.tolist()
-                    cl[j] = cl[j].transform(T)
                 sector_corr += corr
                 notes += [
                     f"stop {s} sector {j}: ICP rejected ({r.reason})"
@@ -869,17 +1008,20 @@ def mobile_scan(
         fused = _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, viewpoints)
     if return_to_start and stops > 1:
         rover.backward(hop_m * (stops - 1))
-    mesh_out = None
-    if mesh:
-        with timer.stage("mesh"):
-            from labkit.meshing import poisson_mesh
-
-            mesh_out = poisson_mesh(
-                fused,
-                depth=poisson_depth,
-                density_quantile=density_quantile,
-                smooth_iterations=smooth_iterations,
-            )
+    mesh_out = _scan_mesh(
+        mesh,
+        mesh_method,
+        timer,
+        fused,
+        frames,
+        poses,
+        dict(
+            depth=poisson_depth,
+            density_quantile=density_quantile,
+            smooth_iterations=smooth_iterations,
+        ),
+        dict(voxel_m=tsdf_voxel_m, trunc_voxels=tsdf_trunc_voxels, depth_max_m=depth_max_m),
+    )
     extra = {
         "stop_of_frame": np.array(stop_of_frame),
         "odometry_base": np.array(odo_base),
@@ -901,7 +1043,37 @@ def mobile_scan(
         timer,
         _sim_time(servo, rover, camera),
         extra,
+        mesh_method,
     )
+
+
+def _sector_refine(
+    clouds, frames, rig, T_world_base, voxel_m, iterations, max_correction_deg, close_loop
+):
+    """Yaw-only sector-to-sector ICP of one panorama about its pan axis (the pan head's own
+    error): threshold 2 x ``voxel_m``, fitness 0.3, at most ``max_correction_deg``. The
+    clouds are transformed in place and each frame's ``meta["sector_correction"]`` set.
+
+    Returns
+    -------
+    corrections : list of (4, 4) world-frame corrections; results : the ICP results
+    """
+    mount = np.r_[getattr(rig, "mount_x_m", 0.0), getattr(rig, "mount_y_m", 0.0), 0.0, 1.0]
+    corr, results = register_sequential(
+        clouds,
+        threshold_m=2 * voxel_m,
+        max_iterations=iterations,
+        min_fitness=0.3,
+        max_correction_deg=max_correction_deg,
+        against="previous",
+        voxel_m=voxel_m,
+        yaw_pivot=(T_world_base @ mount)[:3],
+        close_loop=close_loop,
+    )
+    for j, (T, f) in enumerate(zip(corr, frames, strict=True)):
+        f.meta["sector_correction"] = T.tolist()
+        clouds[j] = clouds[j].transform(T)
+    return corr, results
 
 
 def _icp_levels(voxel_m: float, threshold_m: float, iterations: int, fine_levels: int):

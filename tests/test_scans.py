@@ -96,6 +96,9 @@ def test_servo_error_shows_in_believed_poses_and_yaw_icp_reduces_it():
                 "voxel_gap_pct",
                 "wall_rms_mm",
                 "wall_rms_fit_mm",
+                "mesh_method",
+                "mesh_accuracy_mm",
+                "mesh_fscore",
                 "time_acquisition_sim_s",
                 "time_processing_s",
             ],
@@ -113,6 +116,8 @@ def test_servo_error_shows_in_believed_poses_and_yaw_icp_reduces_it():
                 "drift_odometry_mm_per_2m",
                 "drift_registered_mm_per_2m",
                 "icp_invoked_fraction",
+                "mesh_method",
+                "mesh_accuracy_mm",
                 "time_acquisition_sim_s",
                 "time_processing_s",
             ],
@@ -130,6 +135,8 @@ def test_experiment_quick_end_to_end(name, keys, tmp_path):
     assert (tmp_path / f"{stem}_fused.png").stat().st_size > 0
     if "tau_mm" in keys:
         assert saved["tau_mm"] == (2.0 if name == "figure-scan" else 10.0)
+    if "mesh_method" in keys:
+        assert saved["mesh_method"] == "poisson"  # the study's meshing is the default
     if name == "figure-scan":
         assert saved["accuracy_mm"] < 2.0  # exact geometry: sub-2 mm even at 320x240
         stl = io.read_mesh(tmp_path / "figure.stl")
@@ -147,3 +154,46 @@ def test_open_devices_names_what_is_missing():
         scan_experiments.open_devices("kinect", "figure", cfg)
     with pytest.raises(ConfigError, match="needs bag="):
         scan_experiments.open_devices("bag", "room", cfg, servo_port="/dev/null")
+
+
+def test_tsdf_mesh_of_a_quick_room_scan_lies_on_the_room_and_sits_beside_poisson():
+    cfg = load_config("room-scan", quick=True, overrides={"mesh_method": "tsdf"})
+    res, _, scene = scan_experiments.room_scan_sim(cfg)
+    assert res.mesh_method == "tsdf" and len(res.mesh.triangles) > 10_000
+    m = scan_experiments.room_metrics(res, scene, cfg)
+    assert m["mesh_method"] == "tsdf"
+    # measured 29.3 mm mean, 22.0 mm median, F 0.153 at 10 mm (320 x 240, 6 views, seed 0)
+    assert m["mesh_accuracy_mm"] < 40.0 and m["mesh_accuracy_median_mm"] < 30.0
+    assert m["mesh_fscore"] > 0.10
+    # the study's Poisson mesh of the same scan, re-meshed from its cloud, not re-scanned
+    both = scan_experiments.mesh_methods(res, cfg)
+    assert both["tsdf"] is res and both["poisson"].frames is res.frames
+    assert both["poisson"].mesh_method == "poisson" and len(both["poisson"].mesh.triangles)
+    table = scan_experiments.mesh_method_table(both, scene, cfg)
+    assert list(table.columns) == ["poisson (the study's)", "tsdf"]
+    assert table.loc["mesh_accuracy_mm", "tsdf"] == pytest.approx(m["mesh_accuracy_mm"])
+    assert table.loc["time_processing_mesh_s"].gt(0).all()
+
+
+def test_tsdf_mesh_of_a_quick_mobile_scan_uses_the_registered_poses():
+    cfg = load_config("mobile-scan", quick=True, overrides={"mesh_method": "tsdf"})
+    res, _, scene = scan_experiments.mobile_scan_sim(cfg)
+    m = scan_experiments.mobile_metrics(res, scene, cfg)
+    assert m["mesh_method"] == "tsdf" and m["mesh_triangles"] > 10_000
+    # measured 23.4 mm mean, 18.7 mm median, F 0.20 (2 stops x 6 views at 320 x 240, seed 0)
+    assert m["mesh_accuracy_mm"] < 35.0 and m["mesh_accuracy_median_mm"] < 25.0
+
+
+def test_a_mesh_method_other_than_poisson_or_tsdf_is_refused(tmp_path):
+    from labkit.errors import ConfigError
+
+    choices = r"mesh_method='marching'.*'poisson'.*'tsdf'"
+    with pytest.raises(ConfigError, match=choices):
+        run_experiment("room-scan", tmp_path, quick=True, overrides={"mesh_method": "marching"})
+    # refused before the devices move
+    with pytest.raises(ConfigError, match=choices):
+        scans.mobile_scan(None, None, None, None, mesh_method="marching")
+    with pytest.raises(ConfigError, match="tsdf_voxel_m"):
+        scans.room_scan(None, None, None, mesh_method="tsdf", tsdf_voxel_m=0.0)
+    with pytest.raises(ConfigError, match="tsdf_trunc_voxels"):
+        scans.check_mesh_options("tsdf", 0.02, 0.5)
