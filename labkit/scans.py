@@ -445,13 +445,8 @@ def tsdf_mesh(
     poses = np.asarray(poses, dtype=np.float64)
     if poses.shape != (len(frames), 4, 4):
         raise ConfigError(f"tsdf_mesh: poses {poses.shape} for {len(frames)} frames")
-    # a small initial block table (it grows as needed): the default reserves gigabytes
     volume = fusion.TsdfVolume(
-        voxel_m,
-        trunc_voxels=trunc_voxels,
-        depth_max_m=depth_max_m,
-        block_count=1000,
-        device=device,
+        voxel_m, trunc_voxels=trunc_voxels, depth_max_m=depth_max_m, device=device
     )
     for frame, T in zip(frames, poses, strict=True):
         volume.integrate(frame, T)
