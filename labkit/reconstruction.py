@@ -47,6 +47,7 @@ __all__ = [
     "scene_depth",
     "choose_voxel",
     "prepare_frame",
+    "depth_consistency",
     "LocalMap",
     "run_odometry",
     "detect_loop_closures",
@@ -89,6 +90,11 @@ class ReconstructionParams:
     min_fitness : float
         Tracking gate: share of a frame's points with a model point within the finest
         threshold. Below it the frame holds the last pose and counts as lost.
+    min_consistency : float
+        Second tracking gate (and loop-edge gate): share of image cells where the model,
+        seen from the estimated pose, and the frame agree in depth
+        (:func:`depth_consistency`). ICP alone can lock onto the floor of a room with the
+        rest of the view wrong and still reach a high fitness; this catches it.
     max_step_m, max_step_deg : gate on the ICP correction of the constant-velocity
         prediction; ``max_step_m`` None: 0.25 x the scene depth.
     local_map_keyframes : int
@@ -130,6 +136,7 @@ class ReconstructionParams:
     normals_radius_voxels: float = 3.0
     normals_max_nn: int = 30
     min_fitness: float = 0.3
+    min_consistency: float = 0.5
     max_step_m: float | None = None
     max_step_deg: float = 20.0
     local_map_keyframes: int = 4
@@ -173,7 +180,7 @@ class ReconstructionParams:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and value > 0):
                 raise ConfigError(f"reconstruction {name}={value!r}: a positive length or None")
-        for name in ("min_fitness", "loop_min_fitness"):
+        for name in ("min_fitness", "loop_min_fitness", "min_consistency"):
             if not 0 <= getattr(self, name) <= 1:
                 raise ConfigError(f"reconstruction {name}={getattr(self, name)!r}: in [0, 1]")
         if not 0 <= self.depth_min_m < self.depth_max_m:
@@ -327,6 +334,52 @@ def prepare_frame(
     return PreparedFrame(index, pcd, float(frame.timestamp))
 
 
+def depth_consistency(
+    source_cam,
+    target,
+    T_target_source: np.ndarray,
+    intrinsics: Intrinsics,
+    voxel_m: float,
+    *,
+    cell_px: int = 8,
+) -> float:
+    """Share of image cells where two registered clouds agree in depth.
+
+    Both clouds are projected into the source camera (``source_cam`` is in its frame,
+    ``target`` in the target frame, ``T_target_source`` the source camera's pose there) on
+    a grid of ``cell_px`` pixel cells, keeping the nearest depth per cell. Among cells both
+    clouds reach, the share whose depths differ by less than ``max(3 voxels, 3 %)`` of the
+    depth. A right registration scores 0.8-1.0 on real and rendered frames; a wrong one that
+    ICP's fitness accepts (the floor matched, the walls not) scores far lower.
+
+    Returns NaN when the clouds share no cell.
+    """
+    W = intrinsics.width // cell_px + 1
+    H = intrinsics.height // cell_px + 1
+    T = invert(T_target_source)
+
+    def zbuffer(pts: np.ndarray) -> np.ndarray:
+        z = pts[:, 2]
+        front = z > 1e-3
+        pts, z = pts[front], z[front]
+        u = (intrinsics.fx * pts[:, 0] / z + intrinsics.cx) / cell_px
+        v = (intrinsics.fy * pts[:, 1] / z + intrinsics.cy) / cell_px
+        inside = (u >= 0) & (u < W - 1) & (v >= 0) & (v < H - 1)
+        idx = v[inside].astype(np.int64) * W + u[inside].astype(np.int64)
+        buf = np.full(W * H, np.inf)
+        np.minimum.at(buf, idx, z[inside])
+        return buf
+
+    tgt = np.asarray(target.points) @ T[:3, :3].T + T[:3, 3]
+    z_t = zbuffer(tgt)
+    z_s = zbuffer(np.asarray(source_cam.points))
+    both = np.isfinite(z_t) & np.isfinite(z_s)
+    if not both.any():
+        return float("nan")
+    tol = np.maximum(3.0 * voxel_m, 0.03 * z_s[both])
+    return float(np.mean(np.abs(z_s[both] - z_t[both]) < tol))
+
+
 # --------------------------------------------------------------------------------------------
 # Odometry
 # --------------------------------------------------------------------------------------------
@@ -392,6 +445,7 @@ class OdometryResult:
     scene_depth_m: float
     time_s: float
     fov_deg: float = 60.0
+    intrinsics: Intrinsics | None = None
 
     @property
     def lost_frames(self) -> int:
@@ -407,9 +461,16 @@ class _Tracker:
     """The per-frame state of frame-to-model odometry."""
 
     def __init__(
-        self, params: ReconstructionParams, voxel: float, depth: float, T0, fov_deg: float
+        self,
+        params: ReconstructionParams,
+        voxel: float,
+        depth: float,
+        T0,
+        fov_deg: float,
+        intrinsics: Intrinsics,
     ):
         self.p = params
+        self.intrinsics = intrinsics
         self.fov_deg = float(fov_deg)
         self.kf_step_deg = params.keyframe_step_deg or 0.15 * self.fov_deg
         self.voxel = voxel
@@ -436,7 +497,7 @@ class _Tracker:
         return self.poses[-1] @ velocity
 
     def _icp(self, prepared: PreparedFrame, init: np.ndarray) -> IcpResult:
-        return refine_schedule(
+        res = refine_schedule(
             prepared.cloud,
             self.map.cloud,
             init,
@@ -446,6 +507,18 @@ class _Tracker:
             max_correction_deg=self.p.max_step_deg,
             label=f"frame {prepared.index}",
         )
+        if res.accepted:
+            c = depth_consistency(
+                prepared.cloud, self.map.cloud, res.transformation, self.intrinsics, self.voxel
+            )
+            if not c >= self.p.min_consistency:
+                res = dataclasses.replace(
+                    res,
+                    transformation=init,
+                    accepted=False,
+                    reason=f"depth consistency {c:.2f} < {self.p.min_consistency}",
+                )
+        return res
 
     def _add_keyframe(self, prepared: PreparedFrame, T: np.ndarray) -> None:
         kf = Keyframe(prepared.index, T, prepared.cloud)
@@ -569,7 +642,7 @@ def run_odometry(
             depth = scene_depth(frame, p.depth_max_m)
             voxel = p.voxel_m or choose_voxel(frame, p.icp_points, depth_max_m=p.depth_max_m)
             fov = min(frame.intrinsics.hfov_deg, frame.intrinsics.vfov_deg)
-            tracker = _Tracker(p, voxel, depth, T0, fov)
+            tracker = _Tracker(p, voxel, depth, T0, fov, frame.intrinsics)
             log.info("odometry: scene depth %.3f m, ICP voxel %.4f m", depth, voxel)
             if on_scale is not None:
                 on_scale(voxel, depth)
@@ -602,6 +675,7 @@ def run_odometry(
         scene_depth_m=tracker.depth,
         time_s=time.perf_counter() - t0 - t_cb,
         fov_deg=tracker.fov_deg,
+        intrinsics=tracker.intrinsics,
     )
 
 
@@ -652,10 +726,12 @@ def detect_loop_closures(
     voxel_m: float,
     scene_depth_m: float,
     fov_deg: float = 60.0,
+    intrinsics: Intrinsics | None = None,
 ) -> list[LoopEdge]:
     """Loop-closure edges between keyframes, each verified by gated ICP from the odometry's
-    relative pose. Returns every tried edge; ``accepted`` says which passed (the others are
-    logged with their reason)."""
+    relative pose (and, given the ``intrinsics``, by :func:`depth_consistency`). Returns
+    every tried edge; ``accepted`` says which passed (the others are logged with their
+    reason)."""
     p = params or ReconstructionParams()
     edges = []
     schedule = [(m * voxel_m, it) for m, it in ((8.0, 20),) + tuple(p.icp_schedule)]
@@ -674,6 +750,12 @@ def detect_loop_closures(
             information=True,
             label=f"loop {a.index}-{b.index}",
         )
+        if res.accepted and intrinsics is not None:
+            c = depth_consistency(b.cloud, a.cloud, res.transformation, intrinsics, voxel_m)
+            if not c >= p.min_consistency:
+                res = dataclasses.replace(
+                    res, accepted=False, reason=f"depth consistency {c:.2f} < {p.min_consistency}"
+                )
         if not res.accepted:
             log.info("loop edge %d-%d rejected: %s", a.index, b.index, res.reason)
         edges.append(
@@ -854,6 +936,7 @@ def reconstruct(
             voxel_m=odo.voxel_m,
             scene_depth_m=odo.scene_depth_m,
             fov_deg=odo.fov_deg,
+            intrinsics=odo.intrinsics,
         )
         poses = optimize_trajectory(odo, edges)
     t2 = time.perf_counter()

@@ -165,10 +165,14 @@ def test_loop_closure_finds_the_return_to_the_start_and_the_graph_uses_it(loop_f
     assert len(rec.mesh().vertices) > 1000
 
 
+def _elsewhere():
+    return _twin_frames([sim.look_at((0.45, 0.0, 0.3), (0.0, 0.0, 0.08))], scene="figurine")[0]
+
+
 def test_lost_tracking_keeps_the_last_pose_and_is_counted(loop_frames):
-    # a frame from the far side of the room: nothing overlaps, the gate must refuse it
-    far = _twin_frames(_arc(37, 5.0)[-1:])[0]
-    frames = [loop_frames[0], loop_frames[1], far, loop_frames[2]]
+    # a frame of something else (the figurine on its table): nothing overlaps, the gates
+    # must refuse it
+    frames = [loop_frames[0], loop_frames[1], _elsewhere(), loop_frames[2]]
     odo = R.run_odometry(frames, R.ReconstructionParams(), progress=False)
     assert not odo.tracked[2] and odo.lost_frames >= 1
     np.testing.assert_array_equal(odo.poses[2], odo.poses[1])
@@ -254,8 +258,24 @@ def test_given_poses_are_used_as_they_are_and_fused(loop_frames):
 
 
 def test_lost_frames_are_not_fused(loop_frames):
-    far = _twin_frames(_arc(37, 5.0)[-1:])[0]
-    frames = [loop_frames[0], loop_frames[1], far, loop_frames[2]]
+    frames = [loop_frames[0], loop_frames[1], _elsewhere(), loop_frames[2]]
     rec = R.reconstruct(frames, R.ReconstructionParams(loop_closure=False), progress=False)
     assert rec.odometry.lost_frames == 1
     assert rec.volume.frames_integrated == 3
+
+
+def test_depth_consistency_separates_right_from_wrong_registrations(loop_frames):
+    f = loop_frames[0]
+    p = R.prepare_frame(f, 0.05)
+    assert R.depth_consistency(p.cloud, p.cloud, np.eye(4), f.intrinsics, 0.05) == 1.0
+    moved = make_pose(None, [0.0, 0.0, 0.5])  # half a metre along the optical axis
+    assert R.depth_consistency(p.cloud, p.cloud, moved, f.intrinsics, 0.05) < 0.2
+
+
+def test_a_view_icp_would_accept_is_refused_by_depth_consistency(loop_frames):
+    # after 20 frames of the pan, the view from the far side of the room: ICP alone locks
+    # onto the floor with fitness above its gate; the depth-consistency gate refuses it
+    far = _twin_frames(_arc(37, 5.0)[-1:])[0]
+    odo = R.run_odometry(list(loop_frames[:20]) + [far], R.ReconstructionParams(),
+                         progress=False)
+    assert odo.tracked[:20].all() and not odo.tracked[20]
