@@ -62,6 +62,29 @@ def correction_size(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(D[:3, 3])), angle
 
 
+def _gate(
+    fitness: float,
+    dt: float,
+    dr: float,
+    *,
+    min_fitness: float,
+    max_correction_m: float | None,
+    max_correction_deg: float | None,
+    rmse: float | None = None,
+    max_rmse_m: float | None = None,
+) -> str:
+    """Why a refinement is refused ("" when it passes): fitness, RMSE, then the jumps."""
+    if fitness < min_fitness:
+        return f"fitness {fitness:.3f} < {min_fitness}"
+    if max_rmse_m is not None and rmse is not None and rmse > max_rmse_m:
+        return f"inlier RMSE {1000 * rmse:.1f} mm > {1000 * max_rmse_m:.1f} mm"
+    if max_correction_m is not None and dt > max_correction_m:
+        return f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
+    if max_correction_deg is not None and dr > max_correction_deg:
+        return f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    return ""
+
+
 def icp(
     source,
     target,
@@ -148,13 +171,14 @@ def refine(
     if yaw_pivot is not None:
         T = project_to_yaw(T @ np.linalg.inv(init), yaw_pivot) @ init
     dt, dr = correction_size(init, T)
-    reason = ""
-    if res.fitness < min_fitness:
-        reason = f"fitness {res.fitness:.3f} < {min_fitness}"
-    elif max_correction_m is not None and dt > max_correction_m:
-        reason = f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
-    elif max_correction_deg is not None and dr > max_correction_deg:
-        reason = f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    reason = _gate(
+        res.fitness,
+        dt,
+        dr,
+        min_fitness=min_fitness,
+        max_correction_m=max_correction_m,
+        max_correction_deg=max_correction_deg,
+    )
     accepted = not reason
     if not accepted:
         log.warning("ICP refinement %s rejected: %s", label, reason)
@@ -275,10 +299,15 @@ def refine_multiscale(
     last = results[-1]
     dt, dr = correction_size(init, current)
     reason = "" if results[0].accepted else results[0].reason
-    if not reason and max_correction_m is not None and dt > max_correction_m:
-        reason = f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
-    elif not reason and max_correction_deg is not None and dr > max_correction_deg:
-        reason = f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    if not reason:
+        reason = _gate(
+            1.0,
+            dt,
+            dr,
+            min_fitness=0.0,
+            max_correction_m=max_correction_m,
+            max_correction_deg=max_correction_deg,
+        )
     accepted = not reason
     if not accepted:
         log.warning("ICP refinement %s rejected: %s", label, reason)
@@ -345,15 +374,16 @@ def refine_schedule(
         )
         current = np.array(res.transformation, dtype=np.float64)  # a copy, not a view
     dt, dr = correction_size(init, current)
-    reason = ""
-    if res.fitness < min_fitness:
-        reason = f"fitness {res.fitness:.3f} < {min_fitness}"
-    elif max_rmse_m is not None and res.inlier_rmse > max_rmse_m:
-        reason = f"inlier RMSE {1000 * res.inlier_rmse:.1f} mm > {1000 * max_rmse_m:.1f} mm"
-    elif max_correction_m is not None and dt > max_correction_m:
-        reason = f"translation jump {1000 * dt:.1f} mm > allowed {1000 * max_correction_m:.1f} mm"
-    elif max_correction_deg is not None and dr > max_correction_deg:
-        reason = f"rotation jump {dr:.2f} deg > allowed {max_correction_deg:.2f} deg"
+    reason = _gate(
+        res.fitness,
+        dt,
+        dr,
+        min_fitness=min_fitness,
+        max_correction_m=max_correction_m,
+        max_correction_deg=max_correction_deg,
+        rmse=res.inlier_rmse,
+        max_rmse_m=max_rmse_m,
+    )
     accepted = not reason
     if not accepted:
         log.info("ICP refinement %s rejected: %s", label, reason)
