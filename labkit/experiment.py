@@ -1,16 +1,43 @@
-"""Experiment plumbing: configs in ``experiments/<name>.toml``, ``metrics.json``, the registry.
+"""Experiment plumbing: configs in ``experiments/<name>.toml``, run folders, the registry.
 
 Every experiment is a function ``run(config: dict, out_dir: Path) -> dict`` that writes its
 figures and artefacts under ``out_dir`` and returns a flat dict of named numbers and strings,
 which :func:`run_experiment` writes to ``out_dir/metrics.json``. ``config`` holds the TOML
 values with ``--set`` overrides applied, plus ``quick`` (bool) and ``seed`` (int).
+
+Typed configuration
+-------------------
+An override must have the type of the value it replaces (:func:`check_type`): booleans are
+``true``/``false``, integers ``3``, numbers ``0.5`` (an integer is fine for a number),
+strings ``"text"``, lists ``[1, 2]``; anything else is refused with that spelling. An
+optional ``[limits]`` table of the TOML gives each key's range, checked on the effective
+config before any work::
+
+    [limits]
+    stops = [1, 1e9]          # [min, max], both inclusive
+    step_deg = { gt = 0, le = 360 }   # or a table of ge / gt / le / lt bounds
+
+Run folders
+-----------
+:func:`run_experiment` owns its folder through :class:`RunFolder`: ``--out`` is checked
+(a folder, creatable, writable) before any work; a folder that already holds ``run.json``
+or ``metrics.json`` is refused unless ``overwrite=True``, which first deletes the outputs
+listed in the previous ``run.json`` (only those). ``run.json`` records the experiment, the
+effective config, the overrides, the seed, labkit's version and git commit, package
+versions, start/end times (UTC), the status (``running``, ``ok`` or ``failed`` with the
+error) and every file the run wrote, with its size and SHA-256. Summaries (``run.json``,
+``metrics.json``) are written atomically (:func:`atomic_write_text`).
 """
 
 from __future__ import annotations
 
+import datetime as _dt
+import hashlib
 import importlib
 import json
 import math
+import os
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -43,6 +70,129 @@ def parse_value(text: str) -> Any:
         return text
 
 
+#: the TOML spelling of each kind of value, named in refusals
+TOML_SPELLING = {
+    "a boolean": "true/false (lower case, no quotes)",
+    "an integer": "an integer like 3 (no quotes, no decimal point)",
+    "a number": "a number like 0.5 or 3 (no quotes)",
+    "a string": 'a quoted string like "text"',
+    "a list": "a list like [1, 2]",
+    "a table": "an inline table like { a = 1 }",
+}
+
+
+def _kind(default: Any) -> str | None:
+    if isinstance(default, bool):
+        return "a boolean"
+    if isinstance(default, int):
+        return "an integer"
+    if isinstance(default, float) or default is None:
+        return "a number"
+    if isinstance(default, str):
+        return "a string"
+    if isinstance(default, (list, tuple)):
+        return "a list"
+    if isinstance(default, dict):
+        return "a table"
+    return None
+
+
+def check_type(key: str, value: Any, default: Any, *, where: str = "--set") -> Any:
+    """Check ``value`` against the type of ``default`` and return it (an integer given for a
+    number is returned as a float).
+
+    Parameters
+    ----------
+    key, value
+        The setting and its new value (``--set`` values are parsed by :func:`parse_value`).
+    default
+        The value it replaces; ``None`` stands for an optional number.
+    where
+        How the refusal names the source (``"--set"``, a file name, ``"notebook parameter"``).
+
+    Raises
+    ------
+    ConfigError
+        When the types differ, naming the key, the value, the default and the TOML spelling.
+    """
+    kind = _kind(default)
+    if kind is None or (default is None and value is None):
+        return value
+    ok = {
+        "a boolean": isinstance(value, bool),
+        "an integer": isinstance(value, int) and not isinstance(value, bool),
+        "a number": isinstance(value, (int, float)) and not isinstance(value, bool),
+        "a string": isinstance(value, str),
+        "a list": isinstance(value, (list, tuple)),
+        "a table": isinstance(value, dict),
+    }[kind]
+    if not ok:
+        hint = ""
+        if isinstance(value, str) and kind != "a string":
+            parsed = parse_value(value)
+            if not isinstance(parsed, str) and _kind(parsed) == kind:
+                hint = f" (write {value} without quotes)"
+        shown = default if not isinstance(default, tuple) else list(default)
+        raise ConfigError(
+            f"{where} {key}={value!r}: {key} is {kind} (default {_toml(shown)}); "
+            f"TOML spelling: {TOML_SPELLING[kind]}{hint}"
+        )
+    if kind == "a number":
+        return float(value)
+    return value
+
+
+def _toml(value: Any) -> str:
+    """``value`` as TOML would spell it (for messages)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return json.dumps(value)
+    if isinstance(value, (list, tuple)):
+        return "[" + ", ".join(_toml(v) for v in value) + "]"
+    return repr(value)
+
+
+def _bounds(key: str, spec: Any, path: Path) -> dict[str, float]:
+    """``[min, max]`` or ``{ge/gt/le/lt = x}`` -> a dict of bounds."""
+    if isinstance(spec, (list, tuple)) and len(spec) == 2:
+        return {"ge": spec[0], "le": spec[1]}
+    if isinstance(spec, dict) and spec and set(spec) <= {"ge", "gt", "le", "lt"}:
+        return dict(spec)
+    raise ConfigError(
+        f"{path.name} [limits] {key} = {spec!r}: give [min, max] or a table of ge/gt/le/lt, "
+        "e.g. { gt = 0, le = 360 }"
+    )
+
+
+def check_limits(config: dict[str, Any], limits: dict[str, Any], path: Path) -> None:
+    """Refuse a value of ``config`` outside its ``[limits]`` range (lists: every element),
+    naming the key, the value and the range."""
+    symbols = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
+    tests = {
+        "ge": lambda v, b: v >= b,
+        "gt": lambda v, b: v > b,
+        "le": lambda v, b: v <= b,
+        "lt": lambda v, b: v < b,
+    }
+    for key, spec in limits.items():
+        if key not in config:
+            raise ConfigError(f"{path.name} [limits] names {key!r}, which is not a key of it")
+        bounds = _bounds(key, spec, path)
+        value = config[key]
+        items = value if isinstance(value, (list, tuple)) else [value]
+        for item in items:
+            if not isinstance(item, (int, float)) or isinstance(item, bool):
+                continue  # the type check names wrong types
+            bad = [f"{symbols[b]} {x:g}" for b, x in bounds.items() if not tests[b](item, x)]
+            if bad or (isinstance(item, float) and not math.isfinite(item)):
+                rng = " and ".join(f"{symbols[b]} {x:g}" for b, x in bounds.items())
+                raise ConfigError(
+                    f"{key}={_toml(value)} is out of range: {key} must be {rng} "
+                    f"({path.name} [limits]); give a value in range with --set {key}=..."
+                )
+
+
 def load_config(
     name: str,
     overrides: dict[str, Any] | None = None,
@@ -52,7 +202,9 @@ def load_config(
     config_dir: Path | None = None,
 ) -> dict[str, Any]:
     """The config of experiment ``name``: its TOML, then ``[quick]`` values when ``quick``,
-    then ``overrides``. Unknown override keys raise, naming the keys the config has.
+    then ``overrides``. Unknown override keys raise, naming the keys the config has; an
+    override of another type than its default (:func:`check_type`) and a value outside the
+    TOML's ``[limits]`` (:func:`check_limits`) raise too.
 
     ``config["seed"]`` is ``seed`` when given, else the TOML's (or an override's) ``seed``,
     else 0; a ``seed`` that disagrees with an overridden ``seed`` raises."""
@@ -62,6 +214,7 @@ def load_config(
     with path.open("rb") as fh:
         raw = tomllib.load(fh)
     quick_values = raw.pop("quick", {})
+    limits = raw.pop("limits", {})
     config = dict(raw)
     if quick:
         config.update(quick_values)
@@ -70,7 +223,8 @@ def load_config(
             raise ConfigError(
                 f"--set {key}=...: {path.name} has no key {key!r}; keys: {sorted(config)}"
             )
-        config[key] = value
+        config[key] = check_type(key, value, config[key])
+    check_limits(config, limits, path)
     config["quick"] = bool(quick)
     if seed is None:
         config["seed"] = int(config.get("seed", 0))
@@ -81,6 +235,55 @@ def load_config(
             )
         config["seed"] = int(seed)
     return config
+
+
+def notebook_parameters(quick: Any, out_dir: Any, seed: Any, **others: Any) -> tuple:
+    """Validate a notebook's papermill parameters; returns ``(QUICK, OUT_DIR, SEED, *others)``.
+
+    Parameters
+    ----------
+    quick
+        A bool, or exactly the string ``"true"`` / ``"false"`` in any case (papermill's
+        ``-p QUICK false`` arrives as a string; ``-p QUICK False`` as a bool). Anything else
+        (``"yes"``, ``1``, ``"0"``) is refused.
+    out_dir
+        A non-empty string or path; returned as a string.
+    seed
+        An integer (not a bool); a string of digits is refused with the spelling to use.
+    **others
+        Further parameters (device names, ports, paths, formats): a string or ``None``; an
+        integer (papermill turns ``-p CAMERA_SERIAL 123`` into one) is returned as a string.
+
+    Raises
+    ------
+    ConfigError
+        Naming the parameter, the value received and the spelling to use.
+    """
+    if isinstance(quick, str) and quick.lower() in ("true", "false"):
+        quick = quick.lower() == "true"
+    if not isinstance(quick, bool):
+        raise ConfigError(
+            f"notebook parameter QUICK={quick!r}: give a bool (papermill: -p QUICK true or "
+            "-p QUICK false)"
+        )
+    if not isinstance(out_dir, (str, os.PathLike)) or not str(out_dir):
+        raise ConfigError(
+            f"notebook parameter OUT_DIR={out_dir!r}: give a folder path, e.g. -p OUT_DIR out"
+        )
+    if isinstance(seed, bool) or not isinstance(seed, int):
+        raise ConfigError(
+            f"notebook parameter SEED={seed!r}: give an integer, e.g. -p SEED 3 (no quotes)"
+        )
+    rest = []
+    for key, value in others.items():
+        if isinstance(value, int) and not isinstance(value, bool):
+            value = str(value)
+        if value is not None and not isinstance(value, str):
+            raise ConfigError(
+                f"notebook parameter {key}={value!r}: give a string (or None), e.g. -p {key} text"
+            )
+        rest.append(value)
+    return (quick, str(out_dir), seed, *rest)
 
 
 def _check_flat(metrics: dict[str, Any]) -> None:
@@ -96,14 +299,53 @@ def _check_flat(metrics: dict[str, Any]) -> None:
         raise ConfigError(f"metrics[{key!r}] is {type(value).__name__}: metrics.json is flat")
 
 
+def atomic_write_text(path: Path | str, text: str) -> Path:
+    """Write ``text`` to ``path`` through a temporary file in the same folder: written,
+    flushed, fsync'ed, then renamed over ``path`` (:func:`os.replace`). A failure at any point
+    leaves the previous ``path`` as it was and no temporary file behind.
+
+    Raises
+    ------
+    ConfigError
+        When the folder cannot be written (disk full, read-only), naming the path.
+    """
+    path = Path(path)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    try:
+        with open(tmp, "w", encoding="utf-8") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        tmp.unlink(missing_ok=True)
+        raise ConfigError(
+            f"could not write {path} ({exc.strerror or exc}); free space or fix permissions "
+            "there, the previous file is unchanged"
+        ) from exc
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    try:  # the rename itself survives a power cut once the folder is synced
+        fd = os.open(path.parent, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+    except OSError:  # pragma: no cover - folders cannot be opened on some systems
+        pass
+    return path
+
+
 def write_metrics(out_dir: Path, metrics: dict[str, Any]) -> Path:
-    """Write a flat ``metrics.json`` (numbers, strings, booleans) and return its path."""
+    """Write a flat ``metrics.json`` (numbers, strings, booleans) atomically; returns its path."""
     clean = {k: (v.item() if hasattr(v, "item") else v) for k, v in metrics.items()}
     _check_flat(clean)
+    out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    path = out_dir / "metrics.json"
-    path.write_text(json.dumps(clean, indent=2, sort_keys=True) + "\n")
-    return path
+    return atomic_write_text(
+        out_dir / "metrics.json", json.dumps(clean, indent=2, sort_keys=True) + "\n"
+    )
 
 
 def resolve(name: str):
@@ -117,6 +359,215 @@ def resolve(name: str):
         raise ConfigError(f"experiment {name!r} is not implemented yet ({exc})") from exc
 
 
+def _utc_now() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
+
+
+def git_state(repo: Path = REPO_ROOT) -> dict[str, Any]:
+    """``{"commit": HEAD or None, "dirty": bool or None}`` of ``repo`` (None without git)."""
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(repo), "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            timeout=10,
+            check=True,
+        ).stdout.strip()
+        status = subprocess.run(
+            ["git", "-C", str(repo), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            timeout=30,
+            check=True,
+        ).stdout
+    except (OSError, subprocess.SubprocessError):
+        return {"commit": None, "dirty": None}
+    return {"commit": head or None, "dirty": bool(status.strip())}
+
+
+def package_versions() -> dict[str, str | None]:
+    """Installed versions of labkit's main dependencies (read from package metadata: nothing
+    is imported); ``None`` where a package is not installed."""
+    from importlib import metadata
+
+    names = {
+        "labkit": ["labkit"],
+        "numpy": ["numpy"],
+        "open3d": ["open3d", "open3d-cpu"],
+        "torch": ["torch"],
+        "opencv": ["opencv-python-headless", "opencv-python", "opencv-contrib-python"],
+    }
+    found: dict[str, str | None] = {}
+    for key, dists in names.items():
+        found[key] = None
+        for dist in dists:
+            try:
+                found[key] = metadata.version(dist)
+                break
+            except metadata.PackageNotFoundError:
+                continue
+    return found
+
+
+def sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _snapshot(folder: Path) -> dict[str, tuple[int, int]]:
+    return {
+        p.relative_to(folder).as_posix(): (p.stat().st_size, p.stat().st_mtime_ns)
+        for p in folder.rglob("*")
+        if p.is_file()
+    }
+
+
+def check_out_dir(out_dir: Path | str, *, flag: str = "--out") -> Path:
+    """Make sure ``out_dir`` is (or can become) a writable folder, before any work.
+
+    Raises
+    ------
+    ConfigError
+        When it is a file, cannot be created or is not writable (tested with a probe file),
+        naming the path and the fix.
+    """
+    out = Path(out_dir)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"{flag} {out}: is a file, not a folder; give a folder path")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ConfigError(
+            f"{flag} {out}: the folder cannot be created ({exc.strerror or exc}); give a folder "
+            "in a place you can write to"
+        ) from exc
+    probe = out / f".labkit-probe-{os.getpid()}"
+    try:
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ConfigError(
+            f"{flag} {out}: the folder is not writable ({exc.strerror or exc}); fix its "
+            "permissions or give another folder"
+        ) from exc
+    return out
+
+
+class RunFolder:
+    """A run folder owned by one run, as a context manager that keeps ``run.json``.
+
+    Entering checks the folder (:func:`check_out_dir`), refuses a used one unless
+    ``overwrite`` (then deletes the previous run's listed outputs) and writes ``run.json``
+    with status ``running``; leaving writes ``ok`` or ``failed`` (with the error), the end
+    time and every file the run wrote (relative path, size, SHA-256).
+
+    Parameters
+    ----------
+    out_dir
+        The folder.
+    experiment
+        The experiment's name (``"reconstruct"`` for the reconstruct command).
+    config, overrides, seed
+        The effective config, the ``--set`` overrides and the seed, recorded as given.
+    overwrite
+        Reuse a folder that holds a previous run.
+    """
+
+    RUN_JSON = "run.json"
+
+    def __init__(
+        self,
+        out_dir: Path | str,
+        experiment: str,
+        config: dict[str, Any],
+        overrides: dict[str, Any] | None = None,
+        seed: int | None = None,
+        *,
+        overwrite: bool = False,
+    ) -> None:
+        self.out = Path(out_dir)
+        self.overwrite = overwrite
+        self.record: dict[str, Any] = {
+            "experiment": experiment,
+            "status": "running",
+            "error": None,
+            "config": config,
+            "overrides": dict(overrides or {}),
+            "seed": seed,
+            "labkit_version": package_versions()["labkit"],
+            "git": git_state(),
+            "packages": package_versions(),
+            "started": None,
+            "finished": None,
+            "outputs": [],
+        }
+        self._before: dict[str, tuple[int, int]] = {}
+
+    def prepare(self) -> RunFolder:
+        """Check and claim the folder (see the class); call before any work."""
+        out = check_out_dir(self.out)
+        used = [n for n in (self.RUN_JSON, "metrics.json") if (out / n).is_file()]
+        if used and not self.overwrite:
+            raise ConfigError(
+                f"--out {out}: already holds a run ({', '.join(used)}); give another folder "
+                "or --overwrite to replace that run (its listed outputs are deleted first)"
+            )
+        if used:
+            self._remove_previous_outputs()
+        self._before = _snapshot(out)
+        self.record["started"] = _utc_now()
+        self._write()
+        return self
+
+    def _remove_previous_outputs(self) -> None:
+        path = self.out / self.RUN_JSON
+        if not path.is_file():
+            return
+        try:
+            previous = json.loads(path.read_text())
+            listed = [o["path"] for o in previous.get("outputs", [])]
+        except (ValueError, TypeError, KeyError, AttributeError) as exc:
+            raise ConfigError(
+                f"{path}: unreadable ({exc}); cannot tell which files the previous run wrote: "
+                "delete the folder's old outputs yourself, or give another --out"
+            ) from exc
+        root = self.out.resolve()
+        for rel in listed:
+            target = (self.out / rel).resolve()
+            if root not in target.parents:  # never outside the folder
+                continue
+            target.unlink(missing_ok=True)
+
+    def finish(self, error: BaseException | None = None) -> None:
+        """Record the outcome, the end time and the files the run wrote."""
+        self.record["status"] = "ok" if error is None else "failed"
+        if error is not None:
+            self.record["error"] = f"{type(error).__name__}: {error}"
+        self.record["finished"] = _utc_now()
+        after = _snapshot(self.out)
+        outputs = []
+        for rel in sorted(after):
+            if rel == self.RUN_JSON or after[rel] == self._before.get(rel):
+                continue
+            path = self.out / rel
+            outputs.append({"path": rel, "bytes": path.stat().st_size, "sha256": sha256(path)})
+        self.record["outputs"] = outputs
+        self._write()
+
+    def _write(self) -> None:
+        text = json.dumps(self.record, indent=2, default=str) + "\n"
+        atomic_write_text(self.out / self.RUN_JSON, text)
+
+    def __enter__(self) -> RunFolder:
+        return self.prepare()
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.finish(exc)
+
+
 def run_experiment(
     name: str,
     out_dir: Path | str,
@@ -124,17 +575,21 @@ def run_experiment(
     quick: bool = False,
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
-    """Run one experiment end to end and write ``out_dir/metrics.json``."""
+    """Run one experiment end to end into the run folder ``out_dir`` (:class:`RunFolder`):
+    ``metrics.json`` and ``run.json``. The config and the folder are checked before any
+    work; a folder holding a previous run is refused unless ``overwrite``."""
     out_dir = Path(out_dir)
     func = resolve(name)
     config = load_config(name, overrides, quick=quick, seed=seed)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    t0 = time.perf_counter()
-    metrics = dict(func(config, out_dir))
-    metrics.setdefault("experiment", name)
-    metrics.setdefault("quick", bool(quick))
-    metrics.setdefault("seed", int(seed))
-    metrics.setdefault("time_total_s", time.perf_counter() - t0)
-    write_metrics(out_dir, metrics)
+    folder = RunFolder(out_dir, name, config, overrides, int(seed), overwrite=overwrite)
+    with folder:
+        t0 = time.perf_counter()
+        metrics = dict(func(config, out_dir))
+        metrics.setdefault("experiment", name)
+        metrics.setdefault("quick", bool(quick))
+        metrics.setdefault("seed", int(seed))
+        metrics.setdefault("time_total_s", time.perf_counter() - t0)
+        write_metrics(out_dir, metrics)
     return metrics
