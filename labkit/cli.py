@@ -3,13 +3,15 @@
 Commands
 --------
 reproduce [--quick] [--only NAME]      execute every notebook into reports/
-run EXPERIMENT [--quick] [--out DIR] [--seed N] [--set key=value ...]
+run EXPERIMENT [--quick] [--out DIR] [--overwrite] [--seed N] [--set key=value ...]
+                                        run one experiment into a run folder (metrics.json,
+                                        run.json); --set values in TOML syntax, type-checked
 datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
                                         train the built-in monocular depth members
 reconstruct SOURCE [--format F] [--depth-scale S] [--intrinsics FILE] [--out DIR]
-            [--set key=value ...] [--quick]
+            [--overwrite] [--set key=value ...] [--quick]
                                         reconstruct a real RGB-D sequence (TUM, Redwood,
                                         3DMatch/7-Scenes frames, ICL-NUIM, capture, bag/db3)
 """
@@ -53,7 +55,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     overrides = _overrides(args.set)
     out = Path(args.out or f"reports/runs/{args.experiment}")
     metrics = run_experiment(
-        args.experiment, out, quick=args.quick, seed=args.seed, overrides=overrides
+        args.experiment,
+        out,
+        quick=args.quick,
+        seed=args.seed,
+        overrides=overrides,
+        overwrite=args.overwrite,
     )
     width = max(len(k) for k in metrics)
     for key in sorted(metrics):
@@ -63,7 +70,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if isinstance(value, float)
             else f"{key:<{width}}  {value}"
         )
-    print(f"wrote {out / 'metrics.json'}")
+    print(f"wrote {out / 'metrics.json'} and {out / 'run.json'}")
     return 0
 
 
@@ -107,6 +114,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         intrinsics=args.intrinsics,
         quick=args.quick,
         overrides=_overrides(args.set),
+        overwrite=args.overwrite,
     )
     keys = [
         "sequence_format", "frames", "keyframes", "loop_edges", "lost_frames", "mesh_vertices",
@@ -117,7 +125,8 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         if key in metrics:
             value = metrics[key]
             print(f"{key:<20}  {value:.4g}" if isinstance(value, float) else f"{key:<20}  {value}")
-    print(f"wrote {out / 'metrics.json'}, trajectory.txt, mesh.ply, cloud.ply, trajectory.png")
+    files = "trajectory.txt, mesh.ply, cloud.ply, trajectory.png, run.json"
+    print(f"wrote {out / 'metrics.json'}, {files}")
     return 0
 
 
@@ -138,6 +147,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--quick", action="store_true")
     e.add_argument("--out", help="output folder (default reports/runs/EXPERIMENT)")
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="reuse a folder holding a previous run (its listed outputs are deleted first)",
+    )
     e.add_argument(
         "--set",
         action="append",
@@ -173,6 +187,11 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--intrinsics", help="calibration.npz, Open3D camera JSON or a 3x3 K file")
     c.add_argument("--out", help="output folder (default reports/reconstruct/<name>)")
     c.add_argument("--quick", action="store_true", help="the first few frames only")
+    c.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="reuse a folder holding a previous run (its listed outputs are deleted first)",
+    )
     c.add_argument(
         "--set",
         action="append",

@@ -2,7 +2,8 @@
 
 The folder gets ``trajectory.txt`` (TUM format, the final poses), ``trajectory_odometry.txt``
 (before loop closure), ``mesh.ply`` (TSDF), ``cloud.ply`` (the keyframes' ICP clouds at their
-final poses), ``trajectory.png`` and ``metrics.json``: ``frames``, ``keyframes``,
+final poses), ``trajectory.png``, ``run.json`` (config, versions, status, outputs with SHA-256; see
+:class:`labkit.experiment.RunFolder`) and ``metrics.json``: ``frames``, ``keyframes``,
 ``loop_edges``, ``time_per_frame_s``, ``mesh_vertices`` and, where the sequence has ground
 truth, ``ate_rmse_m``, ``ate_max_m``, ``rpe_trans_m``, ``rpe_rot_deg`` (TUM benchmark
 definitions, SE(3) Umeyama alignment, no scale) and the same for the odometry alone
@@ -24,40 +25,13 @@ from typing import Any
 import numpy as np
 
 from labkit.errors import ConfigError
-from labkit.experiment import CONFIG_DIR, tomllib, write_metrics
+from labkit.experiment import CONFIG_DIR, RunFolder, check_type, tomllib, write_metrics
 from labkit.reconstruction import Reconstruction, ReconstructionParams, reconstruct
 
 __all__ = ["SEQUENCE_KEYS", "load_settings", "write_outputs", "run"]
 
 #: keys of reconstruct.toml that describe how the sequence is read (the rest are params)
 SEQUENCE_KEYS = {"stride": 1, "max_frames": 0}
-
-
-def _check_type(key: str, value: Any, default: Any) -> Any:
-    def bad(kind: str) -> ConfigError:
-        return ConfigError(
-            f"--set {key}={value!r}: expected {kind} like its default {default!r} "
-            "(TOML spelling: true/false, 3, 0.5, \"text\", [1, 2])"
-        )
-
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise bad("a boolean")
-    elif isinstance(default, int):
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise bad("an integer")
-    elif isinstance(default, float) or default is None:
-        if value is None and default is None:
-            return value
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise bad("a number")
-        return float(value)
-    elif isinstance(default, str):
-        if not isinstance(value, str):
-            raise bad("a string")
-    elif isinstance(default, tuple) and not isinstance(value, (list, tuple)):
-        raise bad("a list")
-    return value
 
 
 def load_settings(
@@ -82,7 +56,7 @@ def load_settings(
     for key in merged:
         if key not in known:
             raise ConfigError(f"{path}: unknown key {key!r}; known: {sorted(known)}")
-        merged[key] = _check_type(key, merged[key], known[key])
+        merged[key] = check_type(key, merged[key], known[key])
     seq = {k: merged.pop(k, v) for k, v in SEQUENCE_KEYS.items()}
     if seq["stride"] < 1 or seq["max_frames"] < 0:
         raise ConfigError(
@@ -155,34 +129,45 @@ def run(
     quick: bool = False,
     overrides: dict[str, Any] | None = None,
     progress: bool | None = None,
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Open ``source`` with :func:`labkit.sequences.open_sequence`, reconstruct it and write
-    the run folder ``out_dir``; returns the metrics."""
+    the run folder ``out_dir`` (owned by the run: ``run.json``, see
+    :class:`labkit.experiment.RunFolder`; a folder holding a previous run is refused unless
+    ``overwrite``); returns the metrics."""
     from labkit.sequences import open_sequence
 
     t0 = time.perf_counter()
     seq_cfg, params = load_settings(overrides, quick=quick)
     out = Path(out_dir)
-    if out.exists() and not out.is_dir():
-        raise ConfigError(f"--out {out}: is a file; give a folder")
-    seq = open_sequence(
-        source,
-        format=format,
-        depth_scale=depth_scale,
-        intrinsics=intrinsics,
-        stride=seq_cfg["stride"],
-        max_frames=seq_cfg["max_frames"] or None,
-    )
-    rec = reconstruct(seq, params, progress=progress)
-    metrics = write_outputs(rec, seq, out)
-    metrics.update(
-        {
-            "source": str(source),
-            "sequence_format": seq.format,
-            "quick": bool(quick),
-            "color_registered": bool(seq.color_registered),
-            "time_run_s": time.perf_counter() - t0,
-        }
-    )
-    write_metrics(out, metrics)
+    config = {
+        "source": str(source),
+        "format": format,
+        "depth_scale": depth_scale,
+        "intrinsics": None if intrinsics is None else str(intrinsics),
+        "quick": bool(quick),
+        **seq_cfg,
+        **dataclasses.asdict(params),
+    }
+    with RunFolder(out, "reconstruct", config, overrides, None, overwrite=overwrite):
+        seq = open_sequence(
+            source,
+            format=format,
+            depth_scale=depth_scale,
+            intrinsics=intrinsics,
+            stride=seq_cfg["stride"],
+            max_frames=seq_cfg["max_frames"] or None,
+        )
+        rec = reconstruct(seq, params, progress=progress)
+        metrics = write_outputs(rec, seq, out)
+        metrics.update(
+            {
+                "source": str(source),
+                "sequence_format": seq.format,
+                "quick": bool(quick),
+                "color_registered": bool(seq.color_registered),
+                "time_run_s": time.perf_counter() - t0,
+            }
+        )
+        write_metrics(out, metrics)
     return metrics
