@@ -1,0 +1,257 @@
+"""Typed configuration, notebook parameters and run folders owned by the run (issue 15)."""
+
+import hashlib
+import json
+import os
+
+import pytest
+
+from labkit import cli, experiment
+from labkit.errors import ConfigError
+
+DEMO_TOML = """
+stops = 6
+step_deg = 20.0
+mesh = true
+name = "figurine"
+crop = [0.26, 0.26]
+extra = false     # the fake experiment writes extra.txt when true
+
+[limits]
+stops = { ge = 1 }
+step_deg = { gt = 0, le = 360 }
+crop = [0.01, 1]
+"""
+
+
+@pytest.fixture
+def demo(tmp_path, monkeypatch):
+    """A tiny fake experiment ``demo`` with its own TOML; returns the list of calls."""
+    config_dir = tmp_path / "experiments"
+    config_dir.mkdir()
+    (config_dir / "demo.toml").write_text(DEMO_TOML)
+    monkeypatch.setattr(experiment, "CONFIG_DIR", config_dir)
+    calls = []
+
+    def run(config, out_dir):
+        calls.append(config)
+        if config["name"] == "boom":
+            raise RuntimeError("the servo cable came loose")
+        (out_dir / "cloud.ply").write_bytes(b"ply\n" + bytes(range(256)))
+        if config["extra"]:
+            (out_dir / "extra.txt").write_text("only the first run writes me\n")
+        return {"points": 256}
+
+    monkeypatch.setattr(experiment, "resolve", lambda name: run)
+    return calls
+
+
+# ------------------------------------------------------------------------------------------
+# typed configuration
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("key", "text", "spelling"),
+    [
+        ("mesh", "False", "true/false"),
+        ("mesh", "yes", "true/false"),
+        ("stops", '"3"', "write 3 without quotes"),
+        ("stops", "2.5", "an integer like 3"),
+        ("stops", "three", "an integer like 3"),
+        ("step_deg", '"0.5"', "a number like 0.5"),
+        ("name", "3", 'a quoted string like "text"'),
+        ("crop", "0.3", "a list like [1, 2]"),
+    ],
+)
+def test_a_set_value_of_the_wrong_type_is_refused_with_the_toml_spelling(
+    demo, key, text, spelling
+):
+    with pytest.raises(ConfigError, match=f"--set {key}=") as info:
+        experiment.load_config("demo", {key: experiment.parse_value(text)})
+    assert spelling in str(info.value)
+
+
+def test_right_types_pass_and_an_int_is_fine_for_a_float(demo):
+    cfg = experiment.load_config("demo", {"step_deg": 30, "mesh": False, "crop": [0.1, 0.2]})
+    assert cfg["step_deg"] == 30.0 and isinstance(cfg["step_deg"], float)
+    assert cfg["mesh"] is False and cfg["crop"] == [0.1, 0.2]
+
+
+@pytest.mark.parametrize(
+    ("key", "value", "message"),
+    [
+        ("stops", 0, "stops=0 is out of range: stops must be >= 1"),
+        ("step_deg", 0.0, "step_deg=0.0 is out of range: step_deg must be > 0 and <= 360"),
+        ("step_deg", 361, "must be > 0 and <= 360"),
+        ("crop", [0.5, 2.0], r"crop=\[0.5, 2.0\] is out of range: crop must be >= 0.01 and <= 1"),
+    ],
+)
+def test_out_of_range_values_are_refused_naming_key_value_and_range(demo, key, value, message):
+    with pytest.raises(ConfigError, match=message):
+        experiment.load_config("demo", {key: value})
+
+
+def test_a_bad_limits_table_is_named(tmp_path):
+    (tmp_path / "bad.toml").write_text("stops = 6\n[limits]\nstops = 1\n")
+    with pytest.raises(ConfigError, match=r"\[limits\] stops = 1: give \[min, max\]"):
+        experiment.load_config("bad", config_dir=tmp_path)
+    (tmp_path / "bad.toml").write_text("stops = 6\n[limits]\nstpos = [1, 2]\n")
+    with pytest.raises(ConfigError, match="names 'stpos'"):
+        experiment.load_config("bad", config_dir=tmp_path)
+
+
+@pytest.mark.parametrize("name", sorted(experiment.EXPERIMENTS) + ["train-depth"])
+def test_shipped_configs_are_in_their_own_limits(name):
+    for quick in (False, True):
+        experiment.load_config(name, quick=quick)
+
+
+def test_stops_zero_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    called = []
+    monkeypatch.setattr(experiment, "resolve", lambda name: lambda c, o: called.append(1))
+    out = tmp_path / "run"
+    assert cli.main(["run", "figure-scan", "--set", "stops=0", "--out", str(out)]) == 2
+    assert "stops=0 is out of range: stops must be >= 1" in capsys.readouterr().err
+    assert not called and not out.exists()
+    assert cli.main(["run", "figure-scan", "--set", "mesh=False", "--out", str(out)]) == 2
+    assert "true/false" in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------------------------------
+# notebook parameters
+# ------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("given", "expected"),
+    [(True, True), (False, False), ("false", False), ("False", False), ("TRUE", True)],
+)
+def test_notebook_quick_accepts_bools_and_exactly_true_false_strings(given, expected):
+    quick, out, seed = experiment.notebook_parameters(given, "out", 3)
+    assert quick is expected and out == "out" and seed == 3
+
+
+@pytest.mark.parametrize("bad", ["yes", "0", "1", 1, 0, None, "no"])
+def test_notebook_quick_refuses_anything_else(bad):
+    with pytest.raises(ConfigError, match="QUICK=.*-p QUICK false"):
+        experiment.notebook_parameters(bad, "out", 0)
+
+
+def test_notebook_seed_out_dir_and_others_are_checked(tmp_path):
+    with pytest.raises(ConfigError, match="SEED='3'.*integer"):
+        experiment.notebook_parameters(False, "out", "3")
+    with pytest.raises(ConfigError, match="SEED=True"):
+        experiment.notebook_parameters(False, "out", True)
+    with pytest.raises(ConfigError, match="OUT_DIR=''"):
+        experiment.notebook_parameters(False, "", 0)
+    assert experiment.notebook_parameters(False, tmp_path, 0)[1] == str(tmp_path)
+    got = experiment.notebook_parameters("false", "o", 1, DEVICE="sim", PORT=None, SERIAL=123)
+    assert got == (False, "o", 1, "sim", None, "123")
+    with pytest.raises(ConfigError, match="DEVICE=1.5"):
+        experiment.notebook_parameters(False, "o", 1, DEVICE=1.5)
+
+
+# ------------------------------------------------------------------------------------------
+# run folders
+# ------------------------------------------------------------------------------------------
+
+
+def test_a_run_writes_run_json_with_its_record_and_checksums(demo, tmp_path):
+    out = tmp_path / "run"
+    experiment.run_experiment("demo", out, seed=4, overrides={"stops": 3})
+    record = json.loads((out / "run.json").read_text())
+    assert record["experiment"] == "demo" and record["status"] == "ok"
+    assert record["error"] is None and record["seed"] == 4
+    assert record["overrides"] == {"stops": 3}
+    assert record["config"]["stops"] == 3 and record["config"]["seed"] == 4
+    assert record["labkit_version"]
+    assert set(record["git"]) == {"commit", "dirty"}
+    assert {"numpy", "open3d", "torch", "opencv"} <= set(record["packages"])
+    assert record["packages"]["numpy"]
+    assert record["started"].endswith("+00:00") and record["finished"] >= record["started"]
+    listed = {o["path"]: o for o in record["outputs"]}
+    assert set(listed) == {"cloud.ply", "metrics.json"}
+    for rel, entry in listed.items():
+        data = (out / rel).read_bytes()
+        assert entry["sha256"] == hashlib.sha256(data).hexdigest()
+        assert entry["bytes"] == len(data)
+    assert not [p for p in os.listdir(out) if p.endswith(".tmp")]
+
+
+def test_a_rerun_is_refused_and_overwrite_removes_the_previous_outputs_only(demo, tmp_path):
+    out = tmp_path / "run"
+    experiment.run_experiment("demo", out, overrides={"extra": True})
+    (out / "notes.txt").write_text("mine, not the run's\n")
+    with pytest.raises(ConfigError, match="already holds a run.*--overwrite"):
+        experiment.run_experiment("demo", out)
+    assert len(demo) == 1  # refused before the experiment ran
+    assert (out / "extra.txt").is_file()
+    experiment.run_experiment("demo", out, overwrite=True)
+    assert not (out / "extra.txt").exists()  # stale output of the first run: gone
+    assert (out / "notes.txt").is_file()  # not listed: left alone
+    record = json.loads((out / "run.json").read_text())
+    assert {o["path"] for o in record["outputs"]} == {"cloud.ply", "metrics.json"}
+
+
+def test_a_folder_with_only_metrics_json_counts_as_used(demo, tmp_path, capsys):
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "metrics.json").write_text("{}\n")
+    assert cli.main(["run", "demo", "--out", str(out)]) == 2
+    assert "--overwrite" in capsys.readouterr().err
+    assert cli.main(["run", "demo", "--out", str(out), "--overwrite"]) == 0
+    assert json.loads((out / "metrics.json").read_text())["points"] == 256
+
+
+def test_out_that_is_a_file_is_refused_before_the_experiment_runs(demo, tmp_path, capsys):
+    target = tmp_path / "a_file"
+    target.write_text("x")
+    assert cli.main(["run", "demo", "--out", str(target)]) == 2
+    err = capsys.readouterr().err
+    assert f"--out {target}: is a file" in err and "give a folder" in err
+    assert not demo
+
+
+def test_out_that_cannot_be_created_or_written_is_refused(demo, tmp_path):
+    blocker = tmp_path / "blocker"
+    blocker.write_text("x")
+    with pytest.raises(ConfigError, match="cannot be created"):
+        experiment.run_experiment("demo", blocker / "sub")
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o500)
+    try:
+        if os.access(locked, os.W_OK):  # root writes anywhere
+            pytest.skip("running as root: a read-only folder is still writable")
+        with pytest.raises(ConfigError, match="not writable"):
+            experiment.run_experiment("demo", locked)
+    finally:
+        locked.chmod(0o700)
+    assert not demo
+
+
+def test_a_failing_experiment_leaves_status_failed_with_the_message(demo, tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="cable"):
+        experiment.run_experiment("demo", out, overrides={"name": "boom"})
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "failed"
+    assert record["error"] == "RuntimeError: the servo cable came loose"
+    assert record["finished"]
+    assert not (out / "metrics.json").exists()
+
+
+def test_metrics_json_is_replaced_atomically(tmp_path, monkeypatch):
+    good = experiment.write_metrics(tmp_path, {"points": 12})
+    before = good.read_bytes()
+
+    def full_disk(fd):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(experiment.os, "fsync", full_disk)
+    with pytest.raises(ConfigError, match="could not write .*metrics.json.*No space left"):
+        experiment.write_metrics(tmp_path, {"points": 13})
+    assert good.read_bytes() == before
+    assert json.loads(good.read_text()) == {"points": 12}
+    assert sorted(os.listdir(tmp_path)) == ["metrics.json"]  # no temporary file left
