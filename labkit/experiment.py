@@ -461,8 +461,11 @@ class RunFolder:
 
     Entering checks the folder (:func:`check_out_dir`), refuses a used one unless
     ``overwrite`` (then deletes the previous run's listed outputs) and writes ``run.json``
-    with status ``running``; leaving writes ``ok`` or ``failed`` (with the error), the end
-    time and every file the run wrote (relative path, size, SHA-256).
+    with status ``running`` and the files already there (``preexisting``); leaving writes
+    ``ok`` or ``failed`` (with the error), the end time and every file the run wrote or
+    changed (relative path, size, SHA-256). A run killed before it could list its outputs
+    (status still ``running``) is overwritten by deleting every file that was not
+    ``preexisting`` to it.
 
     Parameters
     ----------
@@ -502,6 +505,7 @@ class RunFolder:
             "packages": package_versions(),
             "started": None,
             "finished": None,
+            "preexisting": [],
             "outputs": [],
         }
         self._before: dict[str, tuple[int, int]] = {}
@@ -518,6 +522,7 @@ class RunFolder:
         if used:
             self._remove_previous_outputs()
         self._before = _snapshot(out)
+        self.record["preexisting"] = sorted(self._before)
         self.record["started"] = _utc_now()
         self._write()
         return self
@@ -529,6 +534,9 @@ class RunFolder:
         try:
             previous = json.loads(path.read_text())
             listed = [o["path"] for o in previous.get("outputs", [])]
+            if previous.get("status") == "running":  # killed: its outputs were never listed
+                kept = set(previous["preexisting"])
+                listed = [r for r in _snapshot(self.out) if r not in kept]
         except (ValueError, TypeError, KeyError, AttributeError) as exc:
             raise ConfigError(
                 f"{path}: unreadable ({exc}); cannot tell which files the previous run wrote: "

@@ -255,3 +255,18 @@ def test_metrics_json_is_replaced_atomically(tmp_path, monkeypatch):
     assert good.read_bytes() == before
     assert json.loads(good.read_text()) == {"points": 12}
     assert sorted(os.listdir(tmp_path)) == ["metrics.json"]  # no temporary file left
+
+
+def test_overwrite_of_a_killed_run_removes_what_it_wrote(demo, tmp_path, monkeypatch):
+    """A run killed mid-way leaves run.json at "running" without outputs; --overwrite then
+    removes every file that was not there before that run (a truncated PNG, say)."""
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "notes.txt").write_text("there before the run\n")
+    folder = experiment.RunFolder(out, "demo", {}, overwrite=False).prepare()
+    (out / "half.png").write_bytes(b"\x89PNG trunc")  # then kill -9: finish() never ran
+    assert folder.record["status"] == "running"
+    with pytest.raises(ConfigError, match="--overwrite"):
+        experiment.run_experiment("demo", out)
+    experiment.run_experiment("demo", out, overwrite=True)
+    assert not (out / "half.png").exists() and (out / "notes.txt").is_file()
