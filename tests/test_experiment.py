@@ -270,3 +270,42 @@ def test_overwrite_of_a_killed_run_removes_what_it_wrote(demo, tmp_path, monkeyp
         experiment.run_experiment("demo", out)
     experiment.run_experiment("demo", out, overwrite=True)
     assert not (out / "half.png").exists() and (out / "notes.txt").is_file()
+
+
+def test_papermill_quick_false_string_becomes_a_real_false(tmp_path):
+    """``papermill -p QUICK false`` injects the string "false"; the notebooks' first call
+    turns it into False (before: a non-empty string, so QUICK ran silently)."""
+    import nbformat
+    import papermill as pm
+
+    from labkit import reproduce
+
+    nb = nbformat.v4.new_notebook()
+    params = nbformat.v4.new_code_cell('QUICK = True\nOUT_DIR = "."\nSEED = 0')
+    params.metadata["tags"] = ["parameters"]
+    body = (
+        "from labkit.experiment import notebook_parameters; "
+        "QUICK, OUT_DIR, SEED = notebook_parameters(QUICK, OUT_DIR, SEED)\n"
+        "import json, pathlib\n"
+        "pathlib.Path(OUT_DIR, 'p.json').write_text(json.dumps([QUICK, SEED]))"
+    )
+    nb.cells = [params, nbformat.v4.new_code_cell(body)]
+    nbformat.write(nb, tmp_path / "in.ipynb")
+    pm.execute_notebook(
+        str(tmp_path / "in.ipynb"),
+        str(tmp_path / "out.ipynb"),
+        parameters={"QUICK": "false", "OUT_DIR": str(tmp_path), "SEED": 5},
+        kernel_name=reproduce.kernel_name(),
+        language="python",
+        progress_bar=False,
+    )
+    assert json.loads((tmp_path / "p.json").read_text()) == [False, 5]
+    with pytest.raises(pm.PapermillExecutionError, match="QUICK='yes'"):
+        pm.execute_notebook(
+            str(tmp_path / "in.ipynb"),
+            str(tmp_path / "out2.ipynb"),
+            parameters={"QUICK": "yes", "OUT_DIR": str(tmp_path), "SEED": 5},
+            kernel_name=reproduce.kernel_name(),
+            language="python",
+            progress_bar=False,
+        )
