@@ -29,3 +29,10 @@ class DeviceError(LabkitError, RuntimeError):
 
 class LabkitWarning(UserWarning):
     """Something labkit repaired or assumed on the user's behalf (names what and by how much)."""
+
+
+class CaptureWriteError(LabkitError, OSError):
+    """A capture session could not write a frame (disk full, I/O error; names the path).
+
+    The frames written before it are safe; ``errno`` is the operating system's.
+    """

@@ -29,7 +29,8 @@ metres with 0 = invalid, OpenCV axes, ``T_world_cam`` camera-to-world). Layouts 
     with a leading timestamp), 5000 per metre, the left-handed ``fy = -480`` camera converted
     with :func:`labkit.camera.left_handed_to_opencv` (poses mirrored ``F T F``).
 ``capture``
-    A labkit capture (``manifest.json``, :class:`labkit.io.CaptureWriter`). The manifest's
+    A labkit capture (``manifest.jsonl``, or an older ``manifest.json``;
+    :class:`labkit.io.CaptureWriter`), read up to a torn last record. The manifest's
     ``T_world_cam`` is the pose the rig *believed* and becomes ``Frame.T_world_cam``; it is
     ground truth only where labkit wrote it as such: a frame whose meta holds
     ``T_world_cam_true`` (``writer.add(frame, T_world_cam_true=gt.T_world_cam)``) has that
@@ -55,7 +56,6 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import functools
-import json
 import logging
 import math
 import numbers
@@ -106,7 +106,7 @@ FORMAT_NEEDS: dict[str, str] = {
     "frames": "frame-XXXXXX.depth.png files (with .color.png/.jpg, .pose.txt, "
     "camera-intrinsics.txt or intrinsics.K.txt)",
     "icl-nuim": "pose.txt + color/ + depth/ with numbered images (1.png, 2.png, ...)",
-    "capture": "manifest.json (a labkit.io.CaptureWriter folder)",
+    "capture": "manifest.jsonl or manifest.json (a labkit.io.CaptureWriter folder)",
     "bag": "a .bag or .db3 RealSense recording (a file, not a folder)",
 }
 
@@ -426,7 +426,7 @@ def open_sequence(
         "capture": _read_capture,
     }
     if p.is_file() and not (fmt == "tum" and p.suffix == ".txt"):
-        if fmt == "capture" and p.name == io.MANIFEST:
+        if fmt == "capture" and p.name in io.MANIFEST_FILES:
             p = p.parent
         else:
             raise ConfigError(f"{p}: format {fmt!r} reads a folder; pass the folder holding it")
@@ -601,14 +601,14 @@ def _evidence(p: Path) -> dict[str, str]:
     if p.is_file():
         if p.suffix.lower() in (".bag", ".db3"):
             return {"bag": f"a {p.suffix} file"}
-        if p.name == io.MANIFEST:
+        if p.name in io.MANIFEST_FILES:
             return {"capture": p.name}
         if p.suffix == ".txt":
             return {"tum": f"an association file {p.name}"}
         return {}
     ev: dict[str, str] = {}
-    if (p / io.MANIFEST).is_file():
-        ev["capture"] = io.MANIFEST
+    if io.is_capture(p):
+        ev["capture"] = next(n for n in io.MANIFEST_FILES if (p / n).is_file())
     assoc = [n for n in _TUM_ASSOC if (p / n).is_file()]
     if assoc:
         ev["tum"] = assoc[0]
@@ -645,7 +645,8 @@ def _detect(p: Path) -> tuple[str, str]:
 def detect_format(path: PathLike) -> str:
     """The layout of ``path`` (one of ``FORMATS``), recognised from its files.
 
-    A ``.bag``/``.db3`` file is ``bag``; a folder with ``manifest.json`` is ``capture``;
+    A ``.bag``/``.db3`` file is ``bag``; a folder with ``manifest.jsonl`` (or ``.json``) is
+    ``capture``;
     ``rgb.txt`` + ``depth.txt`` or an association file is ``tum``; ``trajectory.log``,
     ``rgbd.match``, or ``color/`` + ``depth/`` with a ``camera*.json`` is ``redwood``;
     ``frame-*.depth.png`` is ``frames``; ``pose.txt`` + ``color/`` + numbered ``depth/``
@@ -1149,16 +1150,9 @@ def _read_icl(folder: Path) -> _Layout:
 
 
 def _read_capture(folder: Path) -> _Layout:
-    mpath = folder / io.MANIFEST
-    if not mpath.is_file():
-        raise DatasetNotFoundError(f"{folder}: no {io.MANIFEST}; not a labkit capture folder")
-    try:
-        manifest = json.loads(mpath.read_text())
-        scale = float(manifest["depth_scale"])
-        entries = list(manifest["frames"])
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        raise DataFormatError(f"{mpath}: not a labkit capture manifest ({exc})") from exc
-    all_gt = bool((manifest.get("meta") or {}).get("poses_are_ground_truth", False))
+    manifest = io.read_capture_manifest(folder)  # warns (and stops) at a torn record
+    mpath, scale, entries = manifest.path, manifest.depth_scale, manifest.frames
+    all_gt = bool((manifest.meta or {}).get("poses_are_ground_truth", False))
     items, intrs, metas, poses, truths = [], [], [], [], []
     for i, e in enumerate(entries):
         try:

@@ -146,8 +146,9 @@ def test_capture_session_keeps_frames_written_before_a_fault(tmp_path, rng):
         np.testing.assert_allclose(g.depth, f.depth, atol=5e-4)
         np.testing.assert_allclose(g.T_world_cam, f.T_world_cam)
         assert g.meta["angle_deg"] == f.meta["angle_deg"]
-    assert json.loads((tmp_path / "cap" / "manifest.json").read_text())["format"]
-    with pytest.raises(ConfigError, match="already holds"):
+    header = (tmp_path / "cap" / "manifest.jsonl").read_text().splitlines()[0]
+    assert json.loads(header)["format"] == "labkit-capture/2"
+    with pytest.raises(ConfigError, match=r"already holds.*resume=True"):
         io.CaptureWriter(tmp_path / "cap")
 
 

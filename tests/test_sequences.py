@@ -377,9 +377,11 @@ def test_capture_ground_truth_rule(tmp_path):
     np.testing.assert_allclose(sim.ground_truth, np.stack(_poses(3)), atol=1e-12)
     np.testing.assert_allclose(sim[2].T_world_cam, believed[2], atol=1e-12)  # the rig's belief
     np.testing.assert_allclose(sim.timestamps, [f.timestamp for f in frames])
-    manifest = json.loads((tmp_path / "plain" / "manifest.json").read_text())
-    manifest["meta"]["poses_are_ground_truth"] = True
-    (tmp_path / "plain" / "manifest.json").write_text(json.dumps(manifest))
+    mpath = tmp_path / "plain" / "manifest.jsonl"
+    header, rest = mpath.read_text().split("\n", 1)
+    header = json.loads(header)
+    header["meta"]["poses_are_ground_truth"] = True
+    mpath.write_text(json.dumps(header) + "\n" + rest)
     assert S.open_sequence(tmp_path / "plain").gt_valid.all()
 
 
