@@ -90,6 +90,17 @@ def _need_file(path: PathLike) -> Path:
     return p
 
 
+def _read_text(p: Path) -> str:
+    """The text of ``p`` (UTF-8); undecodable bytes are a :class:`DataFormatError`."""
+    try:
+        return p.read_text()
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(
+            f"{p}: not a text file (byte {exc.start} is not UTF-8). Fix: point at the right "
+            "file, or restore it from a copy"
+        ) from exc
+
+
 # --------------------------------------------------------------------------------------------
 # Depth and colour images
 # --------------------------------------------------------------------------------------------
@@ -105,6 +116,16 @@ def _convention_hint(raw_median: float) -> str:
         if PLAUSIBLE_MEDIAN_M[0] <= m <= PLAUSIBLE_MEDIAN_M[1]:
             hints.append(f"{name} gives a median of {m:.2f} m")
     return "; ".join(hints) if hints else "no known convention gives a plausible indoor depth"
+
+
+def _imread(p: Path) -> np.ndarray | None:
+    """``cv2.imread(p, IMREAD_UNCHANGED)``; OpenCV's own exceptions become DataFormatError."""
+    import cv2
+
+    try:
+        return cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    except cv2.error as exc:
+        raise DataFormatError(f"{p}: OpenCV cannot decode it ({exc}). Fix: restore it") from exc
 
 
 def read_depth(
@@ -138,10 +159,9 @@ def read_depth(
     depth : (H, W) float32, metres, 0 = invalid
         Never NaN or inf: non-finite and negative raw values (float TIFFs) are invalid (0).
     """
-    import cv2
 
     p = _need_file(path)
-    raw = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    raw = _imread(p)
     if raw is None:
         raise DataFormatError(f"{p}: not an image OpenCV can read")
     if raw.ndim != 2 or raw.dtype not in (np.uint16, np.uint32, np.int32, np.float32, np.float64):
@@ -223,13 +243,19 @@ def read_color(path: PathLike) -> np.ndarray:
     import cv2
 
     p = _need_file(path)
-    img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+    img = _imread(p)
     if img is None:
         raise DataFormatError(f"{p}: not an image OpenCV can read")
     if img.dtype == np.uint16:
         img = (img >> 8).astype(np.uint8)
     if img.dtype != np.uint8:
         raise DataFormatError(f"{p}: colour image of type {img.dtype}, expected 8 or 16 bit")
+    if img.ndim == 3 and img.shape[2] == 1:
+        img = img[:, :, 0]
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] in (3, 4))):
+        raise DataFormatError(
+            f"{p}: a colour image has 1, 3 or 4 channels, got shape {img.shape}"
+        )
     if img.ndim == 2:
         img = cv2.cvtColor(img, cv2.COLOR_GRAY2RGB)
     elif img.shape[2] == 4:
@@ -291,15 +317,38 @@ def load_calibration(
             f"{p}: calibration.npz needs arrays 'mtx' and 'dist'; missing {missing} "
             f"(has {sorted(data)})"
         )
+    try:
+        return _calibration_from(p, data, width, height)
+    except (DataFormatError, ConfigError):
+        raise
+    except (ValueError, TypeError, IndexError) as exc:
+        raise DataFormatError(
+            f"{p}: not a usable calibration ({type(exc).__name__}: {exc}). Fix: write it "
+            "again with labkit.io.save_calibration or run the calibration again"
+        ) from exc
+
+
+def _calibration_from(
+    p: Path, data: dict[str, np.ndarray], width: int | None, height: int | None
+) -> Intrinsics:
     if "image_size" in data:
-        w0, h0 = (int(v) for v in data["image_size"])
+        size = np.asarray(data["image_size"]).ravel()
+        if size.shape != (2,) or not np.all(np.isfinite(size)):
+            raise DataFormatError(f"{p}: image_size must hold 2 numbers, got {size.tolist()}")
+        w0, h0 = (int(v) for v in size)
     elif width is not None and height is not None:
         w0, h0 = width, height
     else:
         raise ConfigError(
             f"{p} has no image_size: pass width= and height= of the calibrated images"
         )
-    intr = Intrinsics.from_opencv(data["mtx"], data["dist"], w0, h0)
+    mtx = np.asarray(data["mtx"], dtype=np.float64)
+    dist = np.asarray(data["dist"], dtype=np.float64)
+    if mtx.shape != (3, 3) or not np.all(np.isfinite(mtx)) or not np.all(np.isfinite(dist)):
+        raise DataFormatError(
+            f"{p}: mtx must be a finite 3x3 matrix and dist finite, got mtx {mtx.shape}"
+        )
+    intr = Intrinsics.from_opencv(mtx, dist, w0, h0)
     if width is not None and height is not None and (width, height) != (w0, h0):
         intr = intr.scaled(width, height)
     return intr
@@ -309,11 +358,14 @@ def read_open3d_intrinsics(path: PathLike) -> Intrinsics:
     """Read an Open3D ``PinholeCameraIntrinsic`` JSON (column-major ``intrinsic_matrix``)."""
     p = _need_file(path)
     try:
-        d = json.loads(p.read_text())
+        d = json.loads(_read_text(p))
         m = np.asarray(d["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
         return Intrinsics.from_opencv(m, None, int(d["width"]), int(d["height"]))
-    except (KeyError, ValueError, json.JSONDecodeError) as exc:
-        raise DataFormatError(f"{p}: not an Open3D camera intrinsic JSON ({exc})") from exc
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        raise DataFormatError(
+            f"{p}: not an Open3D camera intrinsic JSON ({type(exc).__name__}: {exc}). Fix: "
+            "write it with labkit.io.write_open3d_intrinsics or Open3D"
+        ) from exc
 
 
 def write_open3d_intrinsics(path: PathLike, intrinsics: Intrinsics) -> Path:
@@ -348,7 +400,7 @@ def read_k_matrix(path: PathLike, width: int, height: int) -> Intrinsics:
     """
     p = _need_file(path)
     rows = []
-    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+    for lineno, line in enumerate(_read_text(p).splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -388,21 +440,191 @@ def write_k_matrix(path: PathLike, intrinsics: Intrinsics) -> Path:
 _MESH_EXT = {".ply", ".obj", ".stl", ".off", ".gltf", ".glb"}
 
 
+_PLY_TYPES = {
+    "char": 1, "int8": 1, "uchar": 1, "uint8": 1, "short": 2, "int16": 2, "ushort": 2,
+    "uint16": 2, "int": 4, "int32": 4, "uint": 4, "uint32": 4, "float": 4, "float32": 4,
+    "double": 8, "float64": 8,
+}  # fmt: skip
+
+
+@dataclasses.dataclass
+class _Counts:
+    """What a mesh file's header (or its lines) says it holds."""
+
+    vertices: int
+    faces: int
+    exact_vertices: bool = True  # OBJ with vt/vn: Open3D may split vertices
+
+
+def _ply_header(p: Path, data: bytes) -> tuple[str, list[tuple[str, int, list[list[str]]]], int]:
+    """Format, elements ``(name, count, properties)`` and header length of a PLY file."""
+    end = data.find(b"end_header")
+    if not data.startswith(b"ply") or end < 0:
+        raise DataFormatError(f"{p}: not a PLY file (no 'ply' ... 'end_header' header)")
+    nl = data.find(b"\n", end)
+    header_len = len(data) if nl < 0 else nl + 1
+    try:
+        text = data[:end].decode("ascii")
+    except UnicodeDecodeError as exc:
+        raise DataFormatError(f"{p}: PLY header is not ASCII text ({exc})") from exc
+    fmt, elements = "", []
+    for lineno, line in enumerate(text.splitlines(), 1):
+        words = line.split()
+        try:
+            if words[:1] == ["format"]:
+                fmt = words[1]
+            elif words[:1] == ["element"]:
+                count = int(words[2])
+                if count < 0:
+                    raise ValueError(f"negative count {count}")
+                elements.append((words[1], count, []))
+            elif words[:1] == ["property"]:
+                elements[-1][2].append(words[1:])
+        except (IndexError, ValueError) as exc:
+            raise DataFormatError(f"{p}:{lineno}: bad PLY header line {line!r} ({exc})") from exc
+    if fmt not in ("ascii", "binary_little_endian", "binary_big_endian"):
+        raise DataFormatError(f"{p}: PLY format {fmt!r} is not ascii or binary")
+    return fmt, elements, header_len
+
+
+def _ply_min_size(p: Path, props: list[list[str]], list_len: int) -> int:
+    """Smallest byte size of one binary PLY element (lists of ``list_len`` items)."""
+    size = 0
+    for prop in props:
+        try:
+            if prop[0] == "list":
+                size += _PLY_TYPES[prop[1]] + list_len * _PLY_TYPES[prop[2]]
+            else:
+                size += _PLY_TYPES[prop[0]]
+        except (IndexError, KeyError) as exc:
+            raise DataFormatError(f"{p}: bad PLY property {' '.join(prop)!r}") from exc
+    return size
+
+
+def _ply_counts(p: Path) -> _Counts:
+    """Check a PLY file's size (binary) or line count (ASCII) against its header."""
+    data = p.read_bytes()
+    fmt, elements, header_len = _ply_header(p, data)
+    counts = {name: n for name, n, _ in elements}
+    nv, nf = counts.get("vertex", 0), counts.get("face", 0)
+    body = len(data) - header_len
+    if fmt == "ascii":
+        rows = sum(1 for ln in data[header_len:].splitlines() if ln.strip())
+        need = sum(n for _, n, _ in elements)
+        if rows < need:
+            raise DataFormatError(
+                f"{p}: truncated: header says {nv} vertices and {nf} faces ({need} rows), the "
+                f"file holds {rows}. Fix: write the file again, or restore it from a copy"
+            )
+        return _Counts(nv, nf)
+    sizes = [_ply_min_size(p, props, 3 if name == "face" else 0) for name, _, props in elements]
+    total = sum(n * size for (_, n, _), size in zip(elements, sizes, strict=True))
+    need = 0
+    for (name, n, _), size in zip(elements, sizes, strict=True):
+        if body < need + n * size:
+            room = max(0, body - need) // size
+            what = "vertices" if name == "vertex" else f"{name} elements"
+            raise DataFormatError(
+                f"{p}: truncated: header says {n} {what}, file holds room for {room} "
+                f"({body} data bytes; {nv} vertices and {nf} faces need at least "
+                f"{total}). Fix: write the file again, or restore it from a copy"
+            )
+        need += n * size
+    return _Counts(nv, nf)
+
+
+def _stl_counts(p: Path) -> _Counts:
+    """Triangles of a binary STL (80-byte header + uint32 count, 50 bytes a triangle), or of
+    an ASCII STL (``endfacet`` lines)."""
+    data = p.read_bytes()
+    n = int.from_bytes(data[80:84], "little") if len(data) >= 84 else -1
+    if n >= 0 and len(data) == 84 + 50 * n:
+        return _Counts(3 * n, n, exact_vertices=False)
+    if data.lstrip()[:5].lower() == b"solid":
+        facets = data.lower().count(b"endfacet")
+        return _Counts(3 * facets, facets, exact_vertices=False)
+    if n < 0:
+        raise DataFormatError(f"{p}: {len(data)} bytes, too short for an STL file")
+    raise DataFormatError(
+        f"{p}: truncated or damaged binary STL: header says {n} triangles "
+        f"({84 + 50 * n} bytes), the file has {len(data)} bytes. Fix: export it again"
+    )
+
+
+def _obj_counts(p: Path) -> _Counts:
+    """``v`` and ``f`` lines of an OBJ file."""
+    nv = nf = 0
+    split = False
+    for raw in p.read_bytes().splitlines():
+        word = raw.split(None, 1)[:1]
+        if word == [b"v"]:
+            nv += 1
+        elif word == [b"f"]:
+            nf += 1
+        elif word in ([b"vt"], [b"vn"]):
+            split = True
+    return _Counts(nv, nf, exact_vertices=not split)
+
+
+def _expected_counts(p: Path) -> _Counts | None:
+    ext = p.suffix.lower()
+    reader = {".ply": _ply_counts, ".stl": _stl_counts, ".obj": _obj_counts}.get(ext)
+    return reader(p) if reader else None
+
+
+def _check_read(p: Path, what: str, n_read: int, points, want: _Counts | None,
+                n_faces: int | None = None, triangles=None) -> None:
+    """Compare what Open3D read with the header's counts; refuse non-finite coordinates."""
+    if n_read == 0:
+        raise DataFormatError(f"{p}: Open3D read no {what} from it")
+    if want is not None:
+        if (n_read != want.vertices) if want.exact_vertices else (n_read < 3 and want.faces):
+            raise DataFormatError(
+                f"{p}: the file says {want.vertices} vertices, Open3D read {n_read} (damaged "
+                "or truncated). Fix: write the file again, or restore it from a copy"
+            )
+        if n_faces is not None and n_faces < want.faces:
+            raise DataFormatError(
+                f"{p}: the file says {want.faces} faces, Open3D read {n_faces} triangles "
+                "(damaged or truncated). Fix: write the file again, or restore it from a copy"
+            )
+    pts = np.asarray(points)
+    if not np.all(np.isfinite(pts)):
+        bad = int(np.count_nonzero(~np.all(np.isfinite(pts), axis=1)))
+        raise DataFormatError(
+            f"{p}: {bad} of {len(pts)} {what} have NaN or inf coordinates. Fix: remove them "
+            "(e.g. pcd.remove_non_finite_points()) and write the file again"
+        )
+    if triangles is not None and len(triangles):
+        tri = np.asarray(triangles)
+        if tri.min() < 0 or tri.max() >= n_read:
+            raise DataFormatError(
+                f"{p}: a face refers to vertex {int(tri.max())} of {n_read} (or below 0)"
+            )
+
+
 def read_mesh(path: PathLike, *, stl_units: str = "mm"):
-    """Read a triangle mesh (PLY, OBJ, STL, ...) with Open3D.
+    """Read a triangle mesh (PLY, OBJ, STL, ...) with Open3D, checked against its header.
 
     ``stl_units`` says what an STL file holds: ``"mm"`` (labkit's own STL files and the
     study's) returns the coordinates as stored, in millimetres; ``"m->m"`` is not offered
     because STL has no units field. Use ``mesh.scale(1e-3, center=(0, 0, 0))`` for metres.
+
+    Raises
+    ------
+    DataFormatError
+        The file is truncated (a PLY's size or lines, a binary STL's size, fewer vertices or
+        faces than its header or lines say), damaged, or has NaN/inf vertex coordinates.
     """
     import open3d as o3d
 
     p = _need_file(path)
     if p.suffix.lower() not in _MESH_EXT:
         raise ConfigError(f"{p}: unknown mesh extension; use one of {sorted(_MESH_EXT)}")
+    want = _expected_counts(p)
     mesh = o3d.io.read_triangle_mesh(str(p))
-    if len(mesh.vertices) == 0:
-        raise DataFormatError(f"{p}: Open3D read no vertices from it")
+    _check_read(p, "vertices", len(mesh.vertices), mesh.vertices, want,
+                len(mesh.triangles), mesh.triangles)
     return mesh
 
 
@@ -432,12 +654,20 @@ def write_mesh(path: PathLike, mesh, *, stl_scale: float = 1000.0) -> Path:
 
 
 def read_point_cloud(path: PathLike):
+    """Read a point cloud (PLY, PCD, XYZ, ...) with Open3D, checked against its header.
+
+    Raises
+    ------
+    DataFormatError
+        The file is truncated (a PLY's size or lines against its header), Open3D read no
+        points, or some points have NaN/inf coordinates.
+    """
     import open3d as o3d
 
     p = _need_file(path)
+    want = _expected_counts(p) if p.suffix.lower() in (".ply", ".obj") else None
     pcd = o3d.io.read_point_cloud(str(p))
-    if len(pcd.points) == 0:
-        raise DataFormatError(f"{p}: Open3D read no points from it")
+    _check_read(p, "points", len(pcd.points), pcd.points, want)
     return pcd
 
 
@@ -472,14 +702,23 @@ def _matrix_to_quat(R: np.ndarray) -> np.ndarray:
 def read_tum_trajectory(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     """Read a TUM trajectory: lines ``timestamp tx ty tz qx qy qz qw`` (``#`` comments).
 
+    Quaternions are normalised; one whose norm is off by more than 1e-2 (not a rotation that
+    lost digits) is refused.
+
     Returns
     -------
-    timestamps : (N,) float64, seconds
+    timestamps : (N,) float64, seconds, strictly increasing
     poses : (N, 4, 4) float64, camera-to-world
+
+    Raises
+    ------
+    DataFormatError
+        A line without 8 numbers, NaN/inf, a timestamp not after the previous one, or a
+        quaternion far from unit length (each names ``file:line``).
     """
     p = _need_file(path)
-    rows = []
-    for lineno, line in enumerate(p.read_text().splitlines(), 1):
+    rows, where = [], []
+    for lineno, line in enumerate(_read_text(p).splitlines(), 1):
         s = line.strip()
         if not s or s.startswith("#"):
             continue
@@ -490,9 +729,12 @@ def read_tum_trajectory(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
                 f"(timestamp tx ty tz qx qy qz qw), got {len(parts)}"
             )
         try:
-            rows.append([float(v) for v in parts])
+            row = [float(v) for v in parts]
         except ValueError as exc:
             raise DataFormatError(f"{p}:{lineno}: {exc}") from exc
+        _check_tum_row(p, lineno, row, rows[-1][0] if rows else None)
+        rows.append(row)
+        where.append(lineno)
     if not rows:
         raise DataFormatError(f"{p}: no poses in it")
     a = np.asarray(rows)
@@ -500,6 +742,28 @@ def read_tum_trajectory(path: PathLike) -> tuple[np.ndarray, np.ndarray]:
     poses[:, :3, :3] = _quat_to_matrix(a[:, 4:8])
     poses[:, :3, 3] = a[:, 1:4]
     return a[:, 0], poses
+
+
+def _check_tum_row(p: Path, lineno: int, row: list[float], prev_t: float | None) -> None:
+    """Refuse a TUM row with NaN/inf, a timestamp not after ``prev_t`` or a non-unit quaternion."""
+    if not all(np.isfinite(row)):
+        raise DataFormatError(
+            f"{p}:{lineno}: NaN or inf in a pose ({' '.join(map(repr, row))}). Fix: drop or "
+            "repair that line"
+        )
+    if prev_t is not None and not row[0] > prev_t:
+        raise DataFormatError(
+            f"{p}:{lineno}: timestamp {row[0]!r} is not after the previous one ({prev_t!r}); "
+            "a TUM trajectory's timestamps increase. Fix: sort the lines by timestamp and "
+            "drop duplicates"
+        )
+    norm = float(np.linalg.norm(row[4:8]))
+    if abs(norm - 1.0) > 1e-2:
+        raise DataFormatError(
+            f"{p}:{lineno}: quaternion qx qy qz qw = {row[4:8]} has norm {norm:.4g}, not a "
+            "rotation (a unit quaternion within 1e-2 is expected). Fix: check the column "
+            "order (timestamp tx ty tz qx qy qz qw)"
+        )
 
 
 def write_tum_trajectory(path: PathLike, timestamps: Sequence[float], poses: np.ndarray) -> Path:
@@ -522,28 +786,69 @@ def write_tum_trajectory(path: PathLike, timestamps: Sequence[float], poses: np.
 def read_redwood_log(path: PathLike) -> tuple[list[tuple[int, ...]], np.ndarray]:
     """Read a Redwood ``.log`` trajectory: per pose a metadata line and 4 matrix rows.
 
+    Rotation blocks that are orthonormal only to a few digits are projected onto the nearest
+    rotation with a :class:`LabkitWarning` (:func:`labkit.camera.orthonormalize_poses`).
+
     Returns
     -------
     meta : list of int tuples (the metadata line, e.g. ``(id, id, frame)``)
-    poses : (N, 4, 4) float64
+    poses : (N, 4, 4) float64, rigid
+
+    Raises
+    ------
+    DataFormatError
+        A line count that is not a multiple of 5, a row without 4 numbers, NaN/inf, a last
+        row other than ``0 0 0 1`` or a matrix that is not a rotation plus a translation
+        (each names ``file:line``).
     """
+    from labkit.camera import orthonormalize_poses
+
     p = _need_file(path)
-    lines = [ln for ln in p.read_text().splitlines() if ln.strip()]
-    if len(lines) % 5:
+    numbered = [(i, ln) for i, ln in enumerate(_read_text(p).splitlines(), 1) if ln.strip()]
+    if len(numbered) % 5 or not numbered:
         raise DataFormatError(
-            f"{p}: a Redwood .log has 5 lines per pose (metadata + 4x4), got {len(lines)} lines"
+            f"{p}: a Redwood .log has 5 lines per pose (metadata + 4x4), got {len(numbered)} "
+            "lines"
         )
     meta, poses = [], []
-    for i in range(0, len(lines), 5):
+    for k in range(0, len(numbered), 5):
+        lineno = numbered[k][0]
         try:
-            meta.append(tuple(int(v) for v in lines[i].split()))
-            poses.append([[float(v) for v in lines[i + r].split()] for r in range(1, 5)])
+            meta.append(tuple(int(v) for v in numbered[k][1].split()))
         except ValueError as exc:
-            raise DataFormatError(f"{p}:{i + 1}: {exc}") from exc
+            raise DataFormatError(f"{p}:{lineno}: metadata line of integers ({exc})") from exc
+        poses.append(_redwood_matrix(p, numbered[k + 1 : k + 5]))
     arr = np.asarray(poses, dtype=np.float64)
-    if arr.shape[1:] != (4, 4):
-        raise DataFormatError(f"{p}: matrix rows must hold 4 numbers each")
+    labels = [f"line {numbered[k][0]}" for k in range(0, len(numbered), 5)]
+    try:
+        arr = orthonormalize_poses(arr, name=str(p), labels=labels)
+    except ConfigError as exc:
+        raise DataFormatError(
+            f"{exc}. Fix: a Redwood .log holds rigid camera-to-world matrices (rotation, "
+            "translation, last row 0 0 0 1); repair or drop that pose"
+        ) from exc
     return meta, arr
+
+
+def _redwood_matrix(p: Path, rows: list[tuple[int, str]]) -> list[list[float]]:
+    """The 4x4 matrix of 4 numbered Redwood lines (finite, last row ``0 0 0 1``)."""
+    out = []
+    for lineno, line in rows:
+        try:
+            vals = [float(v) for v in line.split()]
+        except ValueError as exc:
+            raise DataFormatError(f"{p}:{lineno}: {exc}") from exc
+        if len(vals) != 4 or not all(np.isfinite(vals)):
+            raise DataFormatError(
+                f"{p}:{lineno}: a matrix row holds 4 finite numbers, got {line.strip()!r}"
+            )
+        out.append(vals)
+    if not np.allclose(out[3], [0.0, 0.0, 0.0, 1.0], rtol=0.0, atol=1e-6):
+        raise DataFormatError(
+            f"{p}:{rows[3][0]}: the last matrix row is {rows[3][1].strip()!r}, not 0 0 0 1; "
+            "not a rigid pose. Fix: repair or drop that pose"
+        )
+    return out
 
 
 def write_redwood_log(
