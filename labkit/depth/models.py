@@ -29,13 +29,15 @@ Trained as disparity, the U-Net and the dilated net did worse on the foreground.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
+import warnings
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from labkit.errors import ConfigError, DataFormatError, LabkitError
+from labkit.errors import ConfigError, DataFormatError, LabkitError, LabkitWarning
 
 __all__ = [
     "OUTPUT_KINDS",
@@ -49,6 +51,8 @@ __all__ = [
     "load_builtin",
     "builtin_names",
     "model_card",
+    "weights_sha256",
+    "verify_weights",
     "check_rgb",
 ]
 
@@ -476,25 +480,109 @@ def load_builtin(
             f"Train it with `python -m labkit train-depth --member {name}` (add --quick for a "
             "fast low-quality run), or pass model_dir= pointing at a folder with <name>.pt"
         )
+    verify_weights(name, path)
     try:
         blob = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # noqa: BLE001 - any unpickling failure
         raise DataFormatError(f"{path}: not a labkit depth checkpoint ({exc})") from exc
     if not isinstance(blob, dict) or "config" not in blob or "state_dict" not in blob:
         raise DataFormatError(f"{path}: expected a dict with 'config' and 'state_dict'")
-    config = dict(blob["config"])
-    config["name"] = name
-    return model_from_config(config, blob["state_dict"], threads=threads)
+    try:
+        config = dict(blob["config"])
+        config["name"] = name
+        return model_from_config(config, blob["state_dict"], threads=threads)
+    except (KeyError, TypeError, ValueError, RuntimeError) as exc:
+        if isinstance(exc, LabkitError):
+            raise
+        raise DataFormatError(
+            f"{path}: the checkpoint does not fit its config ({type(exc).__name__}: {exc}). "
+            f"Fix: retrain with `python -m labkit train-depth --member {name}`, or restore "
+            "the file"
+        ) from exc
 
 
 def model_card(name: str, model_dir: Path | str | None = None) -> dict[str, Any]:
-    """The model card ``data/models/<name>.json`` (training record) of a shipped member."""
+    """The model card ``data/models/<name>.json`` (training record) of a shipped member.
+
+    Raises
+    ------
+    WeightsUnavailableError
+        No card.
+    DataFormatError
+        The card is not a JSON object, or its ``weights_sha256`` is not a SHA-256 hex digest.
+    """
     path = Path(model_dir or MODEL_DIR) / f"{name}.json"
     if not path.is_file():
         raise WeightsUnavailableError(
             f"{path}: no model card for {name!r}; `python -m labkit train-depth --member {name}`"
         )
-    return json.loads(path.read_text())
+    try:
+        card = json.loads(path.read_bytes())
+    except (ValueError, UnicodeDecodeError, RecursionError) as exc:
+        raise DataFormatError(
+            f"{path}: the model card is not valid JSON ({exc}). Fix: retrain with "
+            f"`python -m labkit train-depth --member {name}`, or restore the file"
+        ) from exc
+    if not isinstance(card, dict):
+        raise DataFormatError(f"{path}: a model card is a JSON object, got {type(card).__name__}")
+    sha = card.get("weights_sha256")
+    if sha is not None and not (
+        isinstance(sha, str) and len(sha) == 64 and all(c in "0123456789abcdef" for c in sha)
+    ):
+        raise DataFormatError(
+            f"{path}: weights_sha256 must be 64 lower-case hex digits, got {sha!r}. Fix: "
+            f"retrain with `python -m labkit train-depth --member {name}`, or restore the file"
+        )
+    return card
+
+
+def weights_sha256(path: Path | str) -> str:
+    """SHA-256 hex digest of a weights file (what a model card's ``weights_sha256`` holds)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def verify_weights(name: str, path: Path) -> None:
+    """Check the weights file ``path`` against ``weights_sha256`` of its model card beside it.
+
+    A card without the field (or no card) is loaded with a :class:`LabkitWarning`.
+
+    Raises
+    ------
+    DataFormatError
+        The file's SHA-256 differs from the card's: the weights were changed or damaged.
+    """
+    path = Path(path)
+    card_path = path.with_suffix(".json")
+    if not card_path.is_file():
+        warnings.warn(
+            f"{path}: no model card {card_path.name} beside it, so the weights are not "
+            f"verified. Fix: retrain with `python -m labkit train-depth --member {name}`",
+            LabkitWarning,
+            stacklevel=3,
+        )
+        return
+    want = model_card(name, card_path.parent).get("weights_sha256")
+    if want is None:
+        warnings.warn(
+            f"{card_path}: the model card has no weights_sha256, so {path.name} is not "
+            f"verified. Fix: retrain with `python -m labkit train-depth --member {name}` "
+            "(new cards record it)",
+            LabkitWarning,
+            stacklevel=3,
+        )
+        return
+    got = weights_sha256(path)
+    if got != want:
+        raise DataFormatError(
+            f"{path}: SHA-256 {got[:16]}... differs from weights_sha256 {want[:16]}... in "
+            f"{card_path}: the weights were changed or damaged. Fix: restore the file (git "
+            f"checkout of data/models/{path.name}), or retrain with `python -m labkit "
+            f"train-depth --member {name}`"
+        )
 
 
 def file_size_mb(path: Path) -> float:

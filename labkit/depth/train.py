@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config
+from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config, weights_sha256
 from labkit.errors import ConfigError
 
 __all__ = [
@@ -637,6 +637,7 @@ def train_member(
         "n_params": model.n_params(),
         "weights_file": wpath.name,
         "weights_size_mb": round(wpath.stat().st_size / 2**20, 3),
+        "weights_sha256": weights_sha256(wpath),
         "training_data": {
             "generator": (
                 "labkit.sim.random_room(split='train') from random poses (sample_pose) and "

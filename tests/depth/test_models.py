@@ -69,3 +69,60 @@ def test_default_ensemble_weights_by_role():
     assert [m.name for m in ens.members] == list(BUILTIN_MEMBERS)  # midas_like role first
     ens2 = default_ensemble(weights={"secondary_b": 0.0, "midas_like": 3.0}, threads=1)
     assert ens2.weights == [3.0, 1.0, 0.0]
+
+
+@pytest.mark.parametrize("name", list(BUILTIN_MEMBERS))
+def test_shipped_cards_record_the_weights_sha256(name):
+    from labkit.depth.models import weights_sha256
+
+    assert model_card(name)["weights_sha256"] == weights_sha256(weights_path(name))
+
+
+def _copy_member(name, folder, card_edit=None):
+    import json
+    import shutil
+
+    folder.mkdir(exist_ok=True)
+    shutil.copy(weights_path(name), folder / f"{name}.pt")
+    card = model_card(name)
+    if card_edit is not None:
+        card_edit(card)
+    (folder / f"{name}.json").write_text(json.dumps(card))
+    return folder / f"{name}.pt"
+
+
+def test_flipped_weight_bytes_are_refused(tmp_path):
+    from labkit.errors import DataFormatError
+
+    name = "dilated_cnn_128x96"
+    pt = _copy_member(name, tmp_path)
+    data = bytearray(pt.read_bytes())
+    mid = len(data) // 2
+    data[mid : mid + 4096] = bytes(b ^ 0xFF for b in data[mid : mid + 4096])
+    pt.write_bytes(bytes(data))
+    with pytest.raises(DataFormatError, match=r"dilated_cnn_128x96\.pt.*train-depth") as info:
+        load_builtin(name, model_dir=tmp_path, threads=1)
+    assert "restore the file" in str(info.value)
+
+
+def test_card_without_sha256_loads_with_a_warning(tmp_path):
+    from labkit.errors import LabkitWarning
+
+    name = "dilated_cnn_128x96"
+    _copy_member(name, tmp_path, lambda c: c.pop("weights_sha256"))
+    with pytest.warns(LabkitWarning, match="no weights_sha256"):
+        m = load_builtin(name, model_dir=tmp_path, threads=1)
+    assert m.predict(np.zeros((24, 32, 3), np.uint8)).shape == (24, 32)
+
+
+def test_garbled_card_is_a_data_format_error(tmp_path):
+    from labkit.errors import DataFormatError
+
+    name = "dilated_cnn_128x96"
+    _copy_member(name, tmp_path)
+    (tmp_path / f"{name}.json").write_bytes(b'{"name": "x", "weights_sha\xff')
+    with pytest.raises(DataFormatError, match="not valid JSON"):
+        model_card(name, tmp_path)
+    (tmp_path / f"{name}.json").write_text('{"weights_sha256": 12}')
+    with pytest.raises(DataFormatError, match="weights_sha256"):
+        load_builtin(name, model_dir=tmp_path, threads=1)
