@@ -73,6 +73,7 @@ class FirmwareEmulator:
         self.replies: list[str] = []
         self.hung_up = False
         self._lock = threading.Lock()
+        self._arrived = threading.Condition(self._lock)  # notified at each received line
         self._stop = threading.Event()
         self.hangup_after_s = float(hangup_after_s)
         self.err_reason = err_reason
@@ -98,6 +99,28 @@ class FirmwareEmulator:
             self._fault_from = len(getattr(self, "received", [])) + int(after)
             if delay_s is not None:
                 self.delay_s = float(delay_s)
+
+    def wait_for_command(self, command: str, *, start: int = 0, timeout_s: float = 10.0) -> bool:
+        """Wait until ``command`` is among the lines received from index ``start`` on.
+
+        Parameters
+        ----------
+        command : str
+            The whole command line, e.g. ``"stop"``.
+        start : int
+            Ignore the lines received before this index.
+        timeout_s : float, seconds
+            Longest wait; a slow machine only makes the wait longer.
+
+        Returns
+        -------
+        bool
+            True as soon as the line arrived, False when ``timeout_s`` passed without it.
+        """
+        with self._arrived:
+            return self._arrived.wait_for(
+                lambda: command in self.received[start:], timeout=float(timeout_s)
+            )
 
     def __enter__(self):
         return self
@@ -184,6 +207,7 @@ class FirmwareEmulator:
         with self._lock:
             index = len(self.received)
             self.received.append(line)
+            self._arrived.notify_all()
             fault = self.fault if index >= self._fault_from else None
         if fault == "silent":
             return

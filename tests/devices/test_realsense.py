@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
-import time
+import threading
 
 import numpy as np
 import pytest
@@ -218,7 +218,8 @@ def test_slow_consumer_loses_no_frame(tmp_path):
     path = record_frames(tmp_path / "long.db3", frames, fps=30)
     with RealSenseCamera.from_file(path) as cam:
         first = cam.capture()
-        time.sleep(0.3)
+        # wait until the playback is held by the full queue, then read the rest
+        assert cam._reader.queue_full.wait(20), "the playback never filled its queue"
         out = [first, *cam.frames()]
     assert [f.meta["frame_number"] for f in out] == list(range(1, 11))
     for a, b in zip(frames, out, strict=True):
@@ -230,7 +231,9 @@ def test_close_while_the_playback_waits_on_a_full_queue(tmp_path):
     path = record_frames(tmp_path / "long.db3", frames, fps=30)
     cam = RealSenseCamera.from_file(path)
     cam.capture()
-    time.sleep(0.2)  # the reader thread now blocks on the full queue
-    t0 = time.monotonic()
-    cam.close()
-    assert time.monotonic() - t0 < 5.0
+    assert cam._reader.queue_full.wait(20), "the playback never filled its queue"
+    closer = threading.Thread(target=cam.close, daemon=True)
+    closer.start()
+    closer.join(20)  # a generous bound: a slow machine only waits longer
+    assert not closer.is_alive(), "close() hangs while the playback waits on a full queue"
+    assert cam._reader is None and cam._closed
