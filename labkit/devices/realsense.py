@@ -165,6 +165,8 @@ class _PlaybackReader:
         self.path = path
         self._queue: queue.Queue = queue.Queue(maxsize=queue_size)
         self._stopping = threading.Event()
+        #: set once the reader thread waits on a full queue (back-pressure holds the playback)
+        self.queue_full = threading.Event()
         self._started: list[Any] = []
         self._ctx = rs.context()
         try:
@@ -209,6 +211,7 @@ class _PlaybackReader:
                 self._queue.put(frame, timeout=0.05)
                 return
             except queue.Full:
+                self.queue_full.set()
                 continue
 
     #: how long after resume() a "stopped" status may still mean "not started yet"
