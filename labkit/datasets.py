@@ -16,7 +16,7 @@ from pathlib import Path
 
 from labkit import io
 from labkit.camera import Frame, Intrinsics
-from labkit.errors import ConfigError, DatasetNotFoundError
+from labkit.errors import ConfigError, DataFormatError, DatasetNotFoundError
 from labkit.sequences import TUM_INTRINSICS, open_sequence
 
 __all__ = [
@@ -167,6 +167,16 @@ def _open3d_dataset(name: str):
         raise _not_found(name, f"(Open3D's downloader failed too: {exc})") from exc
 
 
+def _need(path: Path, name: str) -> Path:
+    """``path`` inside dataset ``name``'s folder, or a DatasetNotFoundError naming it."""
+    if not Path(path).is_file():
+        raise DatasetNotFoundError(
+            f"{path}: missing from dataset {name!r} (its folder is there but this file is "
+            f"not). Fix: copy the complete dataset again; download: {_spec(name).source}"
+        )
+    return Path(path)
+
+
 def require(name: str) -> Path:
     """Folder of ``name`` in the data roots, or a DatasetNotFoundError saying where to put it."""
     folder = find(name)
@@ -191,8 +201,8 @@ def tum_frame(sequence: str = "fr3_long_office", index: int = 1) -> Frame:
     if folder is not None:
         stem = sequence if sequence.startswith("fr3") else f"{sequence}_{index}"
         color, depth = folder / f"{stem}_color.png", folder / f"{stem}_depth.png"
-        if not depth.exists():
-            raise DatasetNotFoundError(f"{depth}: no such frame in tum_rgbd")
+        _need(depth, "tum_rgbd")
+        _need(color, "tum_rgbd")
     else:
         if sequence != "fr3_long_office":
             raise _not_found("tum_rgbd")
@@ -207,16 +217,25 @@ def tum_frame(sequence: str = "fr3_long_office", index: int = 1) -> Frame:
 
 
 def redwood_frames() -> list[Frame]:
-    """The five synthetic Redwood frames placed with their ground-truth ``trajectory.log``."""
-    folder = find("redwood_synthetic")
+    """The five synthetic Redwood frames placed with their ground-truth ``trajectory.log``.
+
+    Raises
+    ------
+    DatasetNotFoundError
+        A file of the dataset (intrinsics, ``rgbd.match``, trajectory, a frame) is missing.
+    DataFormatError
+        ``rgbd.match`` pairs a depth and a colour image of different frame numbers, or its
+        frames are not in increasing order.
+    """
+    name = "redwood_synthetic"
+    folder = find(name)
     if folder is not None:
-        intr = io.read_open3d_intrinsics(folder / "camera_primesense.json")
-        pairs = []
-        for line in (folder / "rgbd.match").read_text().split("\n"):
-            if line.strip():
-                d, c = line.split()[:2]
-                pairs.append((folder / d, folder / c))
-        traj = folder / "trajectory.log"
+        intr = io.read_open3d_intrinsics(_need(folder / "camera_primesense.json", name))
+        pairs = _redwood_pairs(_need(folder / "rgbd.match", name))
+        traj = _need(folder / "trajectory.log", name)
+        for d, c in pairs:
+            _need(d, name)
+            _need(c, name)
     else:
         ds = _open3d_dataset("redwood_synthetic")
         intr = io.read_open3d_intrinsics(ds.camera_intrinsic_path)
@@ -236,6 +255,34 @@ def redwood_frames() -> list[Frame]:
         )
         for i, ((d, c), T) in enumerate(zip(pairs, poses, strict=True))
     ]
+
+
+def _redwood_pairs(match: Path) -> list[tuple[Path, Path]]:
+    """``(depth, colour)`` paths of ``rgbd.match``, checked: same frame number, increasing."""
+    import re
+
+    pairs, prev = [], None
+    for lineno, line in enumerate(match.read_text().splitlines(), 1):
+        words = line.split()
+        if not words:
+            continue
+        if len(words) < 2:
+            raise DataFormatError(f"{match}:{lineno}: expected 'depth/N.png color/N.jpg'")
+        d, c = words[:2]
+        nd, nc = (re.findall(r"\d+", Path(w).stem) for w in (d, c))
+        if nd and nc and nd[-1] != nc[-1]:
+            raise DataFormatError(
+                f"{match}:{lineno}: pairs depth {d} with colour {c}, another frame. Fix: "
+                "restore rgbd.match (one 'depth/N.png color/N.jpg' line per frame)"
+            )
+        if nd and prev is not None and int(nd[-1]) <= prev:
+            raise DataFormatError(
+                f"{match}:{lineno}: frame {d} comes after frame {prev}; the lines must be in "
+                "increasing frame order (they pair with trajectory.log's poses in order)"
+            )
+        prev = int(nd[-1]) if nd else prev
+        pairs.append((match.parent / d, match.parent / c))
+    return pairs
 
 
 def icl_nuim_frames() -> list[Frame]:
@@ -272,12 +319,18 @@ def pcl_kinect_frames() -> list[Frame]:
 
     folder = require("pcl_kinect")
     frames = []
+    if not list((folder / "tiff").glob("*_depth.tiff")):
+        raise DatasetNotFoundError(f"{folder / 'tiff'}: no *_depth.tiff frames in pcl_kinect")
     for depth_path in sorted((folder / "tiff").glob("*_depth.tiff")):
         stem = depth_path.name[: -len("_depth.tiff")]
         # the XML holds two top-level elements; ElementTree needs a wrapper
-        text = (folder / "pclzf" / f"{stem}.xml").read_text().split("?>", 1)[-1]
+        xml = _need(folder / "pclzf" / f"{stem}.xml", "pcl_kinect")
+        rgb = _need(folder / "tiff" / f"{stem}_rgb.tiff", "pcl_kinect")
+        text = xml.read_text().split("?>", 1)[-1]
         root = ET.fromstring(f"<r>{text}</r>")
         d = root.find("depth")
+        if d is None:
+            raise DataFormatError(f"{xml}: no <depth> element with the intrinsics")
         intr = Intrinsics(
             640,
             480,
@@ -289,7 +342,7 @@ def pcl_kinect_frames() -> list[Frame]:
         scale = 1.0 / float(d.findtext("z_multiplication_factor"))
         frames.append(
             Frame(
-                rgb=io.read_color(folder / "tiff" / f"{stem}_rgb.tiff"),
+                rgb=io.read_color(rgb),
                 depth=io.read_depth(depth_path, scale),
                 intrinsics=intr,
                 meta={"dataset": "pcl_kinect", "file": str(depth_path)},

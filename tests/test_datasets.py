@@ -101,3 +101,45 @@ def test_missing_dataset_error_says_where_to_put_it(monkeypatch, tmp_path):
     assert "LABKIT_OFFLINE" in msg
     with pytest.raises(DatasetNotFoundError, match="icl_nuim"):
         datasets.icl_nuim_frames()
+
+
+def _copy_dataset(name, tmp_path, monkeypatch):
+    import shutil
+
+    src = require_dataset(name)
+    dst = tmp_path / name
+    shutil.copytree(src, dst)
+    monkeypatch.setenv("LABKIT_DATA", str(tmp_path))
+    return dst
+
+
+def test_a_missing_file_of_a_dataset_is_named(monkeypatch, tmp_path):
+    folder = _copy_dataset("redwood_synthetic", tmp_path, monkeypatch)
+    (folder / "color" / "00003.jpg").unlink()
+    with pytest.raises(DatasetNotFoundError, match=r"00003\.jpg: missing from dataset"):
+        datasets.redwood_frames()
+    (folder / "camera_primesense.json").unlink()
+    with pytest.raises(DatasetNotFoundError, match=r"camera_primesense\.json"):
+        datasets.redwood_frames()
+
+
+def test_tum_frame_without_its_colour_image_is_named(monkeypatch, tmp_path):
+    folder = _copy_dataset("tum_rgbd", tmp_path, monkeypatch)
+    (folder / "fr2_desk_2_color.png").unlink()
+    with pytest.raises(DatasetNotFoundError, match=r"fr2_desk_2_color\.png"):
+        datasets.tum_frame("fr2_desk", 2)
+
+
+def test_swapped_rgbd_match_lines_are_refused(monkeypatch, tmp_path):
+    folder = _copy_dataset("redwood_synthetic", tmp_path, monkeypatch)
+    match = folder / "rgbd.match"
+    lines = match.read_text().splitlines()
+    lines[1], lines[2] = lines[2], lines[1]
+    match.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError, match=r"rgbd\.match:3: .*increasing frame order"):
+        datasets.redwood_frames()
+    d0, _ = lines[0].split()[:2]
+    lines = [f"{d0} color/00004.jpg", *lines[1:]]
+    match.write_text("\n".join(lines) + "\n")
+    with pytest.raises(DataFormatError, match=r"rgbd\.match:1: pairs depth"):
+        datasets.redwood_frames()
