@@ -36,6 +36,7 @@ from labkit.errors import (
     ConfigError,
     DataFormatError,
     DatasetNotFoundError,
+    LabkitError,
     LabkitWarning,
 )
 
@@ -408,6 +409,10 @@ def read_k_matrix(path: PathLike, width: int, height: int) -> Intrinsics:
             rows.append([float(v) for v in s.replace(",", " ").split()])
         except ValueError as exc:
             raise DataFormatError(f"{p}:{lineno}: not a row of numbers ({exc})") from exc
+        if len(rows[-1]) != 3:
+            raise DataFormatError(
+                f"{p}:{lineno}: a camera matrix row holds 3 numbers, got {len(rows[-1])}"
+            )
     K = np.asarray(rows, dtype=np.float64) if rows else np.zeros((0, 0))
     if K.shape != (3, 3) or not np.all(np.isfinite(K)):
         raise DataFormatError(
@@ -530,7 +535,74 @@ def _ply_counts(p: Path) -> _Counts:
                 f"{total}). Fix: write the file again, or restore it from a copy"
             )
         need += n * size
+    _ply_check_lists(p, data, header_len, fmt, elements, nv)
     return _Counts(nv, nf)
+
+
+_PLY_NP = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}  # fmt: skip
+
+
+def _ply_check_lists(
+    p: Path, data: bytes, offset: int, fmt: str, elements: list, nv: int
+) -> None:
+    """Walk the list properties of a binary PLY: sizes and face indices (0 .. nv-1) checked.
+
+    Open3D's reader does not check face indices, and an index past the vertices crashes it.
+    """
+    end = "<" if fmt == "binary_little_endian" else ">"
+    for name, n, props in elements:
+        lists = [pr for pr in props if pr[0] == "list"]
+        if not lists:
+            offset += n * _ply_min_size(p, props, 0)
+            continue
+        dts = [(np.dtype(end + _PLY_NP[pr[1]]), np.dtype(end + _PLY_NP[pr[2]])) if pr[0] == "list"
+               else np.dtype(end + _PLY_NP[pr[0]]) for pr in props]  # fmt: skip
+        idx = None
+        if len(props) == 1:  # the usual face element: only the triangles' vertex indices
+            cnt_t, idx_t = dts[0]
+            row = cnt_t.itemsize + 3 * idx_t.itemsize
+            if n * row <= len(data) - offset:
+                block = np.frombuffer(data, np.uint8, n * row, offset).reshape(n, row)
+                if np.all(block[:, : cnt_t.itemsize].copy().view(cnt_t).ravel() == 3):
+                    idx = block[:, cnt_t.itemsize :].copy().view(idx_t)
+                    offset += n * row
+        if idx is None:
+            idx, offset = _ply_walk(p, data, offset, n, dts, name)
+        if name == "face" and idx.size and (idx.min() < 0 or idx.max() >= nv):
+            raise DataFormatError(
+                f"{p}: a face refers to vertex {int(idx.max())} (or {int(idx.min())}), but the "
+                f"header says {nv} vertices: the file is damaged. Fix: write it again, or "
+                "restore it from a copy"
+            )
+
+
+def _ply_walk(p: Path, data: bytes, offset: int, n: int, dts: list, name: str):
+    """Row by row through ``n`` binary PLY rows with list properties; (indices, new offset)."""
+    idx: list[np.ndarray] = []
+    try:
+        for _ in range(n):
+            for dt in dts:
+                if isinstance(dt, tuple):
+                    k = int(np.frombuffer(data, dt[0], 1, offset)[0])
+                    offset += dt[0].itemsize
+                    if k < (3 if name == "face" else 0):
+                        raise ValueError(f"a list of {k} items")
+                    idx.append(np.frombuffer(data, dt[1], k, offset).astype(np.int64))
+                    offset += k * dt[1].itemsize
+                else:
+                    offset += dt.itemsize
+        if offset > len(data):
+            raise ValueError("past the end of the file")
+    except ValueError as exc:
+        raise DataFormatError(
+            f"{p}: truncated or damaged: a {name} row cannot be read ({exc}). Fix: write it "
+            "again, or restore it from a copy"
+        ) from exc
+    return (np.concatenate(idx) if idx else np.zeros(0, np.int64)), offset
 
 
 def _stl_counts(p: Path) -> _Counts:
@@ -964,8 +1036,8 @@ def _read_manifest_lines(mpath: Path) -> CaptureManifest:
             raise ValueError(f"the first line is not a {CAPTURE_FORMAT} header")
         scale = float(header["depth_scale"])
         meta = header.get("meta") or {}
-        if not scale > 0 or not isinstance(meta, dict):
-            raise ValueError("depth_scale must be > 0 and meta a dict")
+        if not (scale > 0 and np.isfinite(scale)) or not isinstance(meta, dict):
+            raise ValueError("depth_scale must be a finite number > 0 and meta a dict")
     except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
         raise DataFormatError(
             f"{mpath}:1: not a labkit capture manifest ({exc}). Fix: point at a folder that "
@@ -988,13 +1060,17 @@ def _read_manifest_lines(mpath: Path) -> CaptureManifest:
 
 
 def _read_manifest_v1(mpath: Path) -> CaptureManifest:
-    text = mpath.read_text()
+    text = _read_text(mpath)
     try:
         m = json.loads(text)
         scale = float(m["depth_scale"])
         frames = list(m["frames"])
         meta = m.get("meta") or {}
-    except (ValueError, KeyError, TypeError) as exc:
+        if not (scale > 0 and np.isfinite(scale)) or not isinstance(meta, dict):
+            raise ValueError("depth_scale must be a finite number > 0 and meta a dict")
+        if not all(isinstance(f, dict) for f in frames):
+            raise ValueError("every frame must be a JSON object")
+    except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
         raise DataFormatError(f"{mpath}: not a labkit capture manifest ({exc})") from exc
     fmt = str(m.get("format", "labkit-capture/1"))
     return CaptureManifest(mpath, fmt, scale, meta, frames, len(text.encode()))
@@ -1073,19 +1149,46 @@ def read_capture(folder: PathLike, *, verify: bool = True) -> Iterator[Frame]:
     folder = Path(folder)
     m = read_capture_manifest(folder)
     for i, entry in enumerate(m.frames):
-        def path(rel: str, i: int = i) -> Path:
-            return _verified(folder, m, i, rel) if verify else folder / rel
+        try:
+            frame = _capture_frame(folder, m, i, entry, verify)
+        except LabkitError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise DataFormatError(
+                f"{m.path}: frame {i} is not a valid record ({type(exc).__name__}: {exc}). "
+                f"Fix: restore the manifest from a copy of the session (the {i} frames "
+                "before it are intact)"
+            ) from exc
+        yield frame
 
-        depth = read_depth(path(entry["depth"]), m.depth_scale, check_plausible=False)
-        rgb = read_color(path(entry["color"])) if "color" in entry else None
-        yield Frame(
-            rgb=rgb,
-            depth=depth,
-            intrinsics=Intrinsics.from_dict(entry["intrinsics"]),
-            T_world_cam=np.asarray(entry["T_world_cam"]),
-            timestamp=entry["timestamp"],
-            meta=entry.get("meta", {}),
-        )
+
+def _capture_frame(
+    folder: Path, m: CaptureManifest, i: int, entry: dict[str, Any], verify: bool
+) -> Frame:
+    """Frame ``i`` of a capture session (its images read, checked against the manifest)."""
+
+    def path(rel: str) -> Path:
+        if not isinstance(rel, str):
+            raise TypeError(f"file name {rel!r} is not a string")
+        return _verified(folder, m, i, rel) if verify else folder / rel
+
+    depth = read_depth(path(entry["depth"]), m.depth_scale, check_plausible=False)
+    rgb = read_color(path(entry["color"])) if "color" in entry else None
+    timestamp = float(entry["timestamp"])
+    T = np.asarray(entry["T_world_cam"], dtype=np.float64)
+    if not np.isfinite(timestamp) or T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"timestamp {timestamp!r} and T_world_cam {T.shape} must be finite")
+    meta = entry.get("meta", {})
+    if not isinstance(meta, dict):
+        raise TypeError(f"meta is a {type(meta).__name__}, not an object")
+    return Frame(
+        rgb=rgb,
+        depth=depth,
+        intrinsics=Intrinsics.from_dict(entry["intrinsics"]),
+        T_world_cam=T,
+        timestamp=timestamp,
+        meta=meta,
+    )
 
 
 def _jsonable(d: dict[str, Any]) -> dict[str, Any]:
