@@ -44,7 +44,7 @@ def poisson_mesh(
         raise ConfigError(f"density_quantile={density_quantile}: must be in [0, 1)")
     with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
         mesh, densities = o3d.geometry.TriangleMesh.create_from_point_cloud_poisson(
-            pcd, depth=depth, scale=scale, linear_fit=False
+            pcd, depth=depth, scale=scale, linear_fit=False, n_threads=1
         )
     dens = np.asarray(densities)
     if density_quantile > 0 and len(dens):
