@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
 
 __all__ = [
@@ -85,6 +86,7 @@ def _gate(
     return ""
 
 
+@single_threaded  # order-dependent TBB reductions: same seed, same numbers
 def icp(
     source,
     target,
@@ -144,6 +146,7 @@ def project_to_yaw(T: np.ndarray, pivot, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     return out
 
 
+@single_threaded  # order-dependent TBB reductions: same seed, same numbers
 def refine(
     source,
     target,
@@ -198,6 +201,7 @@ def refine(
     )
 
 
+@single_threaded  # order-dependent TBB reductions: same seed, same numbers
 def pose_graph(
     poses: list[np.ndarray],
     edges: list[tuple[int, int, np.ndarray, np.ndarray, bool]],
@@ -252,6 +256,7 @@ def pose_graph(
     return [np.asarray(n.pose) for n in graph.nodes]
 
 
+@single_threaded  # order-dependent TBB reductions: same seed, same numbers
 def refine_multiscale(
     source,
     target,
@@ -324,6 +329,7 @@ def refine_multiscale(
     )
 
 
+@single_threaded  # order-dependent TBB reductions: same seed, same numbers
 def refine_schedule(
     source,
     target,
