@@ -85,9 +85,12 @@ PLAUSIBLE_MEDIAN_M = (0.15, 8.0)
 
 
 def _need_file(path: PathLike) -> Path:
+    """``path`` as a Path, or a DatasetNotFoundError (a FileNotFoundError) naming it."""
     p = Path(path)
     if not p.is_file():
-        raise FileNotFoundError(f"{p}: no such file")
+        raise DatasetNotFoundError(
+            f"{p}: no such file. Fix: check the path (and LABKIT_DATA for a dataset)"
+        )
     return p
 
 
