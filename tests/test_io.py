@@ -197,3 +197,147 @@ def test_intrinsics_text_and_json_round_trip_exactly(tmp_path):
     (tmp_path / "short.txt").write_text("1 0 2\n0 1 3\n")
     with pytest.raises(DataFormatError, match=r"short\.txt.*3 rows"):
         io.read_k_matrix(tmp_path / "short.txt", 640, 480)
+
+
+# --------------------------------------------------------------------------------------------
+# Readers that fail loudly
+# --------------------------------------------------------------------------------------------
+
+
+def _sphere():
+    return o3d.geometry.TriangleMesh.create_sphere(0.1, resolution=8)
+
+
+def test_truncated_binary_ply_written_by_labkit_is_refused(tmp_path, rng):
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(rng.uniform(-1, 1, (100, 3))))
+    p = io.write_point_cloud(tmp_path / "cloud.ply", pcd)
+    data = p.read_bytes()
+    p.write_bytes(data[: len(data) - 10 * 24])  # the last 10 points (x, y, z doubles) cut off
+    with pytest.raises(
+        DataFormatError, match=r"cloud\.ply: truncated: header says 100 vertices, file holds "
+        r"room for 90"
+    ):
+        io.read_point_cloud(p)
+    m = io.write_mesh(tmp_path / "mesh.ply", _sphere())
+    m.write_bytes(m.read_bytes()[:-7])
+    with pytest.raises(DataFormatError, match=r"mesh\.ply: truncated: header says \d+ face"):
+        io.read_mesh(m)
+
+
+def test_ascii_ply_with_missing_rows_is_refused(tmp_path):
+    p = tmp_path / "a.ply"
+    o3d.io.write_triangle_mesh(str(p), _sphere(), write_ascii=True)
+    lines = p.read_text().splitlines()
+    p.write_text("\n".join(lines[:-3]) + "\n")
+    with pytest.raises(DataFormatError, match=r"a\.ply: truncated"):
+        io.read_mesh(p)
+
+
+def test_binary_ply_face_index_past_the_vertices_is_refused(tmp_path):
+    p = io.write_mesh(tmp_path / "m.ply", _sphere())
+    data = bytearray(p.read_bytes())
+    data[-4:] = (10**6).to_bytes(4, "little")  # the last index of the last face
+    p.write_bytes(bytes(data))
+    with pytest.raises(DataFormatError, match=r"m\.ply: a face refers to vertex 1000000"):
+        io.read_mesh(p)
+
+
+def test_truncated_binary_stl_is_refused(tmp_path):
+    p = io.write_mesh(tmp_path / "m.stl", _sphere())
+    p.write_bytes(p.read_bytes()[:-50])
+    with pytest.raises(DataFormatError, match=r"m\.stl: truncated or damaged binary STL"):
+        io.read_mesh(p)
+
+
+def test_obj_with_fewer_vertices_than_lines_is_refused(tmp_path):
+    p = io.write_mesh(tmp_path / "m.obj", _sphere())
+    text = p.read_text().replace("\nv ", "\nv nan ", 1)
+    p.write_text(text)
+    with pytest.raises(DataFormatError, match=r"m\.obj"):
+        io.read_mesh(p)
+
+
+def test_non_finite_vertices_are_refused(tmp_path):
+    pts = np.zeros((5, 3))
+    pts[2, 1] = np.nan
+    p = io.write_point_cloud(tmp_path / "c.ply", o3d.geometry.PointCloud(
+        o3d.utility.Vector3dVector(pts)))  # fmt: skip
+    with pytest.raises(DataFormatError, match=r"c\.ply: 1 of 5 points have NaN or inf"):
+        io.read_point_cloud(p)
+
+
+def _tum(tmp_path, rows):
+    p = tmp_path / "t.txt"
+    p.write_text("# timestamp tx ty tz qx qy qz qw\n" + "\n".join(rows) + "\n")
+    return p
+
+
+def test_tum_trajectory_refuses_nan_decreasing_times_and_non_unit_quaternions(tmp_path):
+    ok = "1.0 0 0 0 0 0 0 1"
+    with pytest.raises(DataFormatError, match=r"t\.txt:3: NaN or inf"):
+        io.read_tum_trajectory(_tum(tmp_path, [ok, "2.0 nan 0 0 0 0 0 1"]))
+    with pytest.raises(DataFormatError, match=r"t\.txt:3: timestamp 0\.5 is not after"):
+        io.read_tum_trajectory(_tum(tmp_path, [ok, "0.5 0 0 0 0 0 0 1"]))
+    with pytest.raises(DataFormatError, match=r"t\.txt:3: timestamp 1\.0 is not after"):
+        io.read_tum_trajectory(_tum(tmp_path, [ok, ok]))
+    with pytest.raises(DataFormatError, match=r"t\.txt:3: quaternion .* norm 2"):
+        io.read_tum_trajectory(_tum(tmp_path, [ok, "2.0 0 0 0 0 0 0 2"]))
+    with pytest.raises(DataFormatError, match=r"t\.txt:2: quaternion .* norm 0"):
+        io.read_tum_trajectory(_tum(tmp_path, ["1.0 0 0 0 0 0 0 0"]))
+    ts, T = io.read_tum_trajectory(_tum(tmp_path, [ok, "2.0 1 2 3 0 0 0.7071 0.7071"]))
+    assert ts.tolist() == [1.0, 2.0] and np.allclose(T[1, :3, 3], [1, 2, 3])
+
+
+def _redwood(tmp_path, T):
+    p = tmp_path / "t.log"
+    rows = ["0 0 1", *(" ".join(repr(float(v)) for v in row) for row in T)]
+    p.write_text("\n".join(rows) + "\n")
+    return p
+
+
+def test_redwood_log_refuses_non_rigid_matrices_with_file_and_line(tmp_path):
+    from labkit.errors import LabkitWarning
+
+    T = np.eye(4)
+    T[:3, 3] = (1, 2, 3)
+    bad = T.copy()
+    bad[0, 0] = 2.0  # a scale, not a rotation
+    with pytest.raises(DataFormatError, match=r"t\.log \(line 1\).*deviates from a rotation"):
+        io.read_redwood_log(_redwood(tmp_path, bad))
+    bad = T.copy()
+    bad[3, 0] = 0.5
+    with pytest.raises(DataFormatError, match=r"t\.log:5: the last matrix row .* not 0 0 0 1"):
+        io.read_redwood_log(_redwood(tmp_path, bad))
+    bad = T.copy()
+    bad[1, 3] = np.inf
+    with pytest.raises(DataFormatError, match=r"t\.log:3: a matrix row holds 4 finite"):
+        io.read_redwood_log(_redwood(tmp_path, bad))
+    near = T.copy()
+    near[0, 1] = 1e-4  # lost digits: repaired with a warning
+    with pytest.warns(LabkitWarning, match="projected 1 of 1 poses"):
+        _, poses = io.read_redwood_log(_redwood(tmp_path, near))
+    R = poses[0, :3, :3]
+    assert np.abs(R @ R.T - np.eye(3)).max() < 1e-12
+    assert poses[0, :3, 3].tolist() == [1.0, 2.0, 3.0]
+
+
+def test_damaged_images_and_text_files_are_data_format_errors(tmp_path):
+    p = io.write_depth_png(tmp_path / "d.png", np.ones((8, 8)), 1000)
+    p.write_bytes(p.read_bytes()[:40])
+    with pytest.raises(DataFormatError, match=r"d\.png"):
+        io.read_depth(p, 1000)
+    k = tmp_path / "K.txt"
+    k.write_bytes(b"500 0 320\n0 500 240\n0 0 \xff\n")
+    with pytest.raises(DataFormatError, match=r"K\.txt: not a text file"):
+        io.read_k_matrix(k, 640, 480)
+    k.write_text("500 0 320\n0 500\n0 0 1\n")
+    with pytest.raises(DataFormatError, match=r"K\.txt:2: a camera matrix row holds 3"):
+        io.read_k_matrix(k, 640, 480)
+    c = tmp_path / "calibration.npz"
+    np.savez(c, mtx=np.ones((2, 2)), dist=np.zeros(5), image_size=np.array([64, 48]))
+    with pytest.raises(DataFormatError, match=r"calibration\.npz: mtx must be a finite 3x3"):
+        io.load_calibration(c)
+    j = tmp_path / "cam.json"
+    j.write_text("[1, 2, 3]")
+    with pytest.raises(DataFormatError, match=r"cam\.json: not an Open3D camera"):
+        io.read_open3d_intrinsics(j)
