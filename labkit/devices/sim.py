@@ -464,6 +464,8 @@ class SimCamera(_Closable):
         self._intrinsics = intr
         self.n_frames += 1
         meta: dict[str, Any] = {"source": "sim", "frame_index": self.n_frames - 1}
+        # what a resumed scan needs to continue exactly from here (:meth:`replay_capture`)
+        meta["sim_state"] = {"rng": self.rng.bit_generator.state, "n_frames": self.n_frames}
         if self.servo is not None:
             meta["servo_angle_deg"] = float(self.servo.angle_deg)
         if self.rover is not None:
@@ -499,6 +501,64 @@ class SimCamera(_Closable):
             render=out,
         )
         return frame
+
+    def replay_capture(self, frame: Frame) -> Frame:
+        """Take ``frame``, captured earlier by a camera like this one and read back from a
+        capture session, instead of rendering it again (a resumed scan).
+
+        The camera's state moves on as if it had just captured ``frame``: the noise
+        generator and the frame count are restored from ``frame.meta["sim_state"]`` (which
+        :meth:`capture` records), so the captures after it are identical to those of an
+        uninterrupted run. The depth is re-quantised to the sensor's own ``depth_units_m``
+        representation (a 16-bit PNG read back differs from it by up to one float32 ulp).
+        :meth:`ground_truth` then gives the true pose of the current rig state (no rendered
+        ground-truth images).
+
+        Parameters
+        ----------
+        frame : Frame
+            A frame of a capture session this camera's :meth:`capture` wrote.
+
+        Returns
+        -------
+        Frame
+            ``frame`` with its depth in the sensor's representation.
+
+        Raises
+        ------
+        ConfigError
+            The frame holds no ``sim_state`` (it was not captured by a SimCamera), or the
+            sensor does not quantise depth (the saved PNG cannot reproduce it).
+        """
+        self._check_open()
+        state = frame.meta.get("sim_state") if isinstance(frame.meta, dict) else None
+        if not isinstance(state, dict) or "rng" not in state or "n_frames" not in state:
+            raise ConfigError(
+                f"frame {frame.meta.get('view', '?')}: its meta has no sim_state, so it was "
+                "not captured by a SimCamera; resume a simulated scan only from frames the "
+                "simulated camera took (or capture the scan again without --resume)"
+            )
+        units = float(getattr(self.depth_config, "depth_units_m", 0.001))
+        if not units > 0:
+            raise ConfigError(
+                "SimCamera depth_config.depth_units_m=0: unquantised depth cannot be read "
+                "back exactly from a capture session; resume needs depth_units_m > 0"
+            )
+        self.rng.bit_generator.state = state["rng"]
+        self.n_frames = int(state["n_frames"])
+        u = np.float32(units)
+        depth = np.asarray(frame.depth, dtype=np.float32)
+        depth = (np.rint(depth / u) * u).astype(np.float32)
+        T_true, T_bel = self.true_T_world_cam(), self.believed_T_world_cam()
+        self.last_ground_truth = GroundTruth(
+            T_world_cam=T_true,
+            T_world_cam_believed=T_bel,
+            servo_angle_deg=None if self.servo is None else self.servo.angle_deg,
+            true_servo_angle_deg=None if self.servo is None else self.servo.true_angle_deg,
+            T_world_base_true=None if self.rover is None else self.rover.true_pose(),
+            T_world_base_odom=None if self.rover is None else self.rover.odometry(),
+        )
+        return dataclasses.replace(frame, depth=depth)
 
     def ground_truth(self) -> GroundTruth:
         """Ground truth of the last captured frame."""
@@ -602,7 +662,13 @@ class SimRig:
         ``start = (x_m, y_m, yaw_deg)`` places the rover (default: origin facing +x).
         """
         return cls._build(
-            scene, rig or RoverPanRig(), seed, servo_model, rover_model, True, camera_kwargs,
+            scene,
+            rig or RoverPanRig(),
+            seed,
+            servo_model,
+            rover_model,
+            True,
+            camera_kwargs,
             start,
         )
 
