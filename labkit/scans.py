@@ -27,6 +27,7 @@ import dataclasses
 import logging
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from pathlib import Path
@@ -192,14 +193,24 @@ def capture_pan(
     T_world_base: np.ndarray | None = None,
     writer: Any = None,
     on_frame: Callable[[int, Frame], None] | None = None,
+    replay: deque | None = None,
+    view_offset: int = 0,
+    meta: dict[str, Any] | None = None,
 ) -> tuple[list[Frame], list[Any]]:
     """Capture ``stops`` frames, turning the servo by ``step_deg`` between them.
 
     Each frame is stamped with the pose the rig believes: ``rig.camera_pose(servo.angle_deg,
     T_world_base)`` from the commanded angle (the camera's own pose is ignored, so a real
-    camera, which knows nothing of the rig, works the same). With a ``writer``
-    (:class:`labkit.io.CaptureWriter`) every frame is on disk before the next move, so a
-    fault loses no frame already taken.
+    camera, which knows nothing of the rig, works the same), and its meta records the
+    commanded ``servo_angle_deg``, the pan ``stop`` ``k``, the scan's ``view`` index
+    (``view_offset + k``) and ``meta``. With a ``writer`` (:class:`labkit.io.CaptureWriter`)
+    every frame is on disk before the next move, so a fault loses no frame already taken.
+
+    A resumed scan passes the frames it already took as ``replay`` (a deque, consumed from
+    the left): the servo still moves, but each of those frames is taken from the queue
+    (checked against the view and the commanded angle, and handed to
+    ``camera.replay_capture`` where the camera has one, so that a simulated camera's state
+    moves on as if it had captured it) instead of being captured and written again.
 
     Returns
     -------
@@ -212,16 +223,59 @@ def capture_pan(
         if k > 0:
             servo.rotate(step_deg)
             _settle(servo, settle_s)
-        frame = camera.capture()
+        view = view_offset + k
+        replayed = bool(replay)
+        if replayed:
+            frame = _replayed_frame(camera, replay.popleft(), view, servo.angle_deg)
+        else:
+            frame = camera.capture()
         frame.T_world_cam = rig.camera_pose(servo.angle_deg, T_world_base)
-        frame.meta = {**frame.meta, "servo_angle_deg": float(servo.angle_deg), "stop": k}
+        frame.meta = {
+            **frame.meta,
+            "servo_angle_deg": float(servo.angle_deg),
+            "stop": k,
+            "view": view,
+            **(meta or {}),
+        }
         frames.append(frame)
         truths.append(_ground_truth(camera))
-        if writer is not None:
+        if writer is not None and not replayed:
             writer.add(frame)
         if on_frame is not None:
             on_frame(k, frame)
     return frames, truths
+
+
+def _replayed_frame(camera: Any, frame: Frame, view: int, angle_deg: float) -> Frame:
+    """A frame of a resumed scan's capture session in place of view ``view``: checked to be
+    that view at that commanded angle, and passed through ``camera.replay_capture``."""
+    got_view = frame.meta.get("view")
+    got_angle = frame.meta.get("servo_angle_deg")
+    if got_view != view or got_angle is None or abs(float(got_angle) - angle_deg) > 1e-6:
+        raise ConfigError(
+            f"saved frame {view}: its meta says view {got_view} at {got_angle} deg, but the "
+            f"resumed scan is at view {view}, {angle_deg:g} deg: the frames/ capture belongs "
+            "to another scan. Fix: resume with the run's own config, or run again without "
+            "--resume (--overwrite)"
+        )
+    if hasattr(camera, "replay_capture"):
+        return camera.replay_capture(frame)
+    return frame
+
+
+def _replay_queue(replay: Sequence[Frame] | None) -> deque:
+    """The frames a resumed scan takes from its capture session, as a queue."""
+    return replay if isinstance(replay, deque) else deque(replay or ())
+
+
+def _check_replayed(queue: deque, taken: int) -> None:
+    """Refuse saved frames that the scan did not reach (a capture of a longer scan)."""
+    if queue:
+        raise ConfigError(
+            f"the capture session holds {len(queue)} frames more than the {taken} this scan "
+            "takes: it belongs to another scan. Fix: resume with the run's own config, or run "
+            "again without --resume (--overwrite)"
+        )
 
 
 # --------------------------------------------------------------------------------------------
@@ -530,6 +584,7 @@ def figure_scan(
     density_quantile: float = 0.02,
     smooth_iterations: int = 5,
     writer: Any = None,
+    replay: Sequence[Frame] | None = None,
 ) -> ScanResult:
     """The figure (object) scan: ``stops`` views at ``360 / stops`` deg around the object.
 
@@ -539,12 +594,23 @@ def figure_scan(
     crop box 0.26 x 0.26 x 0.2 m; statistical outlier removal (100 neighbours, 2.0 sigma);
     optional ICP of each view against the views before it (gated by ``icp_min_fitness`` and
     the largest plausible correction); Poisson (octree ``poisson_depth``) with density
-    trimming and ``smooth_iterations`` of Laplacian smoothing.
+    trimming and ``smooth_iterations`` of Laplacian smoothing. ``writer`` keeps every new
+    frame in a capture session; ``replay`` holds the frames a resumed scan already took
+    (:func:`capture_pan`).
     """
     timer = Timer()
+    queue = _replay_queue(replay)
     frames, truths = capture_pan(
-        camera, servo, rig, stops=stops, step_deg=360.0 / stops, settle_s=settle_s, writer=writer
+        camera,
+        servo,
+        rig,
+        stops=stops,
+        step_deg=360.0 / stops,
+        settle_s=settle_s,
+        writer=writer,
+        replay=queue,
     )
+    _check_replayed(queue, len(frames))
     with timer.stage("clouds"):
         clouds = [
             figure_frame_cloud(
@@ -654,6 +720,7 @@ def room_scan(
     tsdf_trunc_voxels: float = 4.0,
     T_world_base: np.ndarray | None = None,
     writer: Any = None,
+    replay: Sequence[Frame] | None = None,
 ) -> ScanResult:
     """The room scan: a full 360 deg pan at ``step_deg`` (10, 20 or 30 deg), pure yaw placement.
 
@@ -667,7 +734,9 @@ def room_scan(
     can be wrong) and gated; with ``icp_close_loop`` the last sector is also registered to the
     first and the residual yaw spread over the chain. The mesh: the study's screened Poisson of
     the fused cloud (``mesh_method="poisson"``) or a TSDF volume (``tsdf_voxel_m``,
-    ``tsdf_trunc_voxels``) of the frames at their final poses (``"tsdf"``).
+    ``tsdf_trunc_voxels``) of the frames at their final poses (``"tsdf"``). ``writer`` keeps
+    every new frame in a capture session; ``replay`` holds the frames a resumed scan already
+    took (:func:`capture_pan`).
     """
     check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
     if not 0 < step_deg <= 180:
@@ -676,6 +745,7 @@ def room_scan(
     if abs(stops * step_deg - 360.0) > 1e-6:
         raise ConfigError(f"step_deg={step_deg} does not divide 360 deg")
     timer = Timer()
+    queue = _replay_queue(replay)
     frames, truths = capture_pan(
         camera,
         servo,
@@ -685,7 +755,9 @@ def room_scan(
         settle_s=settle_s,
         T_world_base=T_world_base,
         writer=writer,
+        replay=queue,
     )
+    _check_replayed(queue, len(frames))
     # the pan axis passes through the base origin (the rig's radius offset turns about it)
     base = np.eye(4) if T_world_base is None else np.asarray(T_world_base)
     pan_axis = base[:3, 3]
@@ -831,6 +903,7 @@ def mobile_scan(
     tsdf_voxel_m: float = 0.02,
     tsdf_trunc_voxels: float = 4.0,
     writer: Any = None,
+    replay: Sequence[Frame] | None = None,
 ) -> ScanResult:
     """Hop and spin: ``stops`` panoramas ``hop_m`` apart along the rover's heading.
 
@@ -845,7 +918,9 @@ def mobile_scan(
     later stop registered against stop 0 does not inherit the errors in between. Finally
     the rover drives back to the start. The mesh: the study's Poisson of the fused cloud
     (``mesh_method="poisson"``) or a TSDF volume (``tsdf_voxel_m``, ``tsdf_trunc_voxels``) of
-    every frame at its final pose (``"tsdf"``).
+    every frame at its final pose (``"tsdf"``). ``writer`` keeps every new frame in a
+    capture session (meta: ``rover_stop`` and its odometry ``T_world_base``); ``replay`` holds
+    the frames a resumed scan already took (:func:`capture_pan`).
     """
     import open3d as o3d
 
@@ -864,25 +939,15 @@ def mobile_scan(
     uncertainty: list[float] = []
     sector_corr: list[np.ndarray] = []
     since_fix = 0.0
+    queue = _replay_queue(replay)
+    pan = dict(stops=pan_stops, step_deg=pan_step_deg, settle_s=settle_s, writer=writer)
     for s in range(stops):
-        if s > 0:
-            rover.forward(hop_m)
-            since_fix += hop_m
-        T_odo = np.asarray(rover.odometry(), dtype=np.float64)
-        odo_base.append(T_odo)
-        true_base.append(np.asarray(rover.true_pose()) if hasattr(rover, "true_pose") else None)
-        f_s, t_s = capture_pan(
-            camera,
-            servo,
-            rig,
-            stops=pan_stops,
-            step_deg=pan_step_deg,
-            settle_s=settle_s,
-            T_world_base=T_odo,
-            writer=writer,
+        since_fix += hop_m if s > 0 else 0.0
+        T_odo, T_true, f_s, t_s = _capture_stop(
+            camera, servo, rover, rig, s, hop_m, pan, queue, len(frames)
         )
-        servo.rotate(-pan_step_deg * (pan_stops - 1))  # unwind the cable
-        _settle(servo, settle_s)
+        odo_base.append(T_odo)
+        true_base.append(T_true)
         idx = list(range(len(frames), len(frames) + len(f_s)))
         frames += f_s
         truths += t_s
@@ -974,6 +1039,7 @@ def mobile_scan(
                 since = 0.0
             else:
                 notes.append(f"stop {s}: ICP rejected ({res.reason}); odometry kept")
+    _check_replayed(queue, len(frames))
     base_final = [corrections[s] @ odo_base[s] for s in range(stops)]
     if pose_graph and stops > 2 and any(r.accepted for r in icp_results):
         with timer.stage("pose_graph"):
@@ -1040,6 +1106,34 @@ def mobile_scan(
         extra,
         mesh_method,
     )
+
+
+def _capture_stop(camera, servo, rover, rig, s, hop_m, pan, queue, view_offset):
+    """Stop ``s`` of the mobile scan: drive ``hop_m`` (not before stop 0), read the odometry,
+    pan (:func:`capture_pan` with ``pan``'s keywords, frames from ``queue`` first) and
+    unwind the cable.
+
+    Returns
+    -------
+    T_odo : (4, 4) odometry base pose; T_true : true base pose or None; frames; ground truths
+    """
+    if s > 0:
+        rover.forward(hop_m)
+    T_odo = np.asarray(rover.odometry(), dtype=np.float64)
+    T_true = np.asarray(rover.true_pose()) if hasattr(rover, "true_pose") else None
+    frames, truths = capture_pan(
+        camera,
+        servo,
+        rig,
+        T_world_base=T_odo,
+        replay=queue,
+        view_offset=view_offset,
+        meta={"rover_stop": s, "T_world_base": T_odo.tolist()},
+        **pan,
+    )
+    servo.rotate(-pan["step_deg"] * (pan["stops"] - 1))  # unwind the cable
+    _settle(servo, pan["settle_s"])
+    return T_odo, T_true, frames, truths
 
 
 def _sector_refine(
@@ -1198,19 +1292,19 @@ def room_truth_samples(scene, n: int = 400_000, seed: int = 0):
 # They live in labkit.scan_experiments to keep this module about procedures.
 
 
-def run_figure_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+def run_figure_scan(config: dict[str, Any], out_dir: Path, **run_options: Any) -> dict[str, Any]:
     from labkit.scan_experiments import run_figure_scan as run
 
-    return run(config, out_dir)
+    return run(config, out_dir, **run_options)
 
 
-def run_room_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+def run_room_scan(config: dict[str, Any], out_dir: Path, **run_options: Any) -> dict[str, Any]:
     from labkit.scan_experiments import run_room_scan as run
 
-    return run(config, out_dir)
+    return run(config, out_dir, **run_options)
 
 
-def run_mobile_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
+def run_mobile_scan(config: dict[str, Any], out_dir: Path, **run_options: Any) -> dict[str, Any]:
     from labkit.scan_experiments import run_mobile_scan as run
 
-    return run(config, out_dir)
+    return run(config, out_dir, **run_options)
