@@ -3,9 +3,12 @@
 Commands
 --------
 reproduce [--quick] [--only NAME]      execute every notebook into reports/
-run EXPERIMENT [--quick] [--out DIR] [--overwrite] [--seed N] [--set key=value ...]
+run EXPERIMENT [--quick] [--out DIR] [--overwrite | --resume] [--seed N]
+    [--save-frames | --no-save-frames] [--set key=value ...]
                                         run one experiment into a run folder (metrics.json,
-                                        run.json); --set values in TOML syntax, type-checked
+                                        run.json); --set values in TOML syntax, type-checked;
+                                        scans keep their frames in DIR/frames, and --resume
+                                        continues a killed scan from its last frame
 datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
@@ -61,6 +64,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         seed=args.seed,
         overrides=overrides,
         overwrite=args.overwrite,
+        resume=args.resume,
+        save_frames=args.save_frames,
     )
     width = max(len(k) for k in metrics)
     for key in sorted(metrics):
@@ -151,6 +156,20 @@ def build_parser() -> argparse.ArgumentParser:
         "--overwrite",
         action="store_true",
         help="reuse a folder holding a previous run (its listed outputs are deleted first)",
+    )
+    e.add_argument(
+        "--resume",
+        action="store_true",
+        help="continue the killed or failed run in --out from its last completed view (the "
+        "scans: saved frames are read back, not captured again); same experiment, --quick, "
+        "--seed and --set as that run",
+    )
+    e.add_argument(
+        "--save-frames",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="keep a scan's raw frames in DIR/frames, one durable frame at a time (default: on "
+        "for the scans, which is what --resume reads back)",
     )
     e.add_argument(
         "--set",

@@ -27,6 +27,18 @@ effective config, the overrides, the seed, labkit's version and git commit, pack
 versions, start/end times (UTC), the status (``running``, ``ok`` or ``failed`` with the
 error) and every file the run wrote, with its size and SHA-256. Summaries (``run.json``,
 ``metrics.json``) are written atomically (:func:`atomic_write_text`).
+
+Resuming a scan
+---------------
+The scans (:data:`SCAN_EXPERIMENTS`) keep their raw frames in a capture session
+``DIR/frames`` (``save_frames``, on by default for every ``labkit run`` of a scan, on the twin
+as on real devices: each frame is durable before the next move; the notebooks' studies keep
+none). ``resume=True`` (``--resume``) continues a killed or failed run in ``DIR``: its
+``run.json`` must record the same experiment, effective config and seed; the saved frames are
+read back instead of captured, the devices are moved as the scan moved them and the twin's
+camera takes up its noise stream from each frame's ``sim_state``, so the remaining captures,
+and the metrics, are those of an uninterrupted run. On real hardware, put the pan head (and
+the rover) back at their start before resuming: the procedure replays the moves.
 """
 
 from __future__ import annotations
@@ -60,6 +72,10 @@ EXPERIMENTS: dict[str, str] = {
     "mobile-scan": "labkit.scans:run_mobile_scan",
     "depth-study": "labkit.depth.study:run_experiment",
 }
+
+#: experiments that keep their raw frames in ``DIR/frames`` and can be resumed from them:
+#: their functions take ``save_frames=`` and ``resume=`` keywords
+SCAN_EXPERIMENTS = ("figure-scan", "room-scan", "mobile-scan")
 
 
 def parse_value(text: str) -> Any:
@@ -477,6 +493,11 @@ class RunFolder:
         The effective config, the ``--set`` overrides and the seed, recorded as given.
     overwrite
         Reuse a folder that holds a previous run.
+    resume
+        Continue the run a kill or a fault left in the folder (status ``running`` or
+        ``failed``): its ``run.json`` must record the same experiment, config and seed (a
+        difference is refused, naming it); the files the earlier attempt wrote stay and are
+        listed as this run's outputs; ``attempts`` in ``run.json`` records each try.
     """
 
     RUN_JSON = "run.json"
@@ -490,9 +511,16 @@ class RunFolder:
         seed: int | None = None,
         *,
         overwrite: bool = False,
+        resume: bool = False,
     ) -> None:
+        if resume and overwrite:
+            raise ConfigError(
+                "--resume and --overwrite together: --resume continues the run in the folder, "
+                "--overwrite deletes it first; give one of them"
+            )
         self.out = Path(out_dir)
         self.overwrite = overwrite
+        self.resume = resume
         self.record: dict[str, Any] = {
             "experiment": experiment,
             "status": "running",
@@ -507,12 +535,15 @@ class RunFolder:
             "finished": None,
             "preexisting": [],
             "outputs": [],
+            "attempts": [],
         }
         self._before: dict[str, tuple[int, int]] = {}
 
     def prepare(self) -> RunFolder:
         """Check and claim the folder (see the class); call before any work."""
         out = check_out_dir(self.out)
+        if self.resume:
+            return self._prepare_resume()
         used = [n for n in (self.RUN_JSON, "metrics.json") if (out / n).is_file()]
         if used and not self.overwrite:
             raise ConfigError(
@@ -524,6 +555,59 @@ class RunFolder:
         self._before = _snapshot(out)
         self.record["preexisting"] = sorted(self._before)
         self.record["started"] = _utc_now()
+        self._write()
+        return self
+
+    def _previous_record(self) -> dict[str, Any]:
+        """The ``run.json`` of the run to resume (refused when missing or unreadable)."""
+        path = self.out / self.RUN_JSON
+        if not path.is_file():
+            raise ConfigError(
+                f"--resume: {self.out} holds no run ({self.RUN_JSON} is missing), so there is "
+                "nothing to continue; run without --resume (the same --out starts it)"
+            )
+        try:
+            previous = json.loads(path.read_text())
+            if not isinstance(previous, dict) or not isinstance(previous.get("config"), dict):
+                raise ValueError("not a run record with a config")
+        except (OSError, ValueError) as exc:
+            raise ConfigError(
+                f"--resume: {path} is unreadable ({exc}); cannot tell which run to continue. "
+                "Fix: run again with --overwrite"
+            ) from exc
+        return previous
+
+    def _prepare_resume(self) -> RunFolder:
+        """Claim a folder whose run is to be continued (see the class)."""
+        previous = self._previous_record()
+        path = self.out / self.RUN_JSON
+        mine = json.loads(json.dumps(self.record, default=str))
+        for key in ("experiment", "seed"):
+            if previous.get(key) != mine[key]:
+                raise ConfigError(
+                    f"--resume: {path} records {key} {previous.get(key)!r}, this run has "
+                    f"{mine[key]!r}; resume with the run's own {key} (or --overwrite)"
+                )
+        old, new = previous["config"], mine["config"]
+        diff = sorted(k for k in set(old) | set(new) if old.get(k, "<missing>") != new.get(k))
+        if diff:
+            shown = ", ".join(f"{k}: {old.get(k)!r} -> {new.get(k)!r}" for k in diff[:5])
+            raise ConfigError(
+                f"--resume: the config differs from the one {path} records ({shown}); resume "
+                "with the same --quick / --set values (or --overwrite to start again)"
+            )
+        if previous.get("status") == "ok":
+            raise ConfigError(
+                f"--resume: the run in {self.out} finished (status ok); there is nothing to "
+                "resume. Give another --out, or --overwrite to run it again"
+            )
+        kept = set(previous.get("preexisting") or [])
+        self._before = {k: v for k, v in _snapshot(self.out).items() if k in kept}
+        attempts = list(previous.get("attempts") or [])
+        attempts.append({k: previous.get(k) for k in ("started", "finished", "status", "error")})
+        self.record.update(
+            preexisting=sorted(kept), attempts=attempts, started=_utc_now(), resumed=True
+        )
         self._write()
         return self
 
@@ -584,20 +668,62 @@ def run_experiment(
     seed: int = 0,
     overrides: dict[str, Any] | None = None,
     overwrite: bool = False,
+    resume: bool = False,
+    save_frames: bool | None = None,
 ) -> dict[str, Any]:
     """Run one experiment end to end into the run folder ``out_dir`` (:class:`RunFolder`):
     ``metrics.json`` and ``run.json``. The config and the folder are checked before any
-    work; a folder holding a previous run is refused unless ``overwrite``."""
+    work; a folder holding a previous run is refused unless ``overwrite``.
+
+    Parameters
+    ----------
+    resume
+        Continue the killed or failed run in ``out_dir`` (:class:`RunFolder`); a scan
+        (:data:`SCAN_EXPERIMENTS`) reads the frames it already took back from
+        ``out_dir/frames`` instead of capturing them again, and on the simulated rig gives
+        the metrics of an uninterrupted run.
+    save_frames
+        Keep a scan's raw frames in ``out_dir/frames`` (a capture session, one frame durable
+        on disk before the next move); ``None``: on for the scans (so that any run can be
+        resumed), which is the only place it means anything. Recorded in ``run.json``.
+    """
     out_dir = Path(out_dir)
     func = resolve(name)
+    options = _run_options(name, resume, save_frames)
     config = load_config(name, overrides, quick=quick, seed=seed)
-    folder = RunFolder(out_dir, name, config, overrides, int(seed), overwrite=overwrite)
+    folder = RunFolder(
+        out_dir, name, config, overrides, int(seed), overwrite=overwrite, resume=resume
+    )
+    folder.record["save_frames"] = options.get("save_frames")
     with folder:
         t0 = time.perf_counter()
-        metrics = dict(func(config, out_dir))
+        metrics = dict(func(config, out_dir, **options))
         metrics.setdefault("experiment", name)
         metrics.setdefault("quick", bool(quick))
         metrics.setdefault("seed", int(seed))
         metrics.setdefault("time_total_s", time.perf_counter() - t0)
         write_metrics(out_dir, metrics)
     return metrics
+
+
+def _run_options(name: str, resume: bool, save_frames: bool | None) -> dict[str, Any]:
+    """The ``save_frames`` / ``resume`` keywords of experiment ``name``'s function (scans
+    only; another experiment given either is refused, naming it)."""
+    if name not in SCAN_EXPERIMENTS:
+        if resume:
+            raise ConfigError(
+                f"--resume: experiment {name!r} keeps no frames to resume from; only the scans "
+                f"({', '.join(SCAN_EXPERIMENTS)}) can be resumed. Run it again with --overwrite"
+            )
+        if save_frames:
+            raise ConfigError(
+                f"--save-frames: experiment {name!r} captures no frames; only the scans "
+                f"({', '.join(SCAN_EXPERIMENTS)}) keep them. Drop --save-frames"
+            )
+        return {}
+    if resume and save_frames is False:
+        raise ConfigError(
+            "--resume with --no-save-frames: a resumed scan appends its new frames to the "
+            "run's capture session; drop --no-save-frames"
+        )
+    return {"save_frames": True if save_frames is None else bool(save_frames), "resume": resume}

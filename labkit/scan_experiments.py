@@ -8,6 +8,7 @@ blocks stage by stage.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 from collections.abc import Sequence
@@ -38,6 +39,8 @@ __all__ = [
     "fragments",
     "plot_views",
     "render_clouds",
+    "FRAMES_DIR",
+    "scan_frames",
     "run_figure_scan",
     "run_room_scan",
     "run_mobile_scan",
@@ -557,17 +560,80 @@ def _config_kwargs(config: dict[str, Any], func) -> dict[str, Any]:
     }
 
 
-def figure_scan_sim(config: dict[str, Any], scene=None) -> tuple[scans.ScanResult, Any, Any]:
-    """Run the figure scan of a config on the simulated rig; returns result, rig, scene."""
+#: where a scan run keeps its raw frames, inside the run folder
+FRAMES_DIR = "frames"
+
+
+@contextlib.contextmanager
+def scan_frames(
+    out_dir: Path, experiment: str, config: dict[str, Any], *, save_frames: bool, resume: bool
+):
+    """The capture session of a scan run: ``out_dir/frames`` (:class:`labkit.io.CaptureWriter`).
+
+    Parameters
+    ----------
+    out_dir : the run folder
+    experiment, config : recorded in the session's meta (experiment, seed, quick)
+    save_frames : keep every frame the scan captures in the session
+    resume : continue the session a killed run left: its complete frames are read back
+        (:func:`labkit.io.read_capture`, checksums verified) for the scan to replay, and the
+        scan's new frames are appended after them
+
+    Yields
+    ------
+    dict with ``writer`` (a CaptureWriter or None) and ``replay`` (the saved frames, a list)
+    for the ``scans.*_scan`` procedures
+
+    Raises
+    ------
+    ConfigError
+        ``resume`` without a capture session in ``out_dir/frames``.
+    """
+    from labkit import io
+
+    folder = Path(out_dir) / FRAMES_DIR
+    if not (save_frames or resume):
+        yield {"writer": None, "replay": []}
+        return
+    if resume and not io.is_capture(folder):
+        raise ConfigError(
+            f"--resume: {folder} holds no capture session, so there is nothing to resume from "
+            "(the run kept no frames: it ran with --no-save-frames or died before its first "
+            "frame). Fix: run again with --overwrite"
+        )
+    meta = (
+        None
+        if resume
+        else {"experiment": experiment, "seed": config.get("seed"), "quick": config.get("quick")}
+    )
+    with io.CaptureWriter(folder, meta=meta, resume=resume) as writer:
+        replay = list(io.read_capture(folder)) if resume else []
+        yield {"writer": writer, "replay": replay}
+
+
+def figure_scan_sim(
+    config: dict[str, Any], scene=None, **capture: Any
+) -> tuple[scans.ScanResult, Any, Any]:
+    """Run the figure scan of a config on the simulated rig; returns result, rig, scene.
+    ``capture``: ``writer`` / ``replay`` of :func:`labkit.scans.figure_scan`."""
     sim = make_figure_rig(config, scene)
     with sim:
-        result = scans.figure_scan(sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "figure"))
+        result = scans.figure_scan(
+            sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "figure"), **capture
+        )
     return result, sim, sim.scene
 
 
-def run_figure_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
-    """Experiment 1: the figure scan on the simulated rig, measured against ground truth."""
-    result, sim, scene = figure_scan_sim(config)
+def run_figure_scan(
+    config: dict[str, Any], out_dir: Path, *, save_frames: bool = False, resume: bool = False
+) -> dict[str, Any]:
+    """Experiment 1: the figure scan on the simulated rig, measured against ground truth.
+    ``save_frames`` keeps the raw frames in ``out_dir/frames``; ``resume`` continues a killed
+    run from them (:func:`scan_frames`)."""
+    with scan_frames(
+        out_dir, "figure-scan", config, save_frames=save_frames, resume=resume
+    ) as capture:
+        result, sim, scene = figure_scan_sim(config, **capture)
     truth = figure_truth(
         scene,
         sim.camera.true_rig,
@@ -582,33 +648,49 @@ def run_figure_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     return {"object": config["object"], **m}
 
 
-def room_scan_sim(config: dict[str, Any], scene=None):
+def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
+    """Run the room scan of a config on the simulated rig; returns result, rig, scene.
+    ``capture``: ``writer`` / ``replay`` of :func:`labkit.scans.room_scan`."""
     sim = make_room_rig(config, scene)
     with sim:
-        result = scans.room_scan(sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "room"))
+        result = scans.room_scan(
+            sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "room"), **capture
+        )
     return result, sim, sim.scene
 
 
-def run_room_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
-    """Experiment 2: the 360 deg room scan on the spot."""
-    result, _, scene = room_scan_sim(config)
+def run_room_scan(
+    config: dict[str, Any], out_dir: Path, *, save_frames: bool = False, resume: bool = False
+) -> dict[str, Any]:
+    """Experiment 2: the 360 deg room scan on the spot (``save_frames``, ``resume``: as
+    :func:`run_figure_scan`)."""
+    with scan_frames(out_dir, "room-scan", config, save_frames=save_frames, resume=resume) as c:
+        result, _, scene = room_scan_sim(config, **c)
     m = room_metrics(result, scene, config)
     _write_outputs(result, out_dir, "room", "top")
     return {"step_deg": config["step_deg"], **m}
 
 
-def mobile_scan_sim(config: dict[str, Any], scene=None):
+def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
+    """Run the mobile scan of a config on the simulated rig; returns result, rig, scene.
+    ``capture``: ``writer`` / ``replay`` of :func:`labkit.scans.mobile_scan`."""
     sim = make_mobile_rig(config, scene)
     with sim:
         result = scans.mobile_scan(
-            sim.camera, sim.servo, sim.rover, sim.rig, **scan_kwargs(config, "mobile")
+            sim.camera, sim.servo, sim.rover, sim.rig, **scan_kwargs(config, "mobile"), **capture
         )
     return result, sim, sim.scene
 
 
-def run_mobile_scan(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
-    """Experiment 3: hop and spin, measured against ground truth."""
-    result, _, scene = mobile_scan_sim(config)
+def run_mobile_scan(
+    config: dict[str, Any], out_dir: Path, *, save_frames: bool = False, resume: bool = False
+) -> dict[str, Any]:
+    """Experiment 3: hop and spin, measured against ground truth (``save_frames``,
+    ``resume``: as :func:`run_figure_scan`)."""
+    with scan_frames(
+        out_dir, "mobile-scan", config, save_frames=save_frames, resume=resume
+    ) as capture:
+        result, _, scene = mobile_scan_sim(config, **capture)
     m = mobile_metrics(result, scene, config)
     _write_outputs(result, out_dir, "mobile", "top")
     (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
