@@ -325,7 +325,7 @@ def load_calibration(
         return _calibration_from(p, data, width, height)
     except (DataFormatError, ConfigError):
         raise
-    except (ValueError, TypeError, IndexError) as exc:
+    except (ValueError, TypeError, IndexError, OverflowError) as exc:
         raise DataFormatError(
             f"{p}: not a usable calibration ({type(exc).__name__}: {exc}). Fix: write it "
             "again with labkit.io.save_calibration or run the calibration again"
@@ -365,7 +365,7 @@ def read_open3d_intrinsics(path: PathLike) -> Intrinsics:
         d = json.loads(_read_text(p))
         m = np.asarray(d["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
         return Intrinsics.from_opencv(m, None, int(d["width"]), int(d["height"]))
-    except (KeyError, ValueError, TypeError, IndexError) as exc:
+    except (KeyError, ValueError, TypeError, IndexError, OverflowError) as exc:
         raise DataFormatError(
             f"{p}: not an Open3D camera intrinsic JSON ({type(exc).__name__}: {exc}). Fix: "
             "write it with labkit.io.write_open3d_intrinsics or Open3D"
@@ -1041,7 +1041,7 @@ def _read_manifest_lines(mpath: Path) -> CaptureManifest:
         meta = header.get("meta") or {}
         if not (scale > 0 and np.isfinite(scale)) or not isinstance(meta, dict):
             raise ValueError("depth_scale must be a finite number > 0 and meta a dict")
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+    except (ValueError, KeyError, TypeError, RecursionError, OverflowError) as exc:
         raise DataFormatError(
             f"{mpath}:1: not a labkit capture manifest ({exc}). Fix: point at a folder that "
             "CaptureWriter wrote"
@@ -1073,7 +1073,7 @@ def _read_manifest_v1(mpath: Path) -> CaptureManifest:
             raise ValueError("depth_scale must be a finite number > 0 and meta a dict")
         if not all(isinstance(f, dict) for f in frames):
             raise ValueError("every frame must be a JSON object")
-    except (ValueError, KeyError, TypeError, AttributeError, RecursionError) as exc:
+    except (ValueError, KeyError, TypeError, AttributeError, RecursionError, OverflowError) as exc:
         raise DataFormatError(f"{mpath}: not a labkit capture manifest ({exc})") from exc
     fmt = str(m.get("format", "labkit-capture/1"))
     return CaptureManifest(mpath, fmt, scale, meta, frames, len(text.encode()))
@@ -1156,7 +1156,7 @@ def read_capture(folder: PathLike, *, verify: bool = True) -> Iterator[Frame]:
             frame = _capture_frame(folder, m, i, entry, verify)
         except LabkitError:
             raise
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError, OverflowError) as exc:
             raise DataFormatError(
                 f"{m.path}: frame {i} is not a valid record ({type(exc).__name__}: {exc}). "
                 f"Fix: restore the manifest from a copy of the session (the {i} frames "
@@ -1184,10 +1184,13 @@ def _capture_frame(
     meta = entry.get("meta", {})
     if not isinstance(meta, dict):
         raise TypeError(f"meta is a {type(meta).__name__}, not an object")
+    intr = Intrinsics.from_dict(entry["intrinsics"])
+    if not np.all(np.isfinite(intr.dist)):
+        raise ValueError(f"the intrinsics' distortion {list(intr.dist)} is not finite")
     return Frame(
         rgb=rgb,
         depth=depth,
-        intrinsics=Intrinsics.from_dict(entry["intrinsics"]),
+        intrinsics=intr,
         T_world_cam=T,
         timestamp=timestamp,
         meta=meta,

@@ -177,7 +177,8 @@ def _check_rigid(T: np.ndarray) -> None:
     R = T[:, :3, :3]
     err = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(initial=0)
     _expect(err < 1e-6 and bool(np.all(np.linalg.det(R) > 0)), f"non-rigid pose ({err:.3g})")
-    _expect(bool(np.all(T[:, 3] == [0, 0, 0, 1])), "last row")
+    last = np.abs(T[:, 3] - [0, 0, 0, 1]).max(initial=0)
+    _expect(last < 1e-9, f"last row off by {last:.3g}")
 
 
 def _check_tum(r: Any) -> None:

@@ -74,7 +74,8 @@ def run_reader(name: str, cases: int, seed: int) -> tuple[dict[str, int], list[d
         while start < cases:
             cmd = [sys.executable, __file__, "--worker", name, "--start", str(start),
                    "--stop", str(cases), "--seed", str(seed), "--status", str(status)]  # fmt: skip
-            res = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO)
+            res = subprocess.run(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+                                 text=True, errors="replace", cwd=REPO)  # fmt: skip
             for line in res.stdout.splitlines():
                 if not line.startswith("{"):
                     continue
