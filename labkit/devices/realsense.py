@@ -191,7 +191,14 @@ class _PlaybackReader:
             by_sensor: dict[int, tuple[Any, list[Any]]] = {}
             for sensor, sp in chosen.values():
                 by_sensor.setdefault(id(sensor), (sensor, []))[1].append(sp)
-            for sensor, profiles in by_sensor.values():
+            # the depth sensor last: librealsense reads one item of the file when the first
+            # sensor starts, even paused, and resume() then skips the frame after the last one
+            # it published; a depth frame read then (the first item of a D4xx recording) made
+            # resume() skip the colour frame (7 of 40 plays of the sample bag under load). With
+            # the depth sensor not yet started, that frame is dropped unpublished and resume()
+            # replays the file from its start.
+            order = sorted(by_sensor.values(), key=lambda sp: sp[0] == self.depth_sensor)
+            for sensor, profiles in order:
                 sensor.open(profiles)
                 self._started.append(sensor)
                 sensor.start(self._on_frame)
