@@ -26,7 +26,7 @@ import numpy as np
 import pytest
 
 from labkit import io
-from labkit.camera import Frame, Intrinsics
+from labkit.camera import POSE_TOLERANCE, Frame, Intrinsics
 from labkit.errors import LabkitError
 
 FUZZ_EXAMPLES = 40
@@ -172,11 +172,12 @@ def _check_intrinsics(k: Any) -> None:
     _expect(all(np.isfinite(vals)) and k.fx > 0 and k.width > 0 and k.height > 0, "intrinsics")
 
 
-def _check_rigid(T: np.ndarray) -> None:
+def _check_rigid(T: np.ndarray, tol: float = 1e-6) -> None:
+    """Rigid poses: trajectory readers project onto rotations (1e-6); a Frame allows 1e-5."""
     _expect(T.ndim == 3 and T.shape[1:] == (4, 4) and bool(np.all(np.isfinite(T))), "poses")
     R = T[:, :3, :3]
     err = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max(initial=0)
-    _expect(err < 1e-6 and bool(np.all(np.linalg.det(R) > 0)), f"non-rigid pose ({err:.3g})")
+    _expect(err < tol and bool(np.all(np.linalg.det(R) > 0)), f"non-rigid pose ({err:.3g})")
     last = np.abs(T[:, 3] - [0, 0, 0, 1]).max(initial=0)
     _expect(last < 1e-9, f"last row off by {last:.3g}")
 
@@ -215,7 +216,7 @@ def _check_capture(frames: Any) -> None:
         if f.rgb is not None:
             _check_color(f.rgb)
         _check_intrinsics(f.intrinsics)
-        _check_rigid(np.asarray(f.T_world_cam)[None])
+        _check_rigid(np.asarray(f.T_world_cam)[None], tol=POSE_TOLERANCE)  # what a Frame allows
         _expect(np.isfinite(f.timestamp), "timestamp")
 
 
