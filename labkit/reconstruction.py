@@ -132,7 +132,7 @@ class ReconstructionParams:
     motion_model: str = "static"
     icp_points: int = 6000
     voxel_m: float | None = None
-    icp_schedule: tuple[tuple[float, int], ...] = ((4.0, 10), (2.0, 10), (1.0, 10))
+    icp_schedule: tuple[tuple[float, int], ...] = ((4.0, 10), (1.5, 10))
     normals_radius_voxels: float = 3.0
     normals_max_nn: int = 30
     min_fitness: float = 0.3
