@@ -34,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from labkit.camera import Frame, Intrinsics, invert, pixel_rays
+from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
 from labkit.registration import IcpResult, correction_size, pose_graph, refine_schedule
 
@@ -767,6 +768,7 @@ def detect_loop_closures(
     return edges
 
 
+@single_threaded  # the information matrices are order-dependent reductions
 def optimize_trajectory(
     odometry: OdometryResult,
     loop_edges: Sequence[LoopEdge],
