@@ -8,6 +8,7 @@ depth maps ``(H, W) float32`` metres with 0 marking invalid pixels, poses as 4x4
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 import warnings
 from collections.abc import Sequence
@@ -318,12 +319,26 @@ class Frame:
 def pixel_rays(intrinsics: Intrinsics, stride: int = 1) -> np.ndarray:
     """Normalised image coordinates of every pixel centre.
 
+    Cached per ``(intrinsics, stride)``: undistorting every pixel is done once per camera,
+    not once per frame.
+
     Returns
     -------
-    (H', W', 2) float64
+    (H', W', 2) float64, read-only
         ``(x/z, y/z)`` of the ray through each pixel (distortion removed when the intrinsics
         have any), for rows and columns ``0, stride, 2*stride, ...``.
     """
+    return _pixel_rays(intrinsics, int(stride))
+
+
+@functools.lru_cache(maxsize=16)
+def _pixel_rays(intrinsics: Intrinsics, stride: int) -> np.ndarray:
+    rays = _compute_pixel_rays(intrinsics, stride)
+    rays.setflags(write=False)
+    return rays
+
+
+def _compute_pixel_rays(intrinsics: Intrinsics, stride: int) -> np.ndarray:
     us = np.arange(0, intrinsics.width, stride, dtype=np.float64)
     vs = np.arange(0, intrinsics.height, stride, dtype=np.float64)
     uu, vv = np.meshgrid(us, vs)

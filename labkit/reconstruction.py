@@ -33,7 +33,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, invert, pixel_rays
+from labkit.camera import Frame, Intrinsics, backproject, invert
 from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
 from labkit.registration import IcpResult, correction_size, pose_graph, refine_schedule
@@ -235,31 +235,15 @@ def scene_depth(frame: Frame, depth_max_m: float | None = None) -> float:
     return float(np.median(d))
 
 
-_RAYS: dict[tuple[Intrinsics, int], np.ndarray] = {}
-
-
-def _rays(intrinsics: Intrinsics, stride: int) -> np.ndarray:
-    key = (intrinsics, stride)
-    if key not in _RAYS:
-        if len(_RAYS) > 8:
-            _RAYS.clear()
-        _RAYS[key] = pixel_rays(intrinsics, stride)
-    return _RAYS[key]
-
-
 def _camera_points(frame: Frame, depth_min: float, depth_max: float, stride: int = 1):
     """Camera-frame points (float64) and colours (float64 in [0, 1] or None) of valid pixels."""
-    z = frame.depth[::stride, ::stride]
-    valid = (z > depth_min) & (z <= depth_max)
-    rays = _rays(frame.intrinsics, stride)[valid]
-    zz = z[valid].astype(np.float64)
-    pts = np.empty((zz.size, 3))
-    pts[:, :2] = rays * zz[:, None]
-    pts[:, 2] = zz
-    cols = None
-    if frame.rgb is not None:
-        cols = frame.rgb[::stride, ::stride][valid].astype(np.float64) / 255.0
-    return pts, cols
+    # the bounds at the depth map's own (float32) precision: a pixel exactly at depth_min
+    # stays out
+    pts, cols, _ = backproject(
+        frame.depth, frame.intrinsics, frame.rgb, stride=stride,
+        depth_min=np.float32(depth_min), depth_max=np.float32(depth_max),
+    )
+    return pts, None if cols is None else cols.astype(np.float64) / 255.0
 
 
 def choose_voxel(frame: Frame, points: int = 6000, *, depth_max_m: float = 4.0) -> float:
