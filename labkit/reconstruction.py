@@ -61,6 +61,8 @@ log = logging.getLogger(__name__)
 
 ODOMETRY_METHODS = ("icp", "hybrid", "given")
 MOTION_MODELS = ("static", "constant_velocity")
+#: settings that are None unless given (then derived from the scene or the camera)
+_DERIVED = ("voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -175,9 +177,7 @@ class ReconstructionParams:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
                 raise ConfigError(f"reconstruction {name}={value!r}: must be a positive number")
-        for name in (
-            "voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg"
-        ):
+        for name in _DERIVED:
             value = getattr(self, name)
             if value is not None and not (isinstance(value, (int, float)) and value > 0):
                 raise ConfigError(f"reconstruction {name}={value!r}: a positive length or None")
@@ -207,9 +207,7 @@ class ReconstructionParams:
         if unknown:
             raise ConfigError(f"unknown reconstruction settings {unknown}; known: {sorted(names)}")
         values = dict(config)
-        for key in (
-            "voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg"
-        ):
+        for key in _DERIVED:
             if values.get(key) in (0, 0.0, "auto", "none", ""):
                 values[key] = None
         if "icp_schedule" in values:
@@ -614,7 +612,6 @@ def run_odometry(
     t0 = time.perf_counter()
     tracker = None
     t_cb = 0.0
-    use_color = False
     if total is None and hasattr(frames, "__len__"):
         total = len(frames)  # type: ignore[arg-type]
     for i, frame in enumerate(_progress(frames, total, "odometry", progress)):
@@ -639,7 +636,6 @@ def run_odometry(
             depth_max_m=p.depth_max_m,
             normals_radius_voxels=p.normals_radius_voxels,
             normals_max_nn=p.normals_max_nn,
-            use_color=use_color,
         )
         T = tracker.step(frame, prepared)
         if on_frame is not None and tracker.stats[-1][0]:
