@@ -41,26 +41,14 @@ def _default_sequence() -> Path:
 
 
 def labkit_pipeline(frames, params):
-    from labkit.fusion import TsdfVolume
-    from labkit.reconstruction import run_odometry
+    """``labkit.reconstruction.reconstruct`` without loop closure: odometry with every frame
+    streamed into the TSDF, the stage this benchmark times."""
+    import dataclasses
 
-    state = {}
+    from labkit.reconstruction import reconstruct
 
-    def on_scale(voxel_m, depth_m):
-        state["vol"] = TsdfVolume(
-            params.tsdf_voxel_m or 0.5 * voxel_m,
-            trunc_voxels=params.tsdf_trunc_voxels,
-            depth_max_m=params.depth_max_m,
-        )
-
-    def on_frame(frame, T):
-        state["vol"].integrate(frame, T)
-
-    t0 = time.perf_counter()
-    odo = run_odometry(frames, params, on_frame=on_frame, on_scale=on_scale, progress=False)
-    elapsed = time.perf_counter() - t0
-    mesh = state["vol"].mesh()
-    return odo.poses, elapsed, len(mesh.vertices), state["vol"].voxel_m
+    rec = reconstruct(frames, dataclasses.replace(params, loop_closure=False), progress=False)
+    return rec.poses, rec.timings["total"], len(rec.mesh().vertices), rec.volume.voxel_m
 
 
 def open3d_pipeline(frames, voxel_m, depth_max_m):
