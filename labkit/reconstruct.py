@@ -95,15 +95,14 @@ def write_outputs(rec: Reconstruction, sequence, out_dir: Path) -> dict[str, Any
     gt = getattr(sequence, "ground_truth", None)
     valid = getattr(sequence, "gt_valid", None)
     metrics["ground_truth_frames"] = int(np.count_nonzero(valid)) if gt is not None else 0
-    if gt is not None and np.count_nonzero(valid) >= 3:
-        gt_arr = np.where(np.asarray(valid)[:, None, None], gt, np.eye(4))
-        final = trajectory_errors(rec.poses, gt_arr, valid=valid)
-        odo = trajectory_errors(rec.odometry.poses, gt_arr, valid=valid)
+    if gt is None or np.count_nonzero(valid) < 3:
+        gt = None
+    else:  # frames without ground truth (NaN rows) are left out through ``valid``
+        final = trajectory_errors(rec.poses, gt, valid=valid)
+        odo = trajectory_errors(rec.odometry.poses, gt, valid=valid)
         metrics.update(final)
         kept = ("ate", "rpe_trans", "rpe_rot")
         metrics.update({f"odometry_{k}": v for k, v in odo.items() if k.startswith(kept)})
-    else:
-        gt_arr = None
     title = f"{Path(str(sequence.path)).name}: {len(rec.poses)} frames"
     if "ate_rmse_m" in metrics:
         title += f", ATE {1000 * metrics['ate_rmse_m']:.1f} mm"
@@ -112,7 +111,7 @@ def write_outputs(rec: Reconstruction, sequence, out_dir: Path) -> dict[str, Any
     from labkit.plots import plot_trajectory
 
     fig = plot_trajectory(
-        rec.poses, gt_arr, valid=valid, path=out_dir / "trajectory.png", title=title
+        rec.poses, gt, valid=valid, path=out_dir / "trajectory.png", title=title
     )
     plt.close(fig)
     write_metrics(out_dir, metrics)

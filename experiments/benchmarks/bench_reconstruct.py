@@ -147,9 +147,7 @@ def main() -> None:
         seq = open_sequence(args.sequence or _default_sequence(), max_frames=args.frames or None)
         frames = list(seq)
         valid = seq.gt_valid
-        gt = np.where(valid[:, None, None], seq.ground_truth, np.eye(4)) if (
-            seq.has_ground_truth
-        ) else None
+        gt = seq.ground_truth  # NaN rows where gt_valid is False, left out by valid
         print(f"{seq.describe()}; {os.cpu_count()} CPUs")
     params = ReconstructionParams()
     lk_best = o3_best = float("inf")
