@@ -31,6 +31,7 @@ __all__ = [
     "make_pose",
     "compose",
     "invert",
+    "look_at",
     "rotation",
     "rot_x",
     "rot_y",
@@ -685,6 +686,47 @@ def compose(*Ts: np.ndarray) -> np.ndarray:
     for T in Ts:
         out = out @ np.asarray(T, dtype=np.float64)
     return out
+
+
+def look_at(
+    eye: Sequence[float] | np.ndarray,
+    target: Sequence[float] | np.ndarray,
+    up: Sequence[float] | np.ndarray = (0.0, 0.0, 1.0),
+) -> np.ndarray:
+    """``T_world_cam`` of an OpenCV camera at ``eye`` whose optical axis (z) passes through
+    ``target``, with zero roll about ``up``: the camera's x axis (right) is ``z x up``,
+    normalised, so perpendicular to ``up`` (horizontal for the default world z up, the
+    convention of :mod:`labkit.rig`'s zero-roll cameras), and y (down) is ``z x x``.
+
+    The one look-at of labkit (``labkit.sim.look_at`` and ``labkit.rig.look_at`` are this
+    function).
+
+    Parameters
+    ----------
+    eye, target : (3,) float, metres, world frame
+    up : (3,) float, world up (default +z)
+
+    Returns
+    -------
+    (4, 4) float64 ``T_world_cam``
+
+    Raises
+    ------
+    ConfigError
+        When ``eye`` and ``target`` coincide, or the viewing direction is parallel to ``up``
+        (straight up or down for the default ``up``: the roll is undefined).
+    """
+    eye, target, up = (np.asarray(v, dtype=np.float64).ravel() for v in (eye, target, up))
+    z = target - eye
+    if np.linalg.norm(z) == 0:
+        raise ConfigError("look_at: eye and target coincide")
+    z /= np.linalg.norm(z)
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-9:
+        raise ConfigError("look_at: viewing direction is parallel to up; pass another up")
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    return make_pose(np.stack([x, y, z], axis=1), eye)
 
 
 def invert(T: np.ndarray) -> np.ndarray:

@@ -17,6 +17,10 @@ the floor, from +x towards +y (counter-clockwise seen from above), as
 :func:`labkit.camera.yaw_of` measures it; a *tilt* is the angle of the optical axis below the
 horizontal (positive looks down).
 
+Every rig has the same two pose methods, angle first and base pose second:
+``T_world_cam(angle_deg, T_world_base=None)`` and ``camera_pose(angle_deg, T_world_base=None)``
+(the :class:`labkit.devices.Rig` protocol the scan procedures use).
+
 The same rig object turns a *commanded* angle / odometry pose into the pose the rig believes,
 and a *true* angle / pose into the true camera pose; the simulator (:mod:`labkit.devices.sim`)
 calls it both ways.
@@ -26,11 +30,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
 
 import numpy as np
 
-from labkit.camera import compose, make_pose, rot_z
+from labkit.camera import compose, look_at, make_pose, rot_z  # look_at: re-exported
 from labkit.errors import ConfigError
 
 __all__ = [
@@ -108,30 +111,6 @@ def camera_rotation(yaw_rad: float, tilt_rad: float = 0.0) -> np.ndarray:
     x = np.array([sy, -cy, 0.0])  # right: forward x up, normalised (horizontal)
     y = np.cross(z, x)  # down
     return np.stack([x, y, z], axis=1)
-
-
-def look_at(
-    position: Sequence[float] | np.ndarray,
-    target: Sequence[float] | np.ndarray,
-) -> np.ndarray:
-    """Camera pose at ``position`` with its optical axis through ``target`` and zero roll.
-
-    Parameters
-    ----------
-    position, target : (3,) float, metres, world frame
-
-    Returns
-    -------
-    (4, 4) float64 ``T_world_cam``
-    """
-    p = np.asarray(position, dtype=np.float64).ravel()
-    d = np.asarray(target, dtype=np.float64).ravel() - p
-    horiz = math.hypot(d[0], d[1])
-    if horiz < 1e-12:
-        raise ConfigError("look_at: target is straight above/below the camera; yaw undefined")
-    yaw = math.atan2(d[1], d[0])
-    tilt = math.atan2(-d[2], horiz)
-    return make_pose(camera_rotation(yaw, tilt), p)
 
 
 def base_pose(x_m: float = 0.0, y_m: float = 0.0, yaw_deg: float = 0.0) -> np.ndarray:
@@ -252,18 +231,9 @@ class TurntableRig:
         """Camera azimuth about the object for a servo angle (digital angle + phase), degrees."""
         return digital_angle_deg(servo_angle_deg) + self.phase_deg
 
-    def T_world_cam(self, servo_angle_deg: float) -> np.ndarray:
-        """Camera pose for an (accumulated) servo angle.
-
-        Parameters
-        ----------
-        servo_angle_deg : float, degrees
-            Servo angle; the azimuth is ``360 - servo_angle_deg + phase_deg``.
-
-        Returns
-        -------
-        (4, 4) float64 ``T_world_cam``
-        """
+    def T_base_cam(self, servo_angle_deg: float) -> np.ndarray:
+        """Camera pose in the turntable's frame (the world: the object at the origin) for an
+        (accumulated) servo angle; the azimuth is ``360 - servo_angle_deg + phase_deg``."""
         phi = math.radians(self.azimuth_deg(_finite("servo_angle_deg", servo_angle_deg)))
         e_r = np.array([math.cos(phi), math.sin(phi), 0.0])
         e_t = np.array([-math.sin(phi), math.cos(phi), 0.0])
@@ -272,11 +242,34 @@ class TurntableRig:
         R = camera_rotation(yaw, math.radians(self.effective_tilt_deg))
         return make_pose(R, p)
 
+    def T_world_cam(
+        self, servo_angle_deg: float, T_world_base: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Camera pose for an (accumulated) servo angle.
+
+        Same argument order as every rig's ``T_world_cam``: angle first, base pose second.
+
+        Parameters
+        ----------
+        servo_angle_deg : float, degrees
+            Servo angle; the azimuth is ``360 - servo_angle_deg + phase_deg``.
+        T_world_base : (4, 4) float, optional
+            Pose of the turntable's frame in the world (None: identity, the object at the
+            world origin).
+
+        Returns
+        -------
+        (4, 4) float64 ``T_world_cam``
+        """
+        T = self.T_base_cam(servo_angle_deg)
+        return T if T_world_base is None else compose(_base(T_world_base), T)
+
     def camera_pose(
         self, pan_angle_deg: float = 0.0, T_world_base: np.ndarray | None = None
     ) -> np.ndarray:
-        """Uniform rig interface: the servo angle is the pan angle; the base must be identity."""
-        return compose(_base(T_world_base), self.T_world_cam(pan_angle_deg))
+        """Uniform rig interface (:class:`labkit.devices.Rig`): the servo angle is the pan
+        angle; ``T_world_base`` places the turntable (None: identity)."""
+        return compose(_base(T_world_base), self.T_base_cam(pan_angle_deg))
 
 
 # --------------------------------------------------------------------------------------------
@@ -346,7 +339,7 @@ class PanRig:
     def camera_pose(
         self, pan_angle_deg: float = 0.0, T_world_base: np.ndarray | None = None
     ) -> np.ndarray:
-        """Uniform rig interface (same as :meth:`T_world_cam`)."""
+        """Uniform rig interface (:class:`labkit.devices.Rig`; same as :meth:`T_world_cam`)."""
         return self.T_world_cam(pan_angle_deg, T_world_base)
 
 
@@ -401,24 +394,36 @@ class RoverPanRig:
         p = mount + self.bracket_offset_m * right
         return make_pose(R, p)
 
-    def T_world_cam(self, T_world_base: np.ndarray, pan_angle_deg: float = 0.0) -> np.ndarray:
-        """Camera pose for a rover pose and a pan angle.
+    def T_world_cam(
+        self, pan_angle_deg: float = 0.0, T_world_base: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Camera pose for a pan angle and a rover pose.
+
+        Same argument order as every rig's ``T_world_cam``: angle first, base pose second
+        (before issue #16 this class took ``(T_world_base, pan_angle_deg)``; a pose passed
+        first raises :class:`ConfigError` naming the new order).
 
         Parameters
         ----------
-        T_world_base : (4, 4) float
-            Rover pose (odometry for the believed pose, the true pose for ground truth).
         pan_angle_deg : float, degrees
             Accumulated pan angle, counter-clockwise seen from above.
+        T_world_base : (4, 4) float, optional
+            Rover pose (odometry for the believed pose, the true pose for ground truth);
+            None: identity.
 
         Returns
         -------
         (4, 4) float64 ``T_world_cam``
         """
+        if np.ndim(pan_angle_deg) != 0:
+            raise ConfigError(
+                "RoverPanRig.T_world_cam(pan_angle_deg, T_world_base): the pan angle comes "
+                f"first (got an array of shape {np.shape(pan_angle_deg)}), as in every rig"
+            )
         return compose(_base(T_world_base), self.T_base_cam(pan_angle_deg))
 
     def camera_pose(
         self, pan_angle_deg: float = 0.0, T_world_base: np.ndarray | None = None
     ) -> np.ndarray:
-        """Uniform rig interface (pan angle first, base pose optional)."""
-        return self.T_world_cam(_base(T_world_base), pan_angle_deg)
+        """Uniform rig interface (:class:`labkit.devices.Rig`; same as :meth:`T_world_cam`)."""
+        return self.T_world_cam(pan_angle_deg, T_world_base)

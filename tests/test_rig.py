@@ -151,7 +151,7 @@ def test_rover_pan_rig_bracket_offset():
     for x, y, yaw in ((0, 0, 0), (1.5, -0.4, 37.0), (-2, 3, -120.0)):
         base = base_pose(x, y, yaw)
         for a in (0.0, 30.0, 90.0, 200.0, 330.0):
-            T = rig.T_world_cam(base, a)
+            T = rig.T_world_cam(a, base)
             assert_proper(T)
             assert wrap_deg(math.degrees(yaw_of(T)) - yaw - a) == pytest.approx(0.0, abs=1e-9)
             off = T[:3, 3] - np.array([x, y, 0.3])
@@ -160,6 +160,36 @@ def test_rover_pan_rig_bracket_offset():
             # lateral: along the camera's right axis, perpendicular to the optical axis
             np.testing.assert_allclose(off, 0.035 * T[:3, 0], atol=1e-12)
     # the camera circles the pan axis as it pans
-    p = np.array([rig.T_world_cam(np.eye(4), a)[:2, 3] for a in range(0, 360, 30)])
+    p = np.array([rig.T_world_cam(a, np.eye(4))[:2, 3] for a in range(0, 360, 30)])
     np.testing.assert_allclose(np.linalg.norm(p, axis=1), 0.035, atol=1e-12)
-    assert rig.camera_pose(30.0, np.eye(4)) == pytest.approx(rig.T_world_cam(np.eye(4), 30.0))
+    assert rig.camera_pose(30.0, np.eye(4)) == pytest.approx(rig.T_world_cam(30.0, np.eye(4)))
+
+
+RIGS = [TurntableRig(), PanRig(radius_m=0.1, tilt_deg=5.0, yaw_offset_deg=3.0), RoverPanRig()]
+
+
+@pytest.mark.parametrize("rig", RIGS, ids=lambda r: type(r).__name__)
+def test_every_rig_takes_the_angle_first_and_the_base_second(rig):
+    """``T_world_cam(angle_deg, T_world_base=None)`` and ``camera_pose`` in the same order
+    for every rig: the base pose composes on the left of the rig's own pose."""
+    base = base_pose(1.0, -0.5, 33.0)
+    for a in (0.0, 17.5, 200.0):
+        T0 = rig.T_world_cam(a)
+        np.testing.assert_allclose(rig.T_world_cam(a, base), base @ T0, atol=1e-12)
+        np.testing.assert_allclose(rig.T_world_cam(a, T_world_base=base), base @ T0, atol=1e-12)
+        np.testing.assert_allclose(rig.camera_pose(a, base), rig.T_world_cam(a, base), atol=1e-12)
+        np.testing.assert_allclose(rig.camera_pose(a), T0, atol=1e-12)
+
+
+def test_the_old_rover_rig_argument_order_fails_clearly():
+    with pytest.raises(ConfigError, match="pan angle comes first"):
+        RoverPanRig().T_world_cam(np.eye(4), 30.0)
+
+
+def test_rig_look_at_is_the_one_look_at():
+    import labkit.camera
+    import labkit.sim
+
+    assert look_at is labkit.camera.look_at is labkit.sim.look_at
+    T = look_at([0.0, 0.0, 1.0], [2.0, 1.0, 0.5])
+    assert T[2, 0] == pytest.approx(0.0, abs=1e-15)  # zero roll: the x axis is horizontal

@@ -22,7 +22,7 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from labkit.camera import make_pose
+from labkit.camera import look_at  # re-exported: labkit.sim.look_at
 from labkit.errors import ConfigError, DatasetNotFoundError
 from labkit.sim.scene import Light, Material, Scene, box, box_minmax, cylinder, lathe, rod
 
@@ -49,27 +49,6 @@ _SALT_ENV = 0x5EED_E7
 _SALT_TRAIN = 0x7A1_2
 _SALT_TEST = 0x7E57_3
 _SALT_VIGNETTE = 0x71_6E77
-
-
-def look_at(eye, target, up=(0.0, 0.0, 1.0)) -> np.ndarray:
-    """``T_world_cam`` of an OpenCV camera at ``eye`` looking at ``target`` (z forward, y down).
-
-    Parameters
-    ----------
-    eye, target : (3,) float, metres, world frame
-    up : (3,) float, world up (default +z)
-    """
-    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
-    z = target - eye
-    if np.linalg.norm(z) == 0:
-        raise ConfigError("look_at: eye and target coincide")
-    z /= np.linalg.norm(z)
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-9:
-        raise ConfigError("look_at: viewing direction is parallel to up; pass another up")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_pose(np.stack([x, y, z], axis=1), eye)
 
 
 def _plane(n, point) -> tuple[np.ndarray, float]:
@@ -687,6 +666,156 @@ def random_rooms(n: int, seed: int = 0, split: str = "train") -> Iterator[Scene]
 
 
 
+def _vignette_material(rng: np.random.Generator, name: str, textured_p: float) -> Material:
+    return _rand_material(rng, name, textured_p, **_VIGNETTE_MATERIALS)
+
+
+def _vignette_shell(
+    sc: Scene, rng: np.random.Generator, D: float, X: float, H: float, back: float
+) -> tuple[Material, Material | None]:
+    """The far wall ``D`` ahead, side and back walls, floor, ceiling and (40 %) a panel flush
+    on the far wall. Returns ``(far-wall material, panel material or None)``."""
+    t = 0.1
+    wall = _vignette_material(rng, "far_wall", 0.25)
+    sc.add(box_minmax((-X, D, 0), (X, D + t, H)), "far_wall", wall, region="wall")
+    side = _vignette_material(rng, "side_walls", 0.25) if rng.uniform() < 0.5 else wall
+    sc.add(box_minmax((-X - t, back, 0), (-X, D + t, H)), "wall_west", side, region="wall")
+    sc.add(box_minmax((X, back, 0), (X + t, D + t, H)), "wall_east", side, region="wall")
+    sc.add(box_minmax((-X - t, back - t, 0), (X + t, back, H)), "wall_back", side, region="wall")
+    sc.add(box_minmax((-X, back, -t), (X, D, 0)), "floor", _vignette_material(rng, "floor", 0.85),
+           region="floor")
+    sc.add(box_minmax((-X, back, H), (X, D, H + t)), "ceiling",
+           Material("ceiling", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
+    panel = None
+    if rng.uniform() < 0.4:  # panelling or a poster flush on the far wall
+        pw, ph = rng.uniform(0.6, 2 * X - 0.2), rng.uniform(0.5, 1.6)
+        px, pz = rng.uniform(-X + pw / 2, X - pw / 2), rng.uniform(0.0, 0.8)
+        panel = _vignette_material(rng, "wall_panel", 0.8)
+        sc.add(box_minmax((px - pw / 2, D - 0.02, pz), (px + pw / 2, D, pz + ph)), "wall_panel",
+               panel, region="wall")
+    return wall, panel
+
+
+#: (x, y, z_top, half size) of the tops later objects may stand on
+_Top = tuple[float, float, float, float]
+
+
+def _stack_on(rng: np.random.Generator, tops: list[_Top], p: float, x: float, y: float):
+    """With probability ``p`` (when there are tops) one of ``tops`` to stand on, else the
+    floor at ``(x, y)``: ``(x, y, z0, half size or None)``."""
+    if tops and rng.uniform() < p:
+        return tops[int(rng.integers(len(tops)))]
+    return x, y, 0.0, None
+
+
+def _add_sofa(sc, rng, k, mat, x, y, D, tops) -> None:
+    """A low block with a back, against the far wall."""
+    w, dpt = rng.uniform(0.8, 2.0), rng.uniform(0.5, 0.9)
+    sh = rng.uniform(0.3, 0.5)
+    sc.add(box((w, dpt, sh), (x, D - dpt / 2, sh / 2)), f"sofa_seat_{k}", mat)
+    sc.add(box((w, 0.2, sh + 0.4), (x, D - 0.1, (sh + 0.4) / 2)), f"sofa_back_{k}", mat)
+    tops.append((x, D - dpt / 2 - 0.05, sh, 0.25))
+
+
+def _add_table(sc, rng, k, mat, x, y, D, tops) -> None:
+    """A table top on four legs."""
+    w, dpt, th = rng.uniform(0.4, 1.2), rng.uniform(0.4, 0.8), rng.uniform(0.4, 0.8)
+    sc.add(box((w, dpt, 0.04), (x, y, th - 0.02)), f"table_top_{k}", mat)
+    for sx in (-1, 1):
+        for sy in (-1, 1):
+            sc.add(box((0.04, 0.04, th - 0.04),
+                       (x + sx * (w / 2 - 0.03), y + sy * (dpt / 2 - 0.03),
+                        (th - 0.04) / 2)), f"table_leg_{k}_{sx}_{sy}", mat)
+    tops.append((x, y, th, min(w, dpt) / 2))
+
+
+def _add_box(sc, rng, k, mat, x, y, D, tops) -> None:
+    """A yawed box on the floor or (30 %) on an earlier top, no wider than it."""
+    size = rng.uniform([0.1, 0.1, 0.08], [0.9, 0.7, 1.0])
+    x, y, z0, hs = _stack_on(rng, tops, 0.3, x, y)
+    if hs is not None:
+        size[:2] = np.minimum(size[:2], 2 * hs)
+    sc.add(box(size, (x, y, z0 + size[2] / 2), yaw_rad=float(rng.uniform(-0.8, 0.8))),
+           f"box_{k}", mat)
+    tops.append((x, y, z0 + size[2], float(min(size[:2])) / 2))
+
+
+def _add_cylinder(sc, rng, k, mat, x, y, D, tops) -> None:
+    """An upright cylinder on the floor or (30 %) on an earlier top, no wider than it."""
+    r, hh = float(rng.uniform(0.03, 0.3)), float(rng.uniform(0.1, 1.2))
+    x, y, z0, hs = _stack_on(rng, tops, 0.3, x, y)
+    if hs is not None:
+        r = min(r, hs)
+    sc.add(cylinder(r, hh, (x, y, z0), 32), f"cylinder_{k}", mat)
+    tops.append((x, y, z0 + hh, r))
+
+
+def _add_sphere(sc, rng, k, mat, x, y, D, tops) -> None:
+    """A ball on the floor or (50 %) on an earlier top."""
+    r = float(rng.uniform(0.06, 0.3))
+    x, y, z0, _hs = _stack_on(rng, tops, 0.5, x, y)
+    sc.add(_sphere(r, (x, y, z0 + r)), f"sphere_{k}", mat)
+
+
+def _add_lying(sc, rng, k, mat, x, y, D, tops) -> None:
+    """A lying cylinder (a bag, a roll), half of them with rounded ends."""
+    r, ln = float(rng.uniform(0.06, 0.25)), float(rng.uniform(0.2, 1.0))
+    a = float(rng.uniform(-0.6, 0.6))
+    d = np.array([math.cos(a), math.sin(a), 0.0]) * ln / 2
+    c = np.array([x, y, r])
+    sc.add(rod(c - d, c + d, r, 32), f"lying_{k}", mat)
+    if rng.uniform() < 0.5:
+        sc.add(_sphere(r, c - d), f"lying_end_a_{k}", mat)
+        sc.add(_sphere(r, c + d), f"lying_end_b_{k}", mat)
+
+
+_VIGNETTE_KINDS = ["box", "box", "cylinder", "sphere", "lying", "table", "sofa"]
+_VIGNETTE_BUILDERS = {"box": _add_box, "cylinder": _add_cylinder, "sphere": _add_sphere,
+                      "lying": _add_lying, "table": _add_table, "sofa": _add_sofa}
+
+
+def _vignette_objects(
+    sc: Scene, rng: np.random.Generator, D: float, X: float, wall: Material,
+    panel: Material | None,
+) -> None:
+    """1-7 objects in the start camera's view between it and the far wall ``D`` ahead; now
+    and then (12 %) one coloured like the wall or its panel (low contrast)."""
+    tops: list[_Top] = []
+    n = int(rng.integers(1, 8))
+    for k in range(n):
+        y = float(rng.uniform(0.5, D - 0.1))
+        half_fov = 0.6 * y  # about the D4xx colour camera's half field of view
+        x = float(np.clip(rng.uniform(-half_fov, half_fov), -X + 0.3, X - 0.3))
+        mat = _vignette_material(rng, f"obj_{k}", 0.5)
+        if rng.uniform() < 0.12:  # low contrast: coloured like the wall (or its panel)
+            like = panel if panel is not None and rng.uniform() < 0.5 else wall
+            mat = Material(f"obj_{k}", tuple(np.round(like.mean_albedo(), 3)))
+        kind = rng.choice(_VIGNETTE_KINDS)
+        _VIGNETTE_BUILDERS[str(kind)](sc, rng, k, mat, x, y, D, tops)
+
+
+def _vignette_lights(
+    rng: np.random.Generator, D: float, X: float, H: float, back: float
+) -> list[Light]:
+    """A ceiling light over the room and (70 %) a fill light behind the camera."""
+    lights = [Light("point", (float(rng.uniform(-X / 2, X / 2)), D * rng.uniform(0.3, 0.7),
+                              H - 0.15), intensity=float(rng.uniform(1.2, 2.8)))]
+    if rng.uniform() < 0.7:
+        lights.append(Light("point", (float(rng.uniform(-0.6, 0.6)), back * 0.5,
+                                      float(rng.uniform(0.8, 1.8))),
+                            intensity=float(rng.uniform(0.3, 1.0)), cast_shadows=False))
+    return lights
+
+
+def _vignette_start_pose(rng: np.random.Generator, h: float) -> np.ndarray:
+    """The start camera at height ``h``: yaw +-0.3 rad about +y, pitch -0.3..+0.08 rad."""
+    yaw = float(rng.uniform(-0.3, 0.3))
+    pitch = float(rng.uniform(-0.3, 0.08))
+    d = np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch),
+                  math.sin(pitch)])
+    return look_at((0.0, 0.0, h), np.array([0.0, 0.0, h]) + d)
+
+
 def random_vignette(seed: int, split: str = "train") -> Scene:
     """A random wall-facing composition for training and held-out tests of depth models.
 
@@ -710,100 +839,13 @@ def random_vignette(seed: int, split: str = "train") -> Scene:
     H = float(rng.uniform(2.3, 3.0))
     back = -float(rng.uniform(0.5, 2.0))
     sc = Scene(name=f"random_vignette_{split}_{seed}", ambient=float(rng.uniform(0.2, 0.4)))
-
-    def rand_mat(name: str, textured_p: float) -> Material:
-        return _rand_material(rng, name, textured_p, **_VIGNETTE_MATERIALS)
-
-    t = 0.1
-    wall = rand_mat("far_wall", 0.25)
-    sc.add(box_minmax((-X, D, 0), (X, D + t, H)), "far_wall", wall, region="wall")
-    side = rand_mat("side_walls", 0.25) if rng.uniform() < 0.5 else wall
-    sc.add(box_minmax((-X - t, back, 0), (-X, D + t, H)), "wall_west", side, region="wall")
-    sc.add(box_minmax((X, back, 0), (X + t, D + t, H)), "wall_east", side, region="wall")
-    sc.add(box_minmax((-X - t, back - t, 0), (X + t, back, H)), "wall_back", side, region="wall")
-    sc.add(box_minmax((-X, back, -t), (X, D, 0)), "floor", rand_mat("floor", 0.85),
-           region="floor")
-    sc.add(box_minmax((-X, back, H), (X, D, H + t)), "ceiling",
-           Material("ceiling", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
-    panel = None
-    if rng.uniform() < 0.4:  # panelling or a poster flush on the far wall
-        pw, ph = rng.uniform(0.6, 2 * X - 0.2), rng.uniform(0.5, 1.6)
-        px, pz = rng.uniform(-X + pw / 2, X - pw / 2), rng.uniform(0.0, 0.8)
-        panel = rand_mat("wall_panel", 0.8)
-        sc.add(box_minmax((px - pw / 2, D - 0.02, pz), (px + pw / 2, D, pz + ph)), "wall_panel",
-               panel, region="wall")
-    h = float(rng.uniform(0.3, 1.5))
-    tops: list[tuple[float, float, float, float]] = []  # (x, y, z_top, half size) to stack on
-    n = int(rng.integers(1, 8))
-    for k in range(n):
-        y = float(rng.uniform(0.5, D - 0.1))
-        half_fov = 0.6 * y  # about the D4xx colour camera's half field of view
-        x = float(np.clip(rng.uniform(-half_fov, half_fov), -X + 0.3, X - 0.3))
-        mat = rand_mat(f"obj_{k}", 0.5)
-        if rng.uniform() < 0.12:  # low contrast: coloured like the wall (or its panel)
-            like = panel if panel is not None and rng.uniform() < 0.5 else wall
-            mat = Material(f"obj_{k}", tuple(np.round(like.mean_albedo(), 3)))
-        kind = rng.choice(["box", "box", "cylinder", "sphere", "lying", "table", "sofa"])
-        if kind == "sofa":  # a low block with a back, against the far wall
-            w, dpt = rng.uniform(0.8, 2.0), rng.uniform(0.5, 0.9)
-            sh = rng.uniform(0.3, 0.5)
-            sc.add(box((w, dpt, sh), (x, D - dpt / 2, sh / 2)), f"sofa_seat_{k}", mat)
-            sc.add(box((w, 0.2, sh + 0.4), (x, D - 0.1, (sh + 0.4) / 2)), f"sofa_back_{k}", mat)
-            tops.append((x, D - dpt / 2 - 0.05, sh, 0.25))
-        elif kind == "table":
-            w, dpt, th = rng.uniform(0.4, 1.2), rng.uniform(0.4, 0.8), rng.uniform(0.4, 0.8)
-            sc.add(box((w, dpt, 0.04), (x, y, th - 0.02)), f"table_top_{k}", mat)
-            for sx in (-1, 1):
-                for sy in (-1, 1):
-                    sc.add(box((0.04, 0.04, th - 0.04),
-                               (x + sx * (w / 2 - 0.03), y + sy * (dpt / 2 - 0.03),
-                                (th - 0.04) / 2)), f"table_leg_{k}_{sx}_{sy}", mat)
-            tops.append((x, y, th, min(w, dpt) / 2))
-        elif kind == "box":
-            size = rng.uniform([0.1, 0.1, 0.08], [0.9, 0.7, 1.0])
-            z0 = 0.0
-            if tops and rng.uniform() < 0.3:
-                x, y, z0, hs = tops[int(rng.integers(len(tops)))]
-                size[:2] = np.minimum(size[:2], 2 * hs)
-            sc.add(box(size, (x, y, z0 + size[2] / 2), yaw_rad=float(rng.uniform(-0.8, 0.8))),
-                   f"box_{k}", mat)
-            tops.append((x, y, z0 + size[2], float(min(size[:2])) / 2))
-        elif kind == "cylinder":
-            r, hh = float(rng.uniform(0.03, 0.3)), float(rng.uniform(0.1, 1.2))
-            z0 = 0.0
-            if tops and rng.uniform() < 0.3:
-                x, y, z0, hs = tops[int(rng.integers(len(tops)))]
-                r = min(r, hs)
-            sc.add(cylinder(r, hh, (x, y, z0), 32), f"cylinder_{k}", mat)
-            tops.append((x, y, z0 + hh, r))
-        elif kind == "sphere":
-            r = float(rng.uniform(0.06, 0.3))
-            z0 = 0.0
-            if tops and rng.uniform() < 0.5:
-                x, y, z0, hs = tops[int(rng.integers(len(tops)))]
-            sc.add(_sphere(r, (x, y, z0 + r)), f"sphere_{k}", mat)
-        else:  # a lying cylinder (a bag, a roll), rounded ends
-            r, ln = float(rng.uniform(0.06, 0.25)), float(rng.uniform(0.2, 1.0))
-            a = float(rng.uniform(-0.6, 0.6))
-            d = np.array([math.cos(a), math.sin(a), 0.0]) * ln / 2
-            c = np.array([x, y, r])
-            sc.add(rod(c - d, c + d, r, 32), f"lying_{k}", mat)
-            if rng.uniform() < 0.5:
-                sc.add(_sphere(r, c - d), f"lying_end_a_{k}", mat)
-                sc.add(_sphere(r, c + d), f"lying_end_b_{k}", mat)
-    sc.lights = [Light("point", (float(rng.uniform(-X / 2, X / 2)), D * rng.uniform(0.3, 0.7),
-                                 H - 0.15), intensity=float(rng.uniform(1.2, 2.8)))]
-    if rng.uniform() < 0.7:
-        sc.lights.append(Light("point", (float(rng.uniform(-0.6, 0.6)), back * 0.5,
-                                         float(rng.uniform(0.8, 1.8))),
-                               intensity=float(rng.uniform(0.3, 1.0)), cast_shadows=False))
+    wall, panel = _vignette_shell(sc, rng, D, X, H, back)
+    h = float(rng.uniform(0.3, 1.5))  # camera height, drawn before the objects
+    _vignette_objects(sc, rng, D, X, wall, panel)
+    sc.lights = _vignette_lights(rng, D, X, H, back)
     sc.planes = {"far_wall": _plane((0, -1, 0), (0, D, 0)), "floor": _plane((0, 0, 1), (0, 0, 0))}
-    yaw = float(rng.uniform(-0.3, 0.3))
-    pitch = float(rng.uniform(-0.3, 0.08))
-    d = np.array([math.sin(yaw) * math.cos(pitch), math.cos(yaw) * math.cos(pitch),
-                  math.sin(pitch)])
     sc.meta.update(
-        T_world_cam_start=look_at((0.0, 0.0, h), np.array([0.0, 0.0, h]) + d),
+        T_world_cam_start=_vignette_start_pose(rng, h),
         far_wall_id=sc.object("far_wall").object_id,
         far_wall_distance_m=D,
         size_m=(2 * X, D - back, H),

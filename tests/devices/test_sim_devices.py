@@ -178,9 +178,9 @@ def test_mobile_rig_uses_odometry_and_true_pose(fake):
     sr.servo.rotate(30)
     f = sr.camera.capture()
     gt = sr.camera.ground_truth()
-    np.testing.assert_allclose(f.T_world_cam, sr.rig.T_world_cam(sr.rover.odometry(), 30.0))
+    np.testing.assert_allclose(f.T_world_cam, sr.rig.T_world_cam(30.0, sr.rover.odometry()))
     np.testing.assert_allclose(
-        gt.T_world_cam, sr.rig.T_world_cam(sr.rover.true_pose(), sr.servo.true_angle_deg)
+        gt.T_world_cam, sr.rig.T_world_cam(sr.servo.true_angle_deg, sr.rover.true_pose())
     )
     t_err, r_err = gt.pose_error
     assert 0.001 < t_err < 0.2 and r_err > 0
