@@ -24,6 +24,10 @@ valid pixels: scale and shift invariant with a positive scale, as MiDaS's normal
 and ``R_k`` the residual ``p' - t'`` subsampled by ``2^k``, k < K = ``grad_scales`` (the
 multi-scale gradient-matching term).
 
+Config: ``experiments/train_depth.toml`` is the one source of defaults; a config given to
+:func:`train_member` or :func:`training_frames` takes the keys it lacks from it
+(:func:`with_defaults`).
+
 Outputs per member: ``data/models/<name>.pt`` (``{"config", "state_dict"}``) and the model
 card ``data/models/<name>.json`` (data seed, frames, steps, loss curve, held-out metrics
 against a constant-depth baseline, training time, architecture, parameter count).
@@ -31,6 +35,7 @@ against a constant-depth baseline, training time, architecture, parameter count)
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -55,6 +60,8 @@ __all__ = [
     "ssi_loss",
     "PRECISIONS",
     "training_precision",
+    "default_config",
+    "with_defaults",
     "train_member",
     "evaluate",
     "main",
@@ -238,30 +245,31 @@ def render_dataset(
 
 def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, np.ndarray]:
     """The training (``split="train"``) or held-out (``"test"``) frames of a train-depth
-    config: its random rooms, then its vignettes, each set cached on its own."""
+    config: its random rooms, then its vignettes, each set cached on its own. Keys the
+    config lacks take the TOML's values (:func:`with_defaults`)."""
+    config = with_defaults(config)
     size = (int(config["render_width"]), int(config["render_height"]))
     if split == "train":
         rooms, views = int(config["n_rooms"]), int(config["views_per_room"])
-        vig, vviews = int(config.get("n_vignettes", 0)), int(config.get("vignette_views", 2))
+        vig, vviews = int(config["n_vignettes"]), int(config["vignette_views"])
         seed = int(config["data_seed"])
     elif split == "test":
         rooms, views = int(config["heldout_rooms"]), int(config["heldout_views"])
-        vig = int(config.get("heldout_vignettes", 0))
-        vviews = int(config.get("heldout_vignette_views", 1))
+        vig, vviews = int(config["heldout_vignettes"]), int(config["heldout_vignette_views"])
         seed = int(config["heldout_seed"])
     else:
         raise ConfigError(f"training_frames: split={split!r}; choose 'train' or 'test'")
-    camera = str(config.get("camera", "D435i"))
+    camera = str(config["camera"])
     parts = []
     if rooms and views:
         parts.append(render_dataset(rooms, views, seed, split, size, camera=camera))
     if vig and vviews:
         parts.append(render_dataset(0, 0, seed, split, size, n_vignettes=vig,
                                     vignette_views=vviews, camera=camera))
-    level = int(config.get("n_level_vignettes", 0)) if split == "train" else 0
+    level = int(config["n_level_vignettes"]) if split == "train" else 0
     # study-like level views of further vignettes (seeds after the approach ones), rendered
     # in chunks so that two processes can fill the cache side by side
-    chunk = int(config.get("level_chunk", 400))
+    chunk = int(config["level_chunk"])
     for start in range(0, level, chunk):
         parts.append(render_dataset(0, 0, seed + vig + start, split, size,
                                     n_vignettes=min(chunk, level - start),
@@ -482,153 +490,238 @@ def training_precision(precision: str, device: str = "cpu") -> str:
     return precision
 
 
+def default_config() -> dict[str, Any]:
+    """The values of ``experiments/train_depth.toml`` (without ``[quick]``): the one source
+    of train-depth defaults. :func:`train_member` and :func:`training_frames` take the keys
+    a config lacks from here; this module has no defaults of its own."""
+    from labkit.experiment import load_config
+
+    return load_config("train-depth")
+
+
+def with_defaults(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` with the keys it lacks taken from :func:`default_config` (a nested table
+    such as ``member_steps`` given in ``config`` replaces the TOML's whole)."""
+    return {**default_config(), **config}
+
+
 def _training_options(config: dict[str, Any]) -> tuple[str, str, float]:
-    """``(device, precision, object_weight)`` of a train-depth config, checked (a bad value
-    raises :class:`ConfigError` naming it)."""
-    device = training_device(str(config.get("device", "cpu")))
-    precision = training_precision(str(config.get("precision", "fp32")), device)
-    object_weight = float(config.get("object_weight", 1.0))
+    """``(device, precision, object_weight)`` of a complete train-depth config, checked (a
+    bad value raises :class:`ConfigError` naming it)."""
+    device = training_device(str(config["device"]))
+    precision = training_precision(str(config["precision"]), device)
+    object_weight = float(config["object_weight"])
     if object_weight <= 0:
         raise ConfigError(f"train-depth: object_weight={object_weight}; need > 0 (1 = no extra)")
     return device, precision, object_weight
 
 
-def train_member(
-    name: str,
-    config: dict[str, Any],
-    model_dir: Path | str = MODEL_DIR,
-    train_data: dict[str, np.ndarray] | None = None,
-    heldout_data: dict[str, np.ndarray] | None = None,
-    verbose: bool = True,
-) -> dict[str, Any]:
-    """Train one built-in member, write its weights and model card; return the card."""
-    import torch
+@dataclasses.dataclass(frozen=True)
+class _Options:
+    """The checked settings of one member's training (from a complete config)."""
 
+    name: str
+    spec: dict[str, Any]
+    device: str
+    precision: str
+    object_weight: float
+    planar_grad: float
+    illumination: float
+    channels_last: bool
+    steps: int
+    batch_size: int
+    lr: float
+    weight_decay: float
+    grad_weight: float
+    grad_scales: int
+    log_every: int
+
+    @property
+    def weighted(self) -> bool:
+        """Object masks needed (an object weight or a planar gradient weight other than 1)."""
+        return self.object_weight != 1.0 or self.planar_grad != 1.0
+
+
+def _member_options(name: str, config: dict[str, Any]) -> _Options:
+    """Check a complete train-depth config for member ``name`` (before any rendering): a bad
+    value raises :class:`ConfigError` naming its key."""
     if name not in BUILTIN_MEMBERS:
         raise ConfigError(f"--member {name!r}: choose one of {list(BUILTIN_MEMBERS)}")
-    torch.set_num_threads(int(config.get("threads", 2)))
-    torch.manual_seed(int(config.get("seed", 0)))
-    rng = np.random.default_rng(int(config.get("seed", 0)))
-    spec = dict(BUILTIN_MEMBERS[name], name=name)
-    device, precision, object_weight = _training_options(config)  # before any rendering
-    size = (int(config["render_width"]), int(config["render_height"]))
-    t_render = time.perf_counter()
-    if train_data is None:
-        train_data = training_frames(config, "train")
-    if heldout_data is None:
-        heldout_data = training_frames(config, "test")
-    t_render = time.perf_counter() - t_render
-    model = model_from_config(spec)
-    net = model.net
-    # inputs kept in float16 (half the memory of 10k frames; normalised values in about
-    # [-2.2, 2.7] keep 3 significant digits), cast back to float32 per batch
-    planar_grad = float(config.get("planar_grad_weight", 1.0))
+    device, precision, object_weight = _training_options(config)
+    planar_grad = float(config["planar_grad_weight"])
     if not planar_grad > 0:
         raise ConfigError(
             f"train-depth: planar_grad_weight={planar_grad}; use a factor > 0 (1 = the same "
             "gradient-matching weight on walls, floor and ceiling as on objects)"
         )
-    weighted = object_weight != 1.0 or planar_grad != 1.0  # object masks needed
-    illumination = float(config.get("illumination_aug", 0.0))
+    illumination = float(config["illumination_aug"])
     if not 0.0 <= illumination < 1.0:
         raise ConfigError(
             f"train-depth: illumination_aug={illumination}; use 0 (off) to below 1 (the "
             "largest relative brightness change of the smooth illumination field)"
         )
-    # a brightness factor f on the [0, 1] image is x * f + (mean / std) * (f - 1) on the
-    # normalised input x = (image - mean) / std
-    pre = model.preprocess
-    offset = torch.tensor(
-        [m / s for m, s in zip(pre.mean, pre.std, strict=True)], dtype=torch.float32
-    )[None, :, None, None]
-    X, T, O = _prepare(train_data, model.preprocess, model.output_kind, np.float16, weighted)
-    X, T = torch.from_numpy(X), torch.from_numpy(T)
-    O = torch.from_numpy(O) if weighted else None
-    channels_last = bool(
-        config.get("member_channels_last", {}).get(name, config.get("channels_last", False))
-    )
-    net = net.to(device)
-    if channels_last:
-        net = net.to(memory_format=torch.channels_last)
     steps, bs = int(config["steps"]), int(config["batch_size"])
-    if not config.get("quick", False):
-        steps = int(config.get("member_steps", {}).get(name, steps))
-        bs = int(config.get("member_batch_size", {}).get(name, bs))
-    opt = torch.optim.AdamW(
-        net.parameters(), lr=float(config["lr"]), weight_decay=float(config["weight_decay"])
+    if not config["quick"]:
+        steps = int(config["member_steps"].get(name, steps))
+        bs = int(config["member_batch_size"].get(name, bs))
+    return _Options(
+        name=name,
+        spec=dict(BUILTIN_MEMBERS[name], name=name),
+        device=device,
+        precision=precision,
+        object_weight=object_weight,
+        planar_grad=planar_grad,
+        illumination=illumination,
+        channels_last=bool(config["member_channels_last"].get(name, config["channels_last"])),
+        steps=steps,
+        batch_size=bs,
+        lr=float(config["lr"]),
+        weight_decay=float(config["weight_decay"]),
+        grad_weight=float(config["grad_weight"]),
+        grad_scales=int(config["grad_scales"]),
+        log_every=int(config["log_every"]),
     )
+
+
+def _training_tensors(model, data: dict[str, np.ndarray], weighted: bool):
+    """``(X, T, O)`` torch tensors of the training frames: inputs kept in float16 (half the
+    memory of 10k frames; normalised values in about [-2.2, 2.7] keep 3 significant digits,
+    cast back to float32 per batch), targets, object masks (None unless ``weighted``)."""
+    import torch
+
+    X, T, O = _prepare(data, model.preprocess, model.output_kind, np.float16, weighted)
+    return torch.from_numpy(X), torch.from_numpy(T), torch.from_numpy(O) if weighted else None
+
+
+def _brightness_offset(preprocess):
+    """``mean / std`` per channel (1, 3, 1, 1): a brightness factor f on the [0, 1] image is
+    ``x * f + (mean / std) * (f - 1)`` on the normalised input ``x = (image - mean) / std``."""
+    import torch
+
+    return torch.tensor(
+        [m / s for m, s in zip(preprocess.mean, preprocess.std, strict=True)],
+        dtype=torch.float32,
+    )[None, :, None, None]
+
+
+def _batch(X, T, O, rng: np.random.Generator, opts: _Options, offset):
+    """One augmented training batch on ``opts.device``: ``(x, t, w, gw)`` (inputs, targets,
+    data-term and gradient-term pixel weights, each None when unweighted).
+
+    Augmentation: horizontal flip, brightness / contrast jitter in normalised space, and the
+    smooth illumination field when ``opts.illumination > 0`` (0 draws no random numbers)."""
+    import torch
+
+    bs = opts.batch_size
+    idx = torch.from_numpy(rng.integers(0, len(X), bs))
+    x, t = X[idx].float(), T[idx]
+    flip = torch.from_numpy(rng.uniform(size=bs) < 0.5)
+    x[flip] = x[flip].flip(-1)
+    t = torch.where(flip[:, None, None], t.flip(-1), t)
+    gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
+    bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
+    x = x * gain + bias
+    if opts.illumination > 0:
+        x = _illumination_field(x, rng, opts.illumination, offset)
+    x, t = x.to(opts.device), t.to(opts.device)
+    if opts.channels_last:
+        x = x.contiguous(memory_format=torch.channels_last)
+    w = gw = None
+    if opts.weighted:  # object pixels weigh object_weight, the rest 1
+        o = O[idx]
+        o = torch.where(flip[:, None, None], o.flip(-1), o).to(opts.device).float()
+        if opts.object_weight != 1.0:
+            w = 1.0 + (opts.object_weight - 1.0) * o
+        if opts.planar_grad != 1.0:  # walls, floor, ceiling: planar_grad x the gradient term
+            gw = opts.planar_grad + (1.0 - opts.planar_grad) * o
+    return x, t, w, gw
+
+
+def _check_finite(loss: float, step: int, opts: _Options) -> None:
+    if not math.isfinite(loss):
+        raise ConfigError(
+            f"train-depth: member {opts.name!r} diverged at step {step} (loss {loss}) "
+            f"with precision={opts.precision!r}, channels_last={opts.channels_last}; retrain "
+            "with --set precision=fp32 or channels_last=false (oneDNN's bf16 channels-last "
+            "backward of dilated convolutions gives non-finite gradients), or a lower lr"
+        )
+
+
+def _fit(model, X, T, O, rng: np.random.Generator, opts: _Options, verbose: bool):
+    """Train ``model.net`` in place (AdamW, one-cycle schedule) for ``opts.steps`` steps;
+    returns the net (back on the CPU, contiguous, in eval mode), the loss curve (the mean
+    loss of each ``log_every`` steps) and the training time in seconds."""
+    import torch
+
+    offset = _brightness_offset(model.preprocess)
+    net = model.net.to(opts.device)
+    if opts.channels_last:
+        net = net.to(memory_format=torch.channels_last)
+    opt = torch.optim.AdamW(net.parameters(), lr=opts.lr, weight_decay=opts.weight_decay)
     sched = torch.optim.lr_scheduler.OneCycleLR(
-        opt, max_lr=float(config["lr"]), total_steps=max(steps, 2), pct_start=0.15
+        opt, max_lr=opts.lr, total_steps=max(opts.steps, 2), pct_start=0.15
     )
     curve, running = [], []
-    log_every = int(config.get("log_every", 25))
     t0 = time.perf_counter()
     net.train()
-    for step in range(1, steps + 1):
-        idx = torch.from_numpy(rng.integers(0, len(X), bs))
-        x, t = X[idx].float(), T[idx]
-        # augmentation: horizontal flip, brightness / contrast jitter (in normalised space)
-        flip = torch.from_numpy(rng.uniform(size=bs) < 0.5)
-        x[flip] = x[flip].flip(-1)
-        t = torch.where(flip[:, None, None], t.flip(-1), t)
-        gain = torch.from_numpy(rng.uniform(0.8, 1.2, (bs, 1, 1, 1)).astype(np.float32))
-        bias = torch.from_numpy(rng.uniform(-0.2, 0.2, (bs, 1, 1, 1)).astype(np.float32))
-        x = x * gain + bias
-        if illumination > 0:
-            x = _illumination_field(x, rng, illumination, offset)
-        x, t = x.to(device), t.to(device)
-        if channels_last:
-            x = x.contiguous(memory_format=torch.channels_last)
-        with torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16"):
+    for step in range(1, opts.steps + 1):
+        x, t, w, gw = _batch(X, T, O, rng, opts, offset)
+        with torch.autocast(opts.device, dtype=torch.bfloat16, enabled=opts.precision == "bf16"):
             pred = net(x)[:, 0]
         pred = pred.float()  # the loss in float32
-        w = gw = None
-        if weighted:  # object pixels weigh object_weight, the rest 1
-            o = O[idx]
-            o = torch.where(flip[:, None, None], o.flip(-1), o).to(device).float()
-            if object_weight != 1.0:
-                w = 1.0 + (object_weight - 1.0) * o
-            if planar_grad != 1.0:  # walls, floor, ceiling: planar_grad x the gradient term
-                gw = planar_grad + (1.0 - planar_grad) * o
-        loss = ssi_loss(
-            pred, t, t > 0, float(config["grad_weight"]), int(config["grad_scales"]), w, gw
-        )
+        loss = ssi_loss(pred, t, t > 0, opts.grad_weight, opts.grad_scales, w, gw)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
         sched.step()
         running.append(loss.item())
-        if not math.isfinite(running[-1]):
-            raise ConfigError(
-                f"train-depth: member {name!r} diverged at step {step} (loss {running[-1]}) "
-                f"with precision={precision!r}, channels_last={channels_last}; retrain with "
-                "--set precision=fp32 or channels_last=false (oneDNN's bf16 channels-last "
-                "backward of dilated convolutions gives non-finite gradients), or a lower lr"
-            )
-        if step % log_every == 0 or step == steps:
+        _check_finite(running[-1], step, opts)
+        if step % opts.log_every == 0 or step == opts.steps:
             curve.append([step, float(np.mean(running))])
             running = []
             if verbose:
                 el = time.perf_counter() - t0
-                print(
-                    f"{name}: step {step}/{steps} loss {curve[-1][1]:.4f} ({el:.0f} s)", flush=True
-                )
+                print(f"{opts.name}: step {step}/{opts.steps} loss {curve[-1][1]:.4f} "
+                      f"({el:.0f} s)", flush=True)
     train_time = time.perf_counter() - t0
     net = net.to("cpu", memory_format=torch.contiguous_format)  # evaluated and saved on the CPU
     net.eval()
+    return net, curve, train_time
+
+
+def _heldout_metrics(model, heldout_data: dict[str, np.ndarray]):
+    """Held-out metrics of all frames, and ``by_kind`` (``"rooms"``, ``"vignettes"``: the
+    kinds present)."""
     heldout = evaluate(model, heldout_data)
     is_vig = np.asarray(heldout_data["room"]) < 0
-    heldout_split = {}
+    by_kind = {}
     for label, sel in (("rooms", ~is_vig), ("vignettes", is_vig)):
         if sel.any():
             sub = {k: np.asarray(v)[sel] for k, v in heldout_data.items()}
-            heldout_split[label] = evaluate(model, sub)
-    model_dir = Path(model_dir)
-    model_dir.mkdir(parents=True, exist_ok=True)
-    wpath = model_dir / f"{name}.pt"
-    torch.save({"config": spec, "state_dict": net.state_dict()}, wpath)
-    card = {
-        "name": name,
+            by_kind[label] = evaluate(model, sub)
+    return heldout, by_kind
+
+
+def _loss_text(opts: _Options, config: dict[str, Any]) -> str:
+    return (
+        "scale-and-shift-invariant MSE in "
+        + ("disparity" if opts.spec["output_kind"] == "relative_disparity" else "depth")
+        + f" space + {config['grad_weight']} x {config['grad_scales']}-scale gradient matching"
+        + (f"; object pixels weighted {opts.object_weight}x in the data term"
+           if opts.object_weight != 1.0 else "")
+        + (f"; wall, floor and ceiling pixels weighted {opts.planar_grad:g}x in the gradient "
+           "term" if opts.planar_grad != 1.0 else "")
+    )
+
+
+def _model_card(opts: _Options, config: dict[str, Any], model, wpath: Path, run: dict[str, Any]):
+    """The model card of a trained member; ``run``: ``n_frames``, ``curve``, ``heldout``,
+    ``by_kind``, ``train_time``, ``render_time``."""
+    import torch
+
+    spec = opts.spec
+    return {
+        "name": opts.name,
         "architecture": spec["arch"],
         "arch_kwargs": spec["arch_kwargs"],
         "output_kind": spec["output_kind"],
@@ -647,54 +740,88 @@ def train_member(
             "data_seed": int(config["data_seed"]),
             "n_rooms": int(config["n_rooms"]),
             "views_per_room": int(config["views_per_room"]),
-            "n_vignettes": int(config.get("n_vignettes", 0)),
-            "vignette_views": int(config.get("vignette_views", 0)),
-            "n_level_vignettes": int(config.get("n_level_vignettes", 0)),
-            "n_frames": int(len(train_data["rgb"])),
-            "render_size": list(size),
-            "camera": str(config.get("camera", "D435i")),
+            "n_vignettes": int(config["n_vignettes"]),
+            "vignette_views": int(config["vignette_views"]),
+            "n_level_vignettes": int(config["n_level_vignettes"]),
+            "n_frames": int(run["n_frames"]),
+            "render_size": [int(config["render_width"]), int(config["render_height"])],
+            "camera": str(config["camera"]),
             "target": "exact ground-truth depth (sim gt_depth)",
         },
-        "loss": (
-            "scale-and-shift-invariant MSE in "
-            + ("disparity" if spec["output_kind"] == "relative_disparity" else "depth")
-            + f" space + {config['grad_weight']} x {config['grad_scales']}-scale gradient matching"
-            + (f"; object pixels weighted {object_weight}x in the data term"
-               if object_weight != 1.0 else "")
-            + (f"; wall, floor and ceiling pixels weighted {planar_grad:g}x in the gradient term"
-               if planar_grad != 1.0 else "")
-        ),
-        "object_weight": object_weight,
+        "loss": _loss_text(opts, config),
+        "object_weight": opts.object_weight,
         "augmentation": "horizontal flip, brightness x0.8-1.2, offset +-0.2 (normalised)"
-        + (f", smooth illumination field up to +-{illumination:g}" if illumination else ""),
-        "illumination_aug": illumination,
-        "planar_grad_weight": planar_grad,
-        "steps": steps,
-        "batch_size": bs,
-        "lr": float(config["lr"]),
-        "device": device + (f" ({torch.cuda.get_device_name()})" if device == "cuda" else ""),
-        "precision": precision,
-        "channels_last": channels_last,
-        "loss_curve": curve,
+        + (f", smooth illumination field up to +-{opts.illumination:g}"
+           if opts.illumination else ""),
+        "illumination_aug": opts.illumination,
+        "planar_grad_weight": opts.planar_grad,
+        "steps": opts.steps,
+        "batch_size": opts.batch_size,
+        "lr": opts.lr,
+        "device": opts.device
+        + (f" ({torch.cuda.get_device_name()})" if opts.device == "cuda" else ""),
+        "precision": opts.precision,
+        "channels_last": opts.channels_last,
+        "loss_curve": run["curve"],
         "heldout": {
             "generator": "labkit.sim.random_room(split='test') and random_vignette(split='test')",
             "seed": int(config["heldout_seed"]),
             "n_rooms": int(config["heldout_rooms"]),
             "views_per_room": int(config["heldout_views"]),
-            "n_vignettes": int(config.get("heldout_vignettes", 0)),
-            "vignette_views": int(config.get("heldout_vignette_views", 0)),
+            "n_vignettes": int(config["heldout_vignettes"]),
+            "vignette_views": int(config["heldout_vignette_views"]),
             "alignment": "per-image least squares in the output space",
-            **heldout,
-            "by_kind": heldout_split,
+            **run["heldout"],
+            "by_kind": run["by_kind"],
         },
-        "train_time_s": round(train_time, 1),
-        "render_time_s": round(t_render, 1),
-        "threads": int(config.get("threads", 2)),
-        "quick": bool(config.get("quick", False)),
+        "train_time_s": round(run["train_time"], 1),
+        "render_time_s": round(run["render_time"], 1),
+        "threads": int(config["threads"]),
+        "quick": bool(config["quick"]),
         "torch": torch.__version__,
         "machine": platform.machine() + " " + platform.processor(),
         "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
+
+
+def train_member(
+    name: str,
+    config: dict[str, Any],
+    model_dir: Path | str = MODEL_DIR,
+    train_data: dict[str, np.ndarray] | None = None,
+    heldout_data: dict[str, np.ndarray] | None = None,
+    verbose: bool = True,
+) -> dict[str, Any]:
+    """Train one built-in member, write its weights and model card; return the card.
+
+    ``config`` is a train-depth config (:func:`labkit.experiment.load_config`); the keys it
+    lacks take the values of ``experiments/train_depth.toml`` (:func:`with_defaults`).
+    ``train_data`` / ``heldout_data`` default to :func:`training_frames` of the config.
+    """
+    import torch
+
+    config = with_defaults(config)
+    opts = _member_options(name, config)  # every check before any rendering
+    torch.set_num_threads(int(config["threads"]))
+    torch.manual_seed(int(config["seed"]))
+    rng = np.random.default_rng(int(config["seed"]))
+    t_render = time.perf_counter()
+    if train_data is None:
+        train_data = training_frames(config, "train")
+    if heldout_data is None:
+        heldout_data = training_frames(config, "test")
+    t_render = time.perf_counter() - t_render
+    model = model_from_config(opts.spec)
+    X, T, O = _training_tensors(model, train_data, opts.weighted)
+    net, curve, train_time = _fit(model, X, T, O, rng, opts, verbose)
+    heldout, by_kind = _heldout_metrics(model, heldout_data)
+    model_dir = Path(model_dir)
+    model_dir.mkdir(parents=True, exist_ok=True)
+    wpath = model_dir / f"{name}.pt"
+    torch.save({"config": opts.spec, "state_dict": net.state_dict()}, wpath)
+    run = {"n_frames": len(train_data["rgb"]), "curve": curve, "heldout": heldout,
+           "by_kind": by_kind, "train_time": train_time, "render_time": t_render}
+    card = _model_card(opts, config, model, wpath, run)
     (model_dir / f"{name}.json").write_text(json.dumps(card, indent=1) + "\n")
     if verbose:
         print(

@@ -15,12 +15,14 @@ from labkit.errors import ConfigError  # noqa: E402
 
 
 def _tiny_config(seed: int, steps: int, **extra) -> dict:
-    """A train-depth config for a few fp32 steps on 64x48 vignettes of ``seed``."""
+    """A train-depth config for a few fp32 steps on 64x48 vignettes of ``seed`` (plain SSI:
+    object_weight 1; the keys it lacks come from experiments/train_depth.toml)."""
     return {
         "render_width": 64, "render_height": 48, "data_seed": seed, "n_rooms": 0,
         "views_per_room": 0, "heldout_seed": seed, "heldout_rooms": 0, "heldout_views": 0,
         "steps": steps, "batch_size": 2, "lr": 2e-3, "weight_decay": 1e-4, "grad_weight": 0.5,
-        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32", **extra,
+        "grad_scales": 2, "threads": 1, "seed": 0, "quick": True, "precision": "fp32",
+        "object_weight": 1.0, **extra,
     }
 
 
@@ -63,7 +65,7 @@ def test_short_training_run_writes_loadable_weights_and_a_card(tmp_path):
         "heldout_rooms": 0, "heldout_views": 0, "heldout_vignettes": 2,
         "heldout_vignette_views": 1, "steps": 40, "batch_size": 4, "lr": 2e-3,
         "weight_decay": 1e-4, "grad_weight": 0.5, "grad_scales": 3, "threads": 1, "seed": 0,
-        "log_every": 10, "quick": True,
+        "log_every": 10, "quick": True, "precision": "fp32", "object_weight": 1.0,
     }
     card = train_member("dilated_cnn_128x96", config, tmp_path, train, held, verbose=False)
     curve = np.array(card["loss_curve"])
@@ -296,3 +298,26 @@ def test_training_frames_can_use_the_study_camera():
     assert np.mean(np.abs(a - b) / a < 0.05) >= 0.75  # same poses, same axis
     with pytest.raises(ConfigError, match="camera='D455'"):
         render_dataset(0, 0, seed=9800, camera="D455", **kw)
+
+
+def test_the_toml_is_the_one_source_of_defaults(tmp_path):
+    """Keys a config lacks take experiments/train_depth.toml's values (threads 1 there),
+    and train.py reads no default of its own."""
+    import inspect
+
+    import labkit.depth.train as tr
+    from labkit.experiment import load_config
+
+    defaults = tr.default_config()
+    assert defaults == load_config("train-depth")
+    assert defaults["threads"] == 1
+    assert tr.with_defaults({"threads": 2})["threads"] == 2
+    assert "config.get(" not in inspect.getsource(tr)
+    data = render_dataset(0, 0, seed=9400, split="test", size=(64, 48), cache_dir=None,
+                          n_vignettes=2, vignette_views=1)
+    config = _tiny_config(9400, steps=1)
+    del config["threads"]
+    card = train_member("dilated_cnn_128x96", config, tmp_path, data, data, verbose=False)
+    assert card["threads"] == defaults["threads"]
+    assert card["training_data"]["vignette_views"] == defaults["vignette_views"]
+    assert card["heldout"]["vignette_views"] == defaults["heldout_vignette_views"]
