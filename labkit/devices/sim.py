@@ -44,7 +44,7 @@ def _child_seeds(seed: SeedLike, n: int) -> list[np.random.Generator]:
         return list(seed.spawn(n))
     if isinstance(seed, np.random.SeedSequence):
         return [np.random.default_rng(s) for s in seed.spawn(n)]
-    make_rng(seed)  # validates
+    make_rng(seed, default=0)  # validates (None: seed 0)
     ss = np.random.SeedSequence(0 if seed is None else int(seed))
     return [np.random.default_rng(s) for s in ss.spawn(n)]
 
@@ -390,7 +390,7 @@ class SimCamera(_Closable):
         self.aligned = bool(aligned)
         self._renderer = renderer
         self.fps = float(fps)
-        self.rng = make_rng(seed)
+        self.rng = make_rng(seed, default=0)
         self.n_frames = 0
         self.last_ground_truth: GroundTruth | None = None
         self._intrinsics = intrinsics if intrinsics is not None else self._config_intrinsics()

@@ -4,7 +4,8 @@
 - :mod:`labkit.sim.scenes`     procedural scenes: figurine, bunny, room, depth environments
 - :mod:`labkit.sim.sensor`     :func:`render_frame` (D4xx depth + colour), :func:`render_color`
 - :mod:`labkit.sim.chessboard` the 9x6 calibration target and :func:`render_chessboard_views`
-- :mod:`labkit.sim.actuators`  servo and rover error models (used by labkit.devices.sim)
+- :mod:`labkit.sim.actuators`  servo and rover error models (used by labkit.devices.sim) and
+  :func:`make_rng`, the one seed-to-Generator coercer
 
 Example::
 
@@ -19,6 +20,7 @@ Example::
     pts, normals, ids = scene.sample_surface(200_000, 0, within=scene.meta["interior_box"])
 """
 
+from labkit.sim.actuators import make_rng
 from labkit.sim.chessboard import (
     ChessboardViews,
     add_chessboard,
@@ -89,4 +91,5 @@ __all__ = [
     "add_chessboard",
     "chessboard_object_points",
     "render_chessboard_views",
+    "make_rng",
 ]

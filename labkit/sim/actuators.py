@@ -29,19 +29,36 @@ __all__ = ["SimServoModel", "SimRoverModel", "make_rng"]
 SeedLike = int | np.random.Generator | np.random.SeedSequence | None
 
 
-def make_rng(seed: SeedLike) -> np.random.Generator:
-    """A ``np.random.Generator`` from a seed, a seed sequence or an existing generator.
+def make_rng(
+    seed: SeedLike, *, default: int | None = None, name: str = "seed"
+) -> np.random.Generator:
+    """The one coercer of seeds to ``np.random.Generator`` in labkit (the simulated sensor,
+    actuators and devices all use it).
 
-    ``None`` means seed 0 (labkit is deterministic by default, never seeded from the clock).
+    - a ``np.random.Generator`` is returned as it is (the caller's stream, shared);
+    - a ``np.random.SeedSequence`` or a non-negative int (Python or numpy) seeds a new
+      ``np.random.default_rng``;
+    - ``None`` means the caller's default seed: ``default`` where the caller names one (the
+      actuator models and simulated devices: 0), else a :class:`ConfigError` (the sensor:
+      every frame's noise must come from a stream the caller threads through; labkit never
+      seeds from the clock or the global random state);
+    - anything else (a negative int, a float, a bool, a string) raises :class:`ConfigError`.
+
+    ``name`` is the argument's name in error messages.
     """
     if isinstance(seed, np.random.Generator):
         return seed
     if seed is None:
-        seed = 0
+        if default is None:
+            raise ConfigError(
+                f"{name}=None: pass an explicit np.random.Generator or an int seed (labkit "
+                "never uses the global random state)"
+            )
+        seed = default
     if isinstance(seed, np.random.SeedSequence):
         return np.random.default_rng(seed)
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
-        raise ConfigError(f"seed={seed!r}: pass a non-negative int or a np.random.Generator")
+        raise ConfigError(f"{name}={seed!r}: pass a non-negative int or a np.random.Generator")
     return np.random.default_rng(int(seed))
 
 
@@ -145,7 +162,7 @@ class SimServoModel:
 
     def reseed(self, seed: int | np.random.Generator | None) -> None:
         """Reset the state (angles 0, time 0) and redraw the servo's speed factor from ``seed``."""
-        self.rng = make_rng(seed)
+        self.rng = make_rng(seed, default=0)
         #: true speed / nominal speed, drawn once per servo
         self.speed_factor = 1.0 + self.speed_error_std * float(self.rng.standard_normal())
         self.commanded_deg = 0.0
@@ -370,7 +387,7 @@ class SimRoverModel:
         yaw_deg: float = 0.0,
     ) -> None:
         """Place the rover at ``(x, y, yaw)`` (true = believed), time 0, and redraw its errors."""
-        self.rng = make_rng(seed)
+        self.rng = make_rng(seed, default=0)
         #: ground distance / encoder distance - 1, drawn once per rover
         self.wheel_scale = self.wheel_scale_error_std * float(self.rng.standard_normal())
         #: gyro bias, radians per second, drawn once per rover

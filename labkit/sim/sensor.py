@@ -43,6 +43,7 @@ import numpy as np
 
 from labkit.camera import Frame, Intrinsics, invert, make_pose, pixel_rays, realsense_preset
 from labkit.errors import ConfigError
+from labkit.sim.actuators import make_rng
 from labkit.sim.scene import SURFACE_CLASSES, RayHits, Scene
 
 __all__ = [
@@ -73,17 +74,6 @@ INVALID_CODES: dict[str, int] = {
     "shiny": 7,  # specular material dropout
 }
 """uint8 codes of :attr:`RenderResult.invalid` (0 = valid); the first cause found wins."""
-
-
-def _as_rng(rng: np.random.Generator | int | None) -> np.random.Generator:
-    if isinstance(rng, np.random.Generator):
-        return rng
-    if rng is None:
-        raise ConfigError(
-            "rng=None: pass an explicit np.random.Generator or an int seed (labkit never uses "
-            "the global random state)"
-        )
-    return np.random.default_rng(int(rng))
 
 
 # --------------------------------------------------------------------------------------------
@@ -685,7 +675,7 @@ def render_frame(
     -------
     RenderResult
     """
-    rng = _as_rng(rng)
+    rng = make_rng(rng, name="rng")  # None refused
     cfg = depth_config or DepthSensorConfig()
     intr = cfg.intrinsics
     h, w = intr.height, intr.width
@@ -819,7 +809,7 @@ def render_color(
     (H, W, 3) uint8, the distorted image a camera with ``color_config.intrinsics`` records
     (so ``cv2.projectPoints`` with those intrinsics lands on the right pixel).
     """
-    rng = _as_rng(rng)
+    rng = make_rng(rng, name="rng")  # None refused
     cfg = color_config or d435_rgb()
     intr = cfg.intrinsics
     s = cfg.supersample

@@ -195,3 +195,23 @@ def test_rover_bad_parameters():
         SimRoverModel(odometry_heading="gps")
     with pytest.raises(ConfigError, match="distance_m"):
         SimRoverModel().drive(float("inf"))
+
+
+def test_make_rng_has_one_meaning_of_none():
+    """None is the caller's default seed where it names one, else refused; a generator is
+    passed through; ints and seed sequences seed a new one; anything else is refused."""
+    g = np.random.default_rng(5)
+    assert make_rng(g) is g
+    assert make_rng(None, default=0).random() == np.random.default_rng(0).random()
+    assert make_rng(None, default=3).random() == make_rng(3).random()
+    assert make_rng(np.int64(4)).random() == np.random.default_rng(4).random()
+    ss = np.random.SeedSequence(9)
+    assert make_rng(ss).random() == np.random.default_rng(np.random.SeedSequence(9)).random()
+    with pytest.raises(ConfigError, match="rng=None"):
+        make_rng(None, name="rng")
+    for bad in (2.5, True, "1", -1):
+        with pytest.raises(ConfigError, match="seed="):
+            make_rng(bad, default=0)
+    # the actuator models: None is seed 0
+    a, b = SimRoverModel(seed=None), SimRoverModel(seed=0)
+    assert a.wheel_scale == b.wheel_scale and a.imu_bias_rad_per_s == b.imu_bias_rad_per_s
