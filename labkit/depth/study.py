@@ -33,6 +33,7 @@ import numpy as np
 
 from labkit.depth import align as al
 from labkit.depth import metrics as mt
+from labkit.depth.study_results import findings, summary, weights_tag
 from labkit.errors import ConfigError
 
 __all__ = [
@@ -40,6 +41,9 @@ __all__ = [
     "load_config",
     "camera_poses",
     "render_environment",
+    "evaluate",
+    "tabulate",
+    "write_tables",
     "run_study",
     "run_experiment",
     "time_models",
@@ -49,6 +53,8 @@ __all__ = [
     "ORACLES",
     "heldout_sequences",
     "summary",
+    "findings",
+    "weights_tag",
     "published_table",
     "figure_paths",
 ]
@@ -56,7 +62,8 @@ __all__ = [
 
 @dataclasses.dataclass
 class StudyResult:
-    """Everything the notebook shows: tables (pandas), flat metrics, figure paths."""
+    """Everything the notebook shows: tables (pandas), flat metrics, figure paths; all of
+    them pivots or a flattening of the long table ``results``."""
 
     table: Any  # Table 3.1 analogue
     alignment: Any
@@ -68,6 +75,9 @@ class StudyResult:
     figures: list[Path]
     out_dir: Path
     heldout: Any = None  # the protocol on held-out random scenes (heldout_sequences)
+    #: the long-form results table every other attribute is read from
+    #: (:mod:`labkit.depth.study_results`)
+    results: Any = None
 
 
 def load_config(quick: bool = False, seed: int = 0, **overrides) -> dict[str, Any]:
@@ -274,16 +284,6 @@ def oracle_prediction(
     return combine([1.0 / g], ["relative_disparity"], [1.0], normalisation, common_max_m, 0)
 
 
-def weights_tag(weights: Sequence[float]) -> str:
-    """Key of a member weighting in columns and metrics: ``[5, 1, 1]`` -> ``"5_1_1"``."""
-    return "_".join(f"{float(w):g}" for w in weights).replace(".", "p")
-
-
-def _weights_label(tag: str) -> str:
-    """The reading of a :func:`weights_tag`: ``"5_1_1"`` -> ``"5:1:1"``."""
-    return tag.replace("_", ":").replace("p", ".")
-
-
 def _check_weight_sets(weight_sets, n_members: int, where: str) -> list[list[float]]:
     out = []
     for ws in weight_sets:
@@ -312,29 +312,6 @@ def _pooled_stats(refs, corrected, step_px: int, masks=None) -> dict[str, Any]:
         for r, c, m in zip(refs, corrected, masks, strict=True)
     ]
     return mt.error_stats(np.concatenate(e))
-
-
-def _region_row(env: int, region: str, s: dict[str, Any]) -> dict[str, Any]:
-    return {
-        "env": env,
-        "region": region,
-        "avg_abs_err_pct": s["abs_mean_pct"],
-        "abs_err_std_pct": s["abs_std_pct"],
-        "mean_err_pct": s["mean_pct"],
-        "n_points": s["n"],
-    }
-
-
-def _comparison_row(kind: str, name: str, per_env, foreground=None) -> dict[str, Any]:
-    """One row of the comparison table: the error per environment, its mean, and the mean of
-    the foreground-object errors (NaN where not measured)."""
-    return {
-        "kind": kind,
-        "name": name,
-        **{f"env{i + 1}": x for i, x in enumerate(per_env)},
-        "mean": float(np.mean(per_env)),
-        "foreground_mean": float(np.mean(foreground)) if foreground else float("nan"),
-    }
 
 
 def heldout_sequences(
@@ -494,487 +471,429 @@ def heldout_sequences(
     return df
 
 
-def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
-    """Run the whole study; see the module docstring for what is written."""
+@dataclasses.dataclass
+class _Env:
+    """One study environment, filmed, predicted and corrected: what every stage reads."""
+
+    env: int
+    scene: Any
+    frames: list
+    member_preds: list
+    merged: dict  # normalisation -> merged maps
+    main: list  # the merged maps of the study's normalisation
+    als: list  # the study's alignment per frame
+    corrected: list
+    walls: list
+    region_idx: list
+    step: int
+    n_sf: int
+
+    @property
+    def name(self) -> str:
+        return f"env{self.env}"
+
+    @property
+    def reals(self) -> list:
+        return [f.depth for f in self.frames]
+
+    @property
+    def fg_masks(self) -> list:
+        from labkit.sim import REGIONS
+
+        return [ri == REGIONS.index("foreground") for ri in self.region_idx]
+
+    def pooled(self, corr, masks=None, refs=None, grid=None) -> dict[str, Any]:
+        return _pooled_stats(self.reals if refs is None else refs, corr, grid or self.step, masks)
+
+    def correct(self, preds, scale_estimator: str = "polyfit") -> list:
+        return _study_correct(preds, self.reals, self.walls, self.n_sf, scale_estimator)[1]
+
+
+def _observe(scene, ens, config: dict[str, Any], seed: int, clock: dict[str, float]) -> _Env:
+    """Render one environment, predict it (``clock``: seconds spent rendering and predicting,
+    added up) and apply the study's correction to its main merged prediction."""
+    t0 = time.perf_counter()
+    frames = render_environment(scene, config, seed)
+    clock["render"] += time.perf_counter() - t0
+    t0 = time.perf_counter()
+    member_preds = [ens.predict_members(f.rgb) for f in frames]
+    clock["predict"] += time.perf_counter() - t0
+    tol = float(config["wall_plane_tol_m"])
+    walls = [far_wall_mask(f, scene, tol) for f in frames]
+    merged = {n: [ens.merge(p, n) for p in member_preds] for n in config["normalisations"]}
+    main = merged.get(str(config["normalisation"])) or [ens.merge(p) for p in member_preds]
+    n_sf = int(config["n_scale_frames"])
+    als, corrected = _study_correct(main, [f.depth for f in frames], walls, n_sf)
+    return _Env(
+        int(scene.meta["environment"]), scene, frames, member_preds, merged, main, als,
+        corrected, walls, [scene.region_map(f.object_id) for f in frames],
+        int(config["grid_step_px"]), n_sf,
+    )
+
+
+def _row(scene: str, kind: str, variant, region: str, metric: str, value) -> dict[str, Any]:
+    return {"scene": scene, "variant_kind": kind, "variant": str(variant), "region": region,
+            "metric": metric, "value": value}
+
+
+def _stats_rows(scene: str, region: str, s: dict[str, Any]) -> list[dict[str, Any]]:
+    """The study's errors in ``region`` (NaN, so absent, where it has no grid point)."""
+    return [
+        _row(scene, "study", "study", region, m, s[k])
+        for m, k in (("avg_abs_err_pct", "abs_mean_pct"), ("abs_err_std_pct", "abs_std_pct"),
+                     ("mean_err_pct", "mean_pct"), ("n_points", "n"))
+    ]
+
+
+def _study_rows(e: _Env) -> list[dict[str, Any]]:
+    """Table 3.1 (the study's correction against the reference, region ``all``) and the
+    regions (wall, floor, foreground and the environment's trap object)."""
+    from labkit.sim import REGIONS
+
+    st = e.pooled(e.corrected)
+    st_gt = e.pooled(e.corrected, refs=[f.gt_depth for f in e.frames])
+    shifts = np.array([a.shift for a in e.als])
+    dense = [mt.depth_metrics(c, r) for c, r in zip(e.corrected, e.reals, strict=True)]
+    values = {
+        "scale": e.als[0].scale,
+        "scale_cm_per_unit": 100.0 * e.als[0].scale,
+        "shift_cm": 100.0 * shifts.mean(),
+        "shift_std_cm": 100.0 * shifts.std(),
+        "min_err_pct": st["min_pct"],
+        "max_err_pct": st["max_pct"],
+        "avg_abs_err_pct": st["abs_mean_pct"],
+        "abs_err_std_pct": st["abs_std_pct"],
+        "mean_err_pct": st["mean_pct"],
+        "avg_abs_err_vs_gt_pct": st_gt["abs_mean_pct"],
+        "abs_rel": float(np.mean([d["abs_rel"] for d in dense])),
+        "delta1": float(np.mean([d["delta1"] for d in dense])),
+        "n_points": st["n"],
+    }
+    rows = [_row(e.name, "study", "study", "all", m, v) for m, v in values.items()]
+    for reg in ("wall", "floor", "foreground"):
+        ridx = REGIONS.index(reg)
+        rows += _stats_rows(e.name, reg, e.pooled(e.corrected, [ri == ridx for ri in e.region_idx]))
+    trap = e.scene.meta.get("trap_object")
+    if trap:
+        tid = e.scene.object(trap).object_id
+        masks = [f.object_id == tid for f in e.frames]
+        rows += _stats_rows(
+            e.name, f"trap: {trap}", e.pooled(e.corrected, masks, grid=max(e.step // 5, 2))
+        )
+    return rows
+
+
+def _variant_rows(e: _Env, kind: str, variant, corr) -> list[dict[str, Any]]:
+    """One compared variant's mean absolute error over all grid points and over the
+    foreground objects (absent where none is in view)."""
+    fg = e.pooled(corr, e.fg_masks)
+    return [
+        _row(e.name, kind, variant, "all", "avg_abs_err_pct", e.pooled(corr)["abs_mean_pct"]),
+        _row(e.name, kind, variant, "foreground", "avg_abs_err_pct",
+             fg["abs_mean_pct"] if fg["n"] else None),
+    ]
+
+
+def _aligned(e: _Env, ens, meth: str, cap: float) -> list:
+    """The main merged prediction aligned to the reference by method ``meth``."""
+    main, reals = e.main, e.reals
+    if meth == "study":
+        return e.corrected
+    if meth == "study_rma":
+        return e.correct(main, "rma")
+    if meth == "lsq_depth":
+        return [al.align_lsq_depth(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
+    if meth == "lsq_disparity":
+        disp = [ens.merge_disparity(p) for p in e.member_preds]
+        return [
+            al.align_lsq_disparity(p, r, max_depth_m=cap).apply(p)
+            for p, r in zip(disp, reals, strict=True)
+        ]
+    if meth == "median":
+        return [al.align_median(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
+    raise ConfigError(f"align_methods: unknown {meth!r}; choose from {al.ALIGN_METHODS}")
+
+
+def _comparison_rows(e: _Env, ens, config: dict[str, Any], weight_sets) -> list[dict[str, Any]]:
+    """The comparisons on one environment: normalisations and member weightings (each with
+    the study's correction), the oracles, the alignment methods and the averaging windows."""
+    rows = []
+    for n, preds in e.merged.items():
+        rows += _variant_rows(e, "normalisation", n, e.correct(preds))
+    for w in weight_sets:
+        preds = [ens.merge(p, weights=w) for p in e.member_preds]
+        rows += _variant_rows(e, "weights", weights_tag(w), e.correct(preds))
+    for kind in ORACLES:  # exact depth as a perfect relative-depth or -disparity member
+        preds = [
+            oracle_prediction(f.gt_depth, kind, ens.normalisation, ens.common_max_m)
+            for f in e.frames
+        ]
+        rows += _variant_rows(e, "oracle", kind, e.correct(preds))
+    cap = float(config["max_depth_m"])
+    for meth in config["align_methods"]:
+        rows += _variant_rows(e, "alignment", meth, _aligned(e, ens, meth, cap))
+    poses = [f.T_world_cam for f in e.frames]
+    for k in [int(k) for k in config["temporal_k"]]:
+        avg = al.temporal_average(e.main, k)
+        rows += _variant_rows(e, "temporal", k, e.correct(avg))
+        rows += _variant_rows(e, "temporal_rma", k, e.correct(avg, "rma"))
+        mc = al.motion_compensated_average(e.corrected, poses, e.frames[0].intrinsics, k)
+        rows += _variant_rows(e, "temporal_mc", k, mc)
+    return rows
+
+
+@dataclasses.dataclass
+class _Figures:
+    """What the study's figures need, gathered environment by environment."""
+
+    out_dir: Path
+    panels: list = dataclasses.field(default_factory=list)
+    scatter: list = dataclasses.field(default_factory=list)
+    fit_frames: list = dataclasses.field(default_factory=list)
+    paths: list = dataclasses.field(default_factory=list)
+
+
+def _env_figures(e: _Env, config: dict[str, Any], figs: _Figures) -> None:
+    """One environment's figures (error grid, point clouds) and its samples for the
+    study-wide ones."""
+    import matplotlib.pyplot as plt
+
+    from labkit.depth import plots as dp
+
+    i = min(int(config["figure_frame"]), int(config["n_frames"]) - 1)
+    f0 = e.frames[i]
+    figs.panels.append({"title": f"env {e.env}", "rgb": f0.rgb, "reference": f0.depth,
+                        "merged": e.main[i], "corrected": e.corrected[i]})
+    figs.scatter.append({"title": f"env {e.env}", "merged": e.main[i], "real": f0.depth})
+    if e.env == 1:
+        figs.fit_frames = [
+            {"title": f"env 1 frame {j}", "merged": e.main[j], "real": e.reals[j]}
+            for j in range(min(len(e.frames), 6))
+        ]
+    p = figs.out_dir / f"error_grid_env{e.env}.png"
+    grid0 = mt.grid_errors(f0.depth, e.corrected[i], e.step)
+    dp.error_grid(f0.rgb, grid0, p, title=f"env {e.env}, frame {i}:")
+    figs.paths.append(p)
+    if e.env in [int(x) for x in config["point_cloud_envs"]]:
+        p = figs.out_dir / f"point_clouds_env{e.env}.png"
+        dp.overlay_point_clouds(
+            _cloud(f0.depth, f0.intrinsics),
+            _cloud(e.corrected[i], f0.intrinsics),
+            p,
+            title=f"env {e.env}: reference (blue) vs corrected (red)",
+        )
+        figs.paths.append(p)
+    plt.close("all")
+
+
+def _study_figures(figs: _Figures, timing_table) -> None:
+    """The study-wide figures: panels, the linearity plots and the timing bars."""
+    import matplotlib.pyplot as plt
+
+    from labkit.depth import plots as dp
+
+    for name, fig_fn, arg in (
+        ("rgb_reference_prediction.png", dp.panels, figs.panels),
+        ("scatter_fit.png", dp.scatter_fit, figs.scatter),
+        ("depth_curve.png", dp.depth_curve, figs.scatter),
+        ("fit_lines_env1.png", dp.fit_lines, figs.fit_frames),
+        ("timing.png", dp.timing_bars, timing_table),
+    ):
+        fig_fn(arg, figs.out_dir / name)
+        figs.paths.append(figs.out_dir / name)
+    plt.close("all")
+
+
+def _timing_rows(ens, rgb, config: dict[str, Any], clock: dict[str, float]) -> list[dict]:
+    """Inference time at 640x480 on this CPU (per member and the ensemble), the budget
+    ratio, and the seconds spent rendering and predicting the environments."""
+    import cv2
+
+    rgb640 = cv2.resize(rgb, (640, 480), interpolation=cv2.INTER_LINEAR)
+    timed = time_models(ens, rgb640, int(config["timing_runs"]))
+    rows = []
+    for _, r in timed.iterrows():
+        v = "ensemble" if r["model"].startswith("ensemble") else r["model"]
+        rows += [_row("", "timing", v, "", "mean_ms", float(r["mean_ms"])),
+                 _row("", "timing", v, "", "std_ms", float(r["std_ms"]))]
+        if v == "ensemble":
+            rows.append(_row("", "timing", v, "", "budget_ratio", float(r["mean_ms"]) / 100.0))
+    rows += [_row("", "timing", k, "", "time_s", v) for k, v in clock.items()]
+    return rows
+
+
+def _heldout_variants(config: dict[str, Any], weight_sets) -> list[tuple[str, str]]:
+    """(kind, variant) of the held-out scenes' columns, in their order."""
+    out = [("study", "study"), ("alignment", "study_rma")]
+    out += [("normalisation", n) for n in config["normalisations"]]
+    out += [("weights", weights_tag(w)) for w in weight_sets]
+    for k in [int(k) for k in config["temporal_k"] if int(k) > 1]:
+        out += [("temporal", str(k)), ("temporal_rma", str(k)), ("temporal_mc", str(k))]
+    return out
+
+
+def _heldout_rows(ens, config: dict[str, Any], weight_sets) -> list[dict[str, Any]]:
+    """The same protocol on ``heldout_scenes`` held-out random scenes
+    (:func:`heldout_sequences`): per scene, its statistics (mean, median, paired fraction
+    better than the study's single-frame result) and the counts; none when 0 are asked."""
+    from labkit.depth.study_results import column
+
+    if int(config.get("heldout_scenes", 0)) <= 0:
+        return []
+    df = heldout_sequences(
+        ens,
+        config,
+        int(config["heldout_scenes"]),
+        int(config["heldout_seed"]),
+        normalisations=list(config["normalisations"]),
+        weight_sets=weight_sets,
+        temporal_k=[int(k) for k in config["temporal_k"] if int(k) > 1],
+    )
+    scenes = [f"heldout:{int(s)}" for s in df["scene"]]
+    rows = [_row(s, "", "", "", c, v) for c in ("wall_m", "n_frames") for s, v
+            in zip(scenes, df[c], strict=True)]
+    a = df.attrs
+    stats = []
+    for kind, v in _heldout_variants(config, weight_sets):
+        for region in ("all", "foreground"):
+            col = column(kind, v, region, heldout=True)
+            rows += [_row(s, kind, v, region, "avg_abs_err_pct", x)
+                     for s, x in zip(scenes, df[col], strict=True)]
+            stats += [_row(f"heldout:{st}", kind, v, region, "avg_abs_err_pct", a[f"{col}_{st}"])
+                      for st in ("mean", "median")]
+            better = col.removesuffix("_abs_err_pct") + "_better_frac"
+            if better in a:
+                stats.append(_row("heldout", kind, v, region, "better_frac", a[better]))
+    rows += [_row(s, "", "", "", "fg_fraction", v) for s, v in
+             zip(scenes, df["fg_fraction"], strict=True)]
+    stats += [_row("heldout", "", "", "", "n_scenes", len(df)),
+              _row("heldout", "", "", "", "foreground_scenes", a["foreground_scenes"])]
+    return rows + stats
+
+
+def _tum_rows(ens, config: dict[str, Any]) -> list[dict[str, Any]]:
+    """abs_rel and delta1 on the real TUM frames per frame and their means; none without
+    the TUM data."""
+    tum = tum_evaluation(ens, list(config["tum_frames"]))
+    rows, means = [], []
+    for meth in ("lsq_disparity", "lsq_depth"):
+        for m in ("abs_rel", "delta1"):
+            col = f"{m}_{meth}"
+            if col not in tum:
+                continue
+            rows += [_row(f"tum:{f}", "alignment", meth, "all", m, v)
+                     for f, v in zip(tum["frame"], tum[col], strict=True)]
+            means.append(_row("tum:mean", "alignment", meth, "all", m,
+                              float(np.mean(tum[col].to_numpy()))))
+    if len(tum):
+        rows += [_row(f"tum:{f}", "", "", "", "n", v)
+                 for f, v in zip(tum["frame"], tum["n"], strict=True)]
+        means.append(_row("tum", "", "", "", "n_frames", len(tum)))
+    return rows + means
+
+
+def evaluate(config: dict[str, Any], out_dir: Path | str) -> tuple[Any, dict[str, Any], list]:
+    """Measure the study: the long-form results table (a row per scene, variant kind,
+    variant, region and metric; see :mod:`labkit.depth.study_results`), the run's labels
+    for ``metrics.json`` and the figures (written into ``out_dir``).
+
+    Stages: render and predict each environment and apply the study's correction
+    (:func:`_observe`); Table 3.1 and the regions (:func:`_study_rows`); the comparisons
+    of normalisations, member weights, oracles, alignments and averaging windows
+    (:func:`_comparison_rows`); the means over the environments
+    (:func:`labkit.depth.study_results.with_means`); timing; the held-out scenes; the
+    real TUM frames; the figures.
+    """
     import pandas as pd
     import torch
 
-    from labkit.depth import plots as dp
-    from labkit.sim import REGIONS, depth_environments
+    from labkit import results
+    from labkit.depth import study_results as sr
+    from labkit.sim import depth_environments
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(int(config["threads"]))
     seed = int(config.get("seed", 0))
     ens = _ensemble(config)
-    step = int(config["grid_step_px"])
-    n_sf = int(config["n_scale_frames"])
+    weight_sets = _check_weight_sets(
+        config.get("weight_sets", []), len(ens.members), "depth_study weight_sets"
+    )
     envs = depth_environments(
         int(config["scene_seed"]) + seed,
         float(config["wall_distance_m"]),
         float(config["camera_height_m"]),
     )
-    fig_frame = min(int(config["figure_frame"]), int(config["n_frames"]) - 1)
-    metrics: dict[str, Any] = {}
-    table_rows, region_rows = [], []
-    figures: list[Path] = []
-    panel_rows, scatter_samples, fit_frames = [], [], []
-    norm_errs = {n: [] for n in config["normalisations"]}
-    weight_sets = _check_weight_sets(
-        config.get("weight_sets", []), len(ens.members), "depth_study weight_sets"
-    )
-    weight_errs = {weights_tag(w): [] for w in weight_sets}
-    weight_fg = {t: [] for t in weight_errs}
-    method_errs = {m: [] for m in config["align_methods"]}
-    temporal_errs = {int(k): [] for k in config["temporal_k"]}
-    # the same comparisons on the foreground objects (environments that have them in view)
-    norm_fg = {n: [] for n in norm_errs}
-    method_fg = {m: [] for m in method_errs}
-    temporal_fg = {k: [] for k in temporal_errs}
-    # the same windows with the reduced-major-axis scale ("rma_": both departures at once), and
-    # the corrected maps averaged with motion compensation ("mc_": the known camera motion);
-    # per variant (errors, foreground errors) by window
-    window_errs = {v: ({k: [] for k in temporal_errs}, {k: [] for k in temporal_errs})
-                   for v in ("rma_", "mc_")}
-    fg_errs, gt_errs = [], []
-    # the method's floor: the study's correction applied to a perfect relative prediction
-    oracle_errs = {k: {"all": [], "foreground": []} for k in ORACLES}
-    t_render = t_pred = 0.0
+    clock = {"render": 0.0, "predict": 0.0}
+    figs = _Figures(out_dir)
+    rows = []
     for scene in envs:
-        env = int(scene.meta["environment"])
-        t0 = time.perf_counter()
-        frames = render_environment(scene, config, seed)
-        t_render += time.perf_counter() - t0
-        t0 = time.perf_counter()
-        member_preds = [ens.predict_members(f.rgb) for f in frames]
-        t_pred += time.perf_counter() - t0
-        reals = [f.depth for f in frames]
-        tol = float(config["wall_plane_tol_m"])
-        walls = [far_wall_mask(f, scene, tol) for f in frames]
-        region_idx = [scene.region_map(f.object_id) for f in frames]
+        e = _observe(scene, ens, config, seed, clock)
+        rows += _study_rows(e) + _comparison_rows(e, ens, config, weight_sets)
+        _env_figures(e, config, figs)
+    table = sr.with_means(results.tidy(rows))
+    rows = _timing_rows(ens, figs.panels[0]["rgb"], config, clock)
+    rows += _heldout_rows(ens, config, weight_sets) + _tum_rows(ens, config)
+    table = pd.concat([table, results.tidy(rows)], ignore_index=True)
+    _study_figures(figs, sr.timing(table))
+    return table, sr.labels(table, config, bool(torch.cuda.is_available())), figs.paths
 
-        def study_correction(preds, reals=reals, walls=walls):
-            return _study_correct(preds, reals, walls, n_sf)
 
-        def pooled(corr, masks=None, refs=reals, grid=step):
-            return _pooled_stats(refs, corr, grid, masks)
+def tabulate(table, labels: dict[str, Any], out_dir: Path, figures: list) -> StudyResult:
+    """The :class:`StudyResult` of a results table: its pivots and ``metrics.json``'s flat
+    dict (:func:`labkit.depth.study_results.flat_metrics`)."""
+    from labkit.depth import study_results as sr
 
-        merged = {n: [ens.merge(p, n) for p in member_preds] for n in config["normalisations"]}
-        main = merged.get(str(config["normalisation"])) or [ens.merge(p) for p in member_preds]
-        als, corrected = study_correction(main)
-        st = pooled(corrected)
-        shifts = np.array([a.shift for a in als])
-        # the same corrected maps against the exact ground truth
-        st_gt = pooled(corrected, refs=[f.gt_depth for f in frames])
-        gt_errs.append(st_gt["abs_mean_pct"])
-        dense = [mt.depth_metrics(c, r) for c, r in zip(corrected, reals, strict=True)]
-        table_rows.append(
-            {
-                "env": env,
-                "scale": als[0].scale,
-                "scale_cm_per_unit": 100.0 * als[0].scale,
-                "shift_cm": 100.0 * shifts.mean(),
-                "shift_std_cm": 100.0 * shifts.std(),
-                "min_err_pct": st["min_pct"],
-                "max_err_pct": st["max_pct"],
-                "avg_abs_err_pct": st["abs_mean_pct"],
-                "abs_err_std_pct": st["abs_std_pct"],
-                "mean_err_pct": st["mean_pct"],
-                "avg_abs_err_vs_gt_pct": st_gt["abs_mean_pct"],
-                "abs_rel": float(np.mean([d["abs_rel"] for d in dense])),
-                "delta1": float(np.mean([d["delta1"] for d in dense])),
-                "n_points": st["n"],
-            }
-        )
-        metrics[f"avg_abs_err_pct_env{env}"] = st["abs_mean_pct"]
-        metrics[f"abs_err_std_pct_env{env}"] = st["abs_std_pct"]
-        metrics[f"min_err_pct_env{env}"] = st["min_pct"]
-        metrics[f"max_err_pct_env{env}"] = st["max_pct"]
-        metrics[f"scale_env{env}"] = als[0].scale
-        metrics[f"shift_cm_env{env}"] = 100.0 * shifts.mean()
-        metrics[f"avg_abs_err_vs_gt_pct_env{env}"] = st_gt["abs_mean_pct"]
-        # regions (wall, floor, foreground) on the same grid
-        for reg in ("wall", "floor", "foreground"):
-            ridx = REGIONS.index(reg)
-            s = pooled(corrected, [ri == ridx for ri in region_idx])
-            region_rows.append(_region_row(env, reg, s))
-            metrics[f"{reg}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
-            if reg == "foreground" and s["n"]:
-                fg_errs.append(s["abs_mean_pct"])
-        trap = scene.meta.get("trap_object")
-        if trap:
-            tid = scene.object(trap).object_id
-            s = pooled(corrected, [f.object_id == tid for f in frames], grid=max(step // 5, 2))
-            metrics[f"trap_{trap}_abs_err_pct_env{env}"] = s["abs_mean_pct"] if s["n"] else -1.0
-            region_rows.append(_region_row(env, f"trap: {trap}", s))
-        fg_idx = REGIONS.index("foreground")
-        fg_masks = [ri == fg_idx for ri in region_idx]
-
-        def add(errs, fgs, key, corr, fg_masks=fg_masks):
-            errs[key].append(pooled(corr)["abs_mean_pct"])
-            s = pooled(corr, fg_masks)
-            if s["n"]:
-                fgs[key].append(s["abs_mean_pct"])
-
-        # normalisations, each with the study's correction
-        for n, preds in merged.items():
-            add(norm_errs, norm_fg, n, study_correction(preds)[1])
-        # member weightings, each with the study's correction
-        for w in weight_sets:
-            preds = [ens.merge(p, weights=w) for p in member_preds]
-            add(weight_errs, weight_fg, weights_tag(w), study_correction(preds)[1])
-        # oracles: exact depth as a perfect relative-depth or relative-disparity member
-        for kind, od in oracle_errs.items():
-            preds = [
-                oracle_prediction(f.gt_depth, kind, ens.normalisation, ens.common_max_m)
-                for f in frames
-            ]
-            og = study_correction(preds)[1]
-            od["all"].append(pooled(og)["abs_mean_pct"])
-            s = pooled(og, fg_masks)
-            if s["n"]:
-                od["foreground"].append(s["abs_mean_pct"])
-        # alignment methods on the main merged prediction
-        disp = [ens.merge_disparity(p) for p in member_preds]
-        cap = float(config["max_depth_m"])
-        for meth in config["align_methods"]:
-            if meth == "study":
-                corr = corrected
-            elif meth == "study_rma":
-                corr = _study_correct(main, reals, walls, n_sf, scale_estimator="rma")[1]
-            elif meth == "lsq_depth":
-                corr = [al.align_lsq_depth(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
-            elif meth == "lsq_disparity":
-                corr = [
-                    al.align_lsq_disparity(p, r, max_depth_m=cap).apply(p)
-                    for p, r in zip(disp, reals, strict=True)
-                ]
-            elif meth == "median":
-                corr = [al.align_median(p, r).apply(p) for p, r in zip(main, reals, strict=True)]
-            else:
-                raise ConfigError(
-                    f"align_methods: unknown {meth!r}; choose from {al.ALIGN_METHODS}"
-                )
-            add(method_errs, method_fg, meth, corr)
-        # temporal averaging of the merged prediction, then the study's correction
-        poses = [f.T_world_cam for f in frames]
-        for k in temporal_errs:
-            avg = al.temporal_average(main, k)
-            add(temporal_errs, temporal_fg, k, study_correction(avg)[1])
-            variants = {
-                "rma_": _study_correct(avg, reals, walls, n_sf, scale_estimator="rma")[1],
-                "mc_": al.motion_compensated_average(corrected, poses, frames[0].intrinsics, k),
-            }
-            for v, corr in variants.items():
-                add(*window_errs[v], k, corr)
-
-        # ---- figures of this environment
-        f0 = frames[fig_frame]
-        panel_rows.append(
-            {
-                "title": f"env {env}",
-                "rgb": f0.rgb,
-                "reference": f0.depth,
-                "merged": main[fig_frame],
-                "corrected": corrected[fig_frame],
-            }
-        )
-        scatter_samples.append({"title": f"env {env}", "merged": main[fig_frame], "real": f0.depth})
-        if env == 1:
-            fit_frames = [
-                {"title": f"env 1 frame {i}", "merged": main[i], "real": reals[i]}
-                for i in range(min(len(frames), 6))
-            ]
-        p = out_dir / f"error_grid_env{env}.png"
-        grid0 = mt.grid_errors(f0.depth, corrected[fig_frame], step)
-        dp.error_grid(f0.rgb, grid0, p, title=f"env {env}, frame {fig_frame}:")
-        figures.append(p)
-        if env in [int(e) for e in config["point_cloud_envs"]]:
-            p = out_dir / f"point_clouds_env{env}.png"
-            dp.overlay_point_clouds(
-                _cloud(f0.depth, f0.intrinsics),
-                _cloud(corrected[fig_frame], f0.intrinsics),
-                p,
-                title=f"env {env}: reference (blue) vs corrected (red)",
-            )
-            figures.append(p)
-        import matplotlib.pyplot as plt
-
-        plt.close("all")
-
-    # ---- tables
-    table = pd.DataFrame(table_rows)
-    metrics["avg_abs_err_pct_mean"] = float(table["avg_abs_err_pct"].mean())
-    metrics["avg_abs_err_vs_gt_pct_mean"] = float(np.mean(gt_errs))
-    metrics["foreground_abs_err_pct_mean"] = float(np.mean(fg_errs)) if fg_errs else -1.0
-    regions = pd.DataFrame(region_rows)
-    for reg in ("wall", "floor"):
-        sub = regions[(regions.region == reg) & (regions.n_points > 0)]
-        metrics[f"{reg}_abs_err_pct_mean"] = float(sub.avg_abs_err_pct.mean()) if len(sub) else -1.0
-    def fg_mean(v):
-        return float(np.mean(v)) if v else -1.0
-
-    a_rows = []
-    for meth, v in method_errs.items():
-        metrics[f"align_{meth}_abs_err_pct_mean"] = float(np.mean(v))
-        metrics[f"align_{meth}_foreground_abs_err_pct_mean"] = fg_mean(method_fg[meth])
-        a_rows.append(_comparison_row("alignment", meth, v, method_fg[meth]))
-    for n, v in norm_errs.items():
-        metrics[f"norm_{n}_abs_err_pct_mean"] = float(np.mean(v))
-        metrics[f"norm_{n}_foreground_abs_err_pct_mean"] = fg_mean(norm_fg[n])
-        a_rows.append(_comparison_row("normalisation (study correction)", n, v, norm_fg[n]))
-    for t, v in weight_errs.items():
-        metrics[f"weights_{t}_abs_err_pct_mean"] = float(np.mean(v))
-        metrics[f"weights_{t}_foreground_abs_err_pct_mean"] = fg_mean(weight_fg[t])
-        a_rows.append(
-            _comparison_row("member weights (study correction)", _weights_label(t), v,
-                            weight_fg[t])
-        )
-    for kind, od in oracle_errs.items():
-        metrics[f"oracle_{kind}_abs_err_pct_mean"] = float(np.mean(od["all"]))
-        metrics[f"oracle_{kind}_foreground_abs_err_pct_mean"] = (
-            float(np.mean(od["foreground"])) if od["foreground"] else -1.0
-        )
-        a_rows.append(
-            _comparison_row(
-                "oracle: exact relative prediction, study correction", f"oracle_{kind}",
-                od["all"], od["foreground"],
-            )
-        )
-    alignment = pd.DataFrame(a_rows)
-    best = min(method_errs, key=lambda m: np.mean(method_errs[m]))
-    metrics["align_best_method"] = best
-    metrics["norm_best"] = min(norm_errs, key=lambda n: np.mean(norm_errs[n]))
-    t_rows = []
-    base = float(np.mean(temporal_errs[min(temporal_errs)]))
-    for k, v in temporal_errs.items():
-        metrics[f"temporal_k{k}_abs_err_pct_mean"] = float(np.mean(v))
-        metrics[f"temporal_k{k}_foreground_abs_err_pct_mean"] = fg_mean(temporal_fg[k])
-        t_row = {
-            "k_frames": k,
-            **{f"env{i + 1}": x for i, x in enumerate(v)},
-            "mean": float(np.mean(v)),
-            "gain_pct_points": base - float(np.mean(v)),
-            "foreground_mean": fg_mean(temporal_fg[k]),
-        }
-        for tag, (errs, fgs) in window_errs.items():
-            t_row[f"{tag}mean"] = float(np.mean(errs[k]))
-            t_row[f"{tag}foreground_mean"] = fg_mean(fgs[k])
-            key = f"{tag}temporal_k{k}_"
-            metrics[f"{key}abs_err_pct_mean"] = t_row[f"{tag}mean"]
-            metrics[f"{key}foreground_abs_err_pct_mean"] = t_row[f"{tag}foreground_mean"]
-        t_rows.append(t_row)
-    temporal = pd.DataFrame(t_rows)
-    best_k = min(temporal_errs, key=lambda k: np.mean(temporal_errs[k]))
-    metrics["temporal_best_k"] = int(best_k)
-    metrics["temporal_gain_pct_points"] = base - float(np.mean(temporal_errs[best_k]))
-
-    # ---- timing at 640x480 on this CPU
-    import cv2
-
-    rgb640 = cv2.resize(panel_rows[0]["rgb"], (640, 480), interpolation=cv2.INTER_LINEAR)
-    timing = time_models(ens, rgb640, int(config["timing_runs"]))
-    for _, r in timing.iterrows():
-        key = "ensemble" if r["model"].startswith("ensemble") else r["model"]
-        metrics[f"time_infer_{key}_ms"] = float(r["mean_ms"])
-        metrics[f"time_infer_{key}_std_ms"] = float(r["std_ms"])
-    metrics["time_infer_budget_ratio"] = metrics["time_infer_ensemble_ms"] / 100.0
-    metrics["gpu_available"] = bool(torch.cuda.is_available())
-    metrics["timing_device"] = (
-        f"cpu ({int(config['threads'])} threads); no GPU on this machine"
-        if not torch.cuda.is_available()
-        else "cpu; GPU present but not timed"
-    )
-
-    # ---- the same protocol on held-out random scenes (is the five-environment result typical?)
-    heldout = None
-    if int(config.get("heldout_scenes", 0)) > 0:
-        heldout = heldout_sequences(
-            ens,
-            config,
-            int(config["heldout_scenes"]),
-            int(config["heldout_seed"]),
-            normalisations=list(config["normalisations"]),
-            weight_sets=weight_sets,
-            temporal_k=[int(k) for k in config["temporal_k"] if int(k) > 1],
-        )
-        for k, v in heldout.attrs.items():
-            if k != "skipped_scenes":
-                metrics[f"heldout_{k}"] = v
-        metrics["heldout_n_scenes"] = len(heldout)
-        heldout.to_csv(out_dir / "heldout_scenes.csv", index=False)
-
-    # ---- real TUM frames
-    tum = tum_evaluation(ens, list(config["tum_frames"]))
-    if len(tum):
-        metrics["tum_abs_rel"] = float(tum["abs_rel_lsq_disparity"].mean())
-        metrics["tum_delta1"] = float(tum["delta1_lsq_disparity"].mean())
-        metrics["tum_abs_rel_lsq_depth"] = float(tum["abs_rel_lsq_depth"].mean())
-        metrics["tum_delta1_lsq_depth"] = float(tum["delta1_lsq_depth"].mean())
-        metrics["tum_align_method"] = "lsq_disparity"
-        metrics["tum_n_frames"] = len(tum)
-        tum.to_csv(out_dir / "tum.csv", index=False)
-
-    # ---- files
-    table.to_csv(out_dir / "table_3_1.csv", index=False)
-    alignment.to_csv(out_dir / "alignment.csv", index=False)
-    temporal.to_csv(out_dir / "temporal.csv", index=False)
-    regions.to_csv(out_dir / "regions.csv", index=False)
-    timing.to_csv(out_dir / "timing.csv", index=False)
-    for name, fig_fn, arg in (
-        ("rgb_reference_prediction.png", dp.panels, panel_rows),
-        ("scatter_fit.png", dp.scatter_fit, scatter_samples),
-        ("depth_curve.png", dp.depth_curve, scatter_samples),
-        ("fit_lines_env1.png", dp.fit_lines, fit_frames),
-        ("timing.png", dp.timing_bars, timing),
-    ):
-        fig_fn(arg, out_dir / name)
-        figures.append(out_dir / name)
-    import matplotlib.pyplot as plt
-
-    plt.close("all")
-    metrics.update(
-        n_envs=len(envs),
-        n_frames=int(config["n_frames"]),
-        width=int(config["width"]),
-        height=int(config["height"]),
-        normalisation=str(config["normalisation"]),
-        weights=":".join(f"{w:g}" for w in config["weights"]),
-        time_render_s=t_render,
-        time_predict_s=t_pred,
-    )
     return StudyResult(
-        table, alignment, temporal, regions, timing, tum, metrics, figures, out_dir, heldout
+        table=sr.table_3_1(table),
+        alignment=sr.alignment(table),
+        temporal=sr.temporal(table),
+        regions=sr.regions(table),
+        timing=sr.timing(table),
+        tum=sr.tum(table),
+        metrics=sr.flat_metrics(table, labels),
+        figures=list(figures),
+        out_dir=Path(out_dir),
+        heldout=sr.heldout(table),
+        results=table,
     )
+
+
+def write_tables(res: StudyResult) -> list[Path]:
+    """The study's CSV tables in ``res.out_dir``: ``results.csv`` (the long table), Table
+    3.1, the comparisons, the windows, the regions, the timing, and where measured the
+    held-out scenes and the TUM frames."""
+    from labkit import results
+
+    out = res.out_dir
+    paths = results.write_table(res.results, out, "results")
+    for name, df in (
+        ("table_3_1", res.table),
+        ("alignment", res.alignment),
+        ("temporal", res.temporal),
+        ("regions", res.regions),
+        ("timing", res.timing),
+        ("heldout_scenes", res.heldout),
+        ("tum", res.tum),
+    ):
+        if df is not None and len(df):
+            df.to_csv(out / f"{name}.csv", index=False)
+            paths.append(out / f"{name}.csv")
+    return paths
+
+
+def run_study(config: dict[str, Any], out_dir: Path | str) -> StudyResult:
+    """Run the whole study (:func:`evaluate`, :func:`tabulate`, :func:`write_tables`); see
+    the module docstring for what is written."""
+    table, labels, figures = evaluate(config, out_dir)
+    res = tabulate(table, labels, Path(out_dir), figures)
+    write_tables(res)
+    return res
 
 
 def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     """Registry entry point (``depth-study``): run the study, return the flat metrics."""
     return run_study(config, out_dir).metrics
-
-
-def _heldout_comparison(m, prefix: str, title: str, label, key=None, exclude=None) -> str:
-    """One summary sentence on the held-out variants ``heldout_<prefix><v>_*`` of ``m``
-    (medians and paired wins against the single-frame result); "" when there are none."""
-    head, tail = f"heldout_{prefix}", "_better_frac"
-    variants = [
-        k.removeprefix(head).removesuffix(tail)
-        for k in m
-        if k.startswith(head) and k.endswith(tail) and "_foreground_" not in k
-    ]
-    variants = [v for v in variants if v != exclude]
-    if key is not None:
-        variants.sort(key=key)
-    if not variants:
-        return ""
-    n_sc, n_fg = int(m["heldout_n_scenes"]), int(m["heldout_foreground_scenes"])
-    return f" {title}: " + ", ".join(
-        f"{label(v)} {m[f'{head}{v}_abs_err_pct_median']:.1f} % "
-        f"({round(n_sc * m[f'{head}{v}_better_frac'])} of {n_sc}), foreground "
-        f"{m[f'{head}{v}_foreground_abs_err_pct_median']:.1f} % "
-        f"({round(n_fg * m[f'{head}{v}_foreground_better_frac'])} of {n_fg})"
-        for v in variants
-    ) + "."
-
-
-def summary(res: StudyResult) -> str:
-    """A paragraph stating the measured numbers (for the notebook)."""
-    m = res.metrics
-    envs = ", ".join(f"env {i} {m[f'avg_abs_err_pct_env{i}']:.1f} %" for i in range(1, 6))
-    meths = {
-        k.removeprefix("align_").removesuffix("_abs_err_pct_mean"): v
-        for k, v in m.items()
-        if k.startswith("align_") and k.endswith("_abs_err_pct_mean") and "_foreground_" not in k
-    }
-    order = sorted(meths, key=meths.get)
-    ks = sorted(
-        int(k.removeprefix("temporal_k").removesuffix("_abs_err_pct_mean"))
-        for k in m
-        if k.startswith("temporal_k") and k.endswith("_abs_err_pct_mean")
-        and "_foreground_" not in k
-    )
-
-    def fg(key):
-        v = m.get(key, -1.0)
-        return f" (foreground {v:.1f} %)" if v >= 0 else ""
-
-    def windows(tag, title):
-        keys = [f"{tag}temporal_k{k}_" for k in ks]
-        if not all(f"{p}abs_err_pct_mean" in m for p in keys):
-            return ""
-        return f"; {title}: " + ", ".join(
-            f"k={k}: {m[f'{p}abs_err_pct_mean']:.2f} %{fg(f'{p}foreground_abs_err_pct_mean')}"
-            for k, p in zip(ks, keys, strict=True)
-        )
-
-    temporal = ", ".join(f"k={k}: {m[f'temporal_k{k}_abs_err_pct_mean']:.2f} %" for k in ks)
-    text = (
-        f"Study correction (merged-depth, {m['weights']}): mean absolute error {envs}; "
-        f"mean {m['avg_abs_err_pct_mean']:.1f} % against the simulated D415 "
-        f"({m['avg_abs_err_vs_gt_pct_mean']:.1f} % against exact ground truth); foreground "
-        f"{m['foreground_abs_err_pct_mean']:.1f} %, wall {m['wall_abs_err_pct_mean']:.1f} %, floor "
-        f"{m['floor_abs_err_pct_mean']:.1f} %. Alignment methods, best first: "
-        + ", ".join(f"{k} {meths[k]:.2f} %{fg(f'align_{k}_foreground_abs_err_pct_mean')}"
-                    for k in order)
-        + f". Temporal averaging before the correction: {temporal} (best k={m['temporal_best_k']},"
-        f" gain {m['temporal_gain_pct_points']:.2f} percentage points)"
-        + windows("rma_", "the same with the reduced-major-axis scale")
-        + windows("mc_", "the corrected maps averaged with motion compensation")
-        + f". Ensemble inference "
-        f"{m['time_infer_ensemble_ms']:.1f} ms per 640x480 frame on the CPU "
-        f"({m['time_infer_budget_ratio']:.2f} x the 100 ms budget; {m['timing_device']})."
-    )
-    wsets = [
-        k.removeprefix("weights_").removesuffix("_abs_err_pct_mean")
-        for k in m
-        if k.startswith("weights_") and k.endswith("_abs_err_pct_mean") and "_foreground_" not in k
-    ]
-    if wsets:
-        text += " Member weights, each with the study's correction: " + ", ".join(
-            f"{_weights_label(t)} {m[f'weights_{t}_abs_err_pct_mean']:.2f} %"
-            f"{fg(f'weights_{t}_foreground_abs_err_pct_mean')}"
-            for t in wsets
-        ) + "."
-    own_w = weights_tag(str(m["weights"]).split(":"))
-    if "heldout_n_scenes" in m:
-        text += (
-            f" The same protocol on {m['heldout_n_scenes']} held-out random scenes: median "
-            f"{m['heldout_avg_abs_err_pct_median']:.1f} % (mean "
-            f"{m['heldout_avg_abs_err_pct_mean']:.1f} %), foreground median "
-            f"{m['heldout_foreground_abs_err_pct_median']:.1f} % (mean "
-            f"{m['heldout_foreground_abs_err_pct_mean']:.1f} %)."
-        )
-        own = str(m.get("normalisation", "merged_depth"))
-        text += _heldout_comparison(
-            m, "norm_", f"Normalisations there (median; scenes better than {own})", str,
-            exclude=own,
-        )
-        text += _heldout_comparison(
-            m, "weights_", f"Member weights there (median; scenes better than {m['weights']})",
-            _weights_label, exclude=own_w,
-        )
-        text += _heldout_comparison(
-            m, "temporal_k", "Temporal averaging there (median; scenes better than one frame)",
-            lambda k: f"k={k}:", key=int,
-        )
-        text += _heldout_comparison(
-            m, "rma_temporal_k",
-            "Reduced-major-axis scale and temporal averaging there (median; scenes better than "
-            "one frame with the study's polyfit scale)",
-            lambda k: f"k={k}:", key=int,
-        )
-        text += _heldout_comparison(
-            m, "mc_temporal_k",
-            "Motion-compensated averaging of the corrected maps there (median; scenes better "
-            "than one frame)",
-            lambda k: f"k={k}:", key=int,
-        )
-    if "tum_abs_rel" in m:
-        text += (
-            f" Real TUM frames ({m['tum_n_frames']}), least squares in disparity: abs_rel "
-            f"{m['tum_abs_rel']:.3f}, delta1 {m['tum_delta1']:.3f}."
-        )
-    return text
 
 
 def published_table() -> Any:

@@ -42,13 +42,28 @@ def test_oracles_bound_the_study_correction():
         oracle_prediction(depth, "normals")
 
 
-def test_study_quick(tmp_path):
+@pytest.fixture(scope="module")
+def quick_run(tmp_path_factory):
+    """One QUICK run of the study for the whole module: its folder, metrics.json, and the
+    StudyResult rebuilt from its results.csv (so every check reads the table on disk)."""
     import torch
 
+    from labkit import results
+    from labkit.depth import study
+
     torch.set_num_threads(1)
-    out = tmp_path / "run"
+    out = tmp_path_factory.mktemp("depth_study") / "run"
     metrics = run_experiment("depth-study", out, quick=True, seed=0)
     on_disk = json.loads((out / "metrics.json").read_text())
+    table = results.read_table(out / "results.csv")
+    labels = {k: v for k, v in on_disk.items() if isinstance(v, str | bool)}
+    labels.update({k: on_disk[k] for k in ("n_envs", "n_frames", "width", "height")})
+    res = study.tabulate(table, labels, out, [])
+    return out, metrics, on_disk, res
+
+
+def test_study_quick(quick_run):
+    out, metrics, on_disk, res = quick_run
     assert on_disk == pytest.approx(metrics) or set(on_disk) == set(metrics)
     keys = (
         [f"avg_abs_err_pct_env{i}" for i in range(1, 6)]
@@ -76,10 +91,10 @@ def test_study_quick(tmp_path):
     assert not missing, missing
     for k in keys:
         assert np.isfinite(on_disk[k]), k
-    # the notebook's summary names every alignment method in full
-    from labkit.depth.study import StudyResult, summary
+    # the notebook's summary, read from the results table, names every alignment method
+    from labkit.depth.study import summary
 
-    text = summary(StudyResult(*([None] * 6), on_disk, [], out))
+    text = summary(res)
     for meth in ("study", "study_rma", "lsq_depth", "lsq_disparity", "median"):
         value = on_disk[f"align_{meth}_abs_err_pct_mean"]
         assert f"{meth} {value:.2f} %" in text, (meth, text)
@@ -265,3 +280,113 @@ def test_heldout_sequences_follow_the_study_protocol():
         heldout_sequences(ens, cfg, n_scenes=1, temporal_k=[0])
     with pytest.raises(ConfigError, match=r"weight set \[1, 1\]; give 3 non-negative"):
         heldout_sequences(ens, cfg, n_scenes=1, weight_sets=[[1, 1]])
+
+
+# ---- results as data: the long table, its flattening and what is read from it
+
+
+RUN_KEYS = ("experiment", "quick", "seed", "time_total_s")  # added by run_experiment
+
+
+def test_long_table_has_no_sentinels_and_no_nan(quick_run):
+    from labkit import results
+
+    out, _, on_disk, res = quick_run
+    table = res.results
+    assert list(table.columns[:6]) == [*results.COLUMNS, "value"]
+    assert table["value"].notna().all() and np.isfinite(table["value"]).all()
+    assert not (table["value"] == -1.0).any()
+    assert not any(v == -1.0 for v in on_disk.values() if not isinstance(v, bool | str))
+    keys = table[list(results.COLUMNS)]
+    assert not keys.duplicated().any()  # one number per (scene, kind, variant, region, metric)
+
+
+def test_metrics_json_is_the_flattened_table(quick_run):
+    from labkit import results
+    from labkit.depth import study_results as sr
+
+    out, _, on_disk, res = quick_run
+    flat = results.flatten(res.results, sr.metrics_key)
+    numbers = {k: v for k, v in on_disk.items() if not isinstance(v, bool | str)}
+    labels = set(on_disk) - set(flat)
+    assert labels <= set(RUN_KEYS) | {"n_envs", "n_frames", "width", "height"} | {
+        k for k, v in on_disk.items() if isinstance(v, bool | str)
+    }, labels
+    assert flat == {k: pytest.approx(v, rel=0, abs=0) for k, v in numbers.items() if k in flat}
+    # the same keys by name as before the table: per environment, means, held-out statistics
+    for k in ("avg_abs_err_pct_env3", "wall_abs_err_pct_env4", "trap_bottle_abs_err_pct_env1",
+              "align_lsq_depth_foreground_abs_err_pct_mean", "temporal_best_k",
+              "heldout_avg_abs_err_rma_pct_median", "heldout_norm_median_mad_better_frac",
+              "heldout_mc_temporal_k3_foreground_better_frac", "time_infer_budget_ratio"):
+        assert k in flat, k
+    assert isinstance(on_disk["heldout_n_scenes"], int) and on_disk["temporal_best_k"] == 3
+
+
+def test_csv_tables_are_pivots_of_the_table(quick_run):
+    import io
+
+    from labkit.depth import study_results as sr
+
+    out, _, _, res = quick_run
+    for name, fn in (("table_3_1", sr.table_3_1), ("alignment", sr.alignment),
+                     ("temporal", sr.temporal), ("regions", sr.regions),
+                     ("heldout_scenes", sr.heldout)):
+        buf = io.StringIO()
+        fn(res.results).to_csv(buf, index=False)
+        assert buf.getvalue() == (out / f"{name}.csv").read_text(), name
+    assert res.heldout.attrs["norm_median_mad_abs_err_pct_median"] == pytest.approx(
+        res.heldout["norm_median_mad_abs_err_pct"].median()
+    )
+
+
+def test_findings_state_the_numbers_of_the_table(quick_run):
+    from labkit.depth.study import findings
+
+    out, _, on_disk, res = quick_run
+    text = findings(res)
+    mean = on_disk["avg_abs_err_pct_mean"]
+    assert f"**{mean:.2f} %**" in text
+    for i in range(1, 6):
+        assert f"| {i} | {on_disk[f'avg_abs_err_pct_env{i}']:.2f} |" in text, i
+    assert f"**{on_disk['foreground_abs_err_pct_mean']:.2f} %**" in text
+    assert f"median {on_disk['heldout_avg_abs_err_pct_median']:.2f} %" in text
+    assert f"{on_disk['align_lsq_disparity_abs_err_pct_mean']:.2f}" in text
+    # the targets of experiments/depth_study.toml, met or missed, and their table on disk
+    assert "**Targets: " in text and "avg_abs_err_pct_mean <= 12" in text
+    status = "met" if mean <= 12 else "missed"
+    assert "| avg_abs_err_pct_mean <= 12 | mean \\|error\\| of the study correction" in text
+    import pandas as pd
+
+    targets = pd.read_csv(out / "targets.csv", index_col=0)
+    assert targets.loc["avg_abs_err_pct_mean <= 12", "status"] == status
+
+
+def test_a_missing_measurement_is_absent_not_minus_one(quick_run):
+    from labkit import datasets
+    from labkit.depth import study
+    from labkit.depth import study_results as sr
+
+    out, _, on_disk, res = quick_run
+    # env 2's floor is out of view in QUICK: no error rows, a count of 0, no key
+    floor2 = res.regions[(res.regions.env == 2) & (res.regions.region == "floor")].iloc[0]
+    assert floor2.n_points == 0 and np.isnan(floor2.avg_abs_err_pct)
+    assert "floor_abs_err_pct_env2" not in on_disk and "floor_abs_err_pct_env1" in on_disk
+    if not datasets.available("tum_rgbd"):
+        assert "tum_abs_rel" not in on_disk and not len(res.tum)
+    # no held-out scenes (heldout_scenes = 0): no rows, no keys, no table, a shorter summary
+    assert study._heldout_rows(None, {"heldout_scenes": 0}, []) == []
+    table = res.results[~res.results.scene.str.startswith("heldout")]
+    flat = sr.flat_metrics(table)
+    assert not [k for k in flat if k.startswith("heldout_")] and sr.heldout(table) is None
+    import dataclasses
+
+    short = dataclasses.replace(res, results=table)
+    assert "held-out" not in study.summary(short) and "held-out" not in study.findings(short)
+    # a variant without foreground in view leaves its foreground row out
+    e = [{"scene": "env1", "variant_kind": "oracle", "variant": "depth", "region": r,
+          "metric": "avg_abs_err_pct", "value": v} for r, v in (("all", 1.0), ("foreground", None))]
+    from labkit import results
+
+    t = sr.with_means(results.tidy(e))
+    assert set(sr.flat_metrics(t)) == {"oracle_depth_abs_err_pct_mean"}
+    assert np.isnan(sr.alignment(t).loc[0, "foreground_mean"])
