@@ -1,4 +1,6 @@
-"""Devices: one protocol per kind (:mod:`labkit.devices.base`), one module per backend.
+"""Devices: one protocol per kind (:mod:`labkit.devices.base`: :class:`Camera`,
+:class:`GroundTruthSource`, :class:`PanServo`, :class:`Rover`, and :class:`Rig` for the rig
+geometry), one module per backend.
 
 Open them by name::
 
@@ -13,10 +15,19 @@ from __future__ import annotations
 import importlib
 from typing import Any
 
-from labkit.devices.base import Camera, PanServo, Rover
+from labkit.devices.base import Camera, GroundTruthSource, PanServo, Rig, Rover
 from labkit.errors import ConfigError
 
-__all__ = ["Camera", "PanServo", "Rover", "open_camera", "open_servo", "open_rover"]
+__all__ = [
+    "Camera",
+    "GroundTruthSource",
+    "PanServo",
+    "Rover",
+    "Rig",
+    "open_camera",
+    "open_servo",
+    "open_rover",
+]
 
 # kind -> (module, factory name); modules are imported on first use so that a backend's
 # optional dependency (pyrealsense2, pyserial) is only needed by its users.

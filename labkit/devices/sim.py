@@ -34,7 +34,7 @@ from labkit.sim.actuators import SeedLike, SimRoverModel, SimServoModel, make_rn
 
 __all__ = ["SimPanServo", "SimRover", "SimCamera", "GroundTruth", "SimRig", "default_renderer"]
 
-Rig = TurntableRig | PanRig | RoverPanRig
+RigGeometry = TurntableRig | PanRig | RoverPanRig  # the labkit.devices.Rig the sim accepts
 Renderer = Callable[..., Any]
 
 
@@ -332,11 +332,11 @@ class SimCamera(_Closable):
     def __init__(
         self,
         scene: Any,
-        rig: Rig | None = None,
+        rig: RigGeometry | None = None,
         servo: SimPanServo | None = None,
         rover: SimRover | None = None,
         *,
-        true_rig: Rig | None = None,
+        true_rig: RigGeometry | None = None,
         T_world_cam: np.ndarray | None = None,
         T_world_base: np.ndarray | None = None,
         depth_config: Any = None,
@@ -589,7 +589,7 @@ class SimRig:
     """
 
     scene: Any
-    rig: Rig
+    rig: RigGeometry
     camera: SimCamera
     servo: SimPanServo
     rover: SimRover | None = None
@@ -598,7 +598,7 @@ class SimRig:
     def _build(
         cls,
         scene: Any,
-        rig: Rig,
+        rig: RigGeometry,
         seed: SeedLike,
         servo_model: SimServoModel | None,
         rover_model: SimRoverModel | None,
