@@ -386,8 +386,9 @@ class RealSenseCamera:
     aligned : bool
         Whether ``rs.align`` runs: False when depth is already on the colour grid (equal
         intrinsics, identity extrinsic), as in recordings made by :func:`record_frames`.
-    depth_units : float, metres
-        The depth sensor's unit (``get_depth_scale()``); each frame's own unit is applied.
+    depth_units_m : float, metres
+        The depth sensor's unit (``get_depth_scale()``); each frame's own unit is applied
+        (``depth_units`` is the same value under its old name).
     device_info : dict
         ``name``, ``serial``, ``firmware`` (and ``file`` for a recording).
     """
@@ -558,9 +559,9 @@ class RealSenseCamera:
         }
         self._has_color = color_sp is not None
         try:
-            self.depth_units = float(depth_sensor.as_depth_sensor().get_depth_scale())
+            self.depth_units_m = float(depth_sensor.as_depth_sensor().get_depth_scale())
         except RuntimeError:
-            self.depth_units = float("nan")  # each frame's get_units() is used anyway
+            self.depth_units_m = float("nan")  # each frame's get_units() is used anyway
         di = depth_sp.get_intrinsics()
         if color_sp is not None:
             ci = color_sp.get_intrinsics()
@@ -633,6 +634,11 @@ class RealSenseCamera:
         self._imu_pipe = pipe
 
     # ---- frames --------------------------------------------------------------------------
+
+    @property
+    def depth_units(self) -> float:
+        """The old name of :attr:`depth_units_m` (metres per depth count)."""
+        return self.depth_units_m
 
     @property
     def is_playback(self) -> bool:
@@ -801,8 +807,9 @@ def record_frames(
     frames: Iterable[Frame],
     *,
     fps: int = 30,
-    depth_units: float = 0.001,
+    depth_units_m: float | None = None,
     name: str = "labkit synthetic D4xx",
+    depth_units: float | None = None,
 ) -> Path:
     """Write frames to a RealSense recording that :meth:`RealSenseCamera.from_file` plays.
 
@@ -819,8 +826,10 @@ def record_frames(
         All with the same intrinsics; ``rgb`` on all or none.
     fps : int
         Nominal rate written in the stream profiles.
-    depth_units : float, metres
-        Depth quantisation (Z16 counts); depth must fit ``65535 * depth_units``.
+    depth_units_m : float, metres, default 0.001
+        Depth quantisation (Z16 counts); depth must fit ``65535 * depth_units_m``.
+    depth_units : float, metres, optional
+        The old name of ``depth_units_m`` (still accepted; not both).
 
     Returns
     -------
@@ -833,8 +842,14 @@ def record_frames(
             f"{p}: librealsense {rs.__version__} records only '{RECORD_SUFFIX}' (rosbag2) "
             f"files; name it {p.with_suffix('.db3').name}"
         )
-    if not (depth_units > 0 and math.isfinite(depth_units)):
-        raise ConfigError(f"depth_units={depth_units!r}: must be a positive number of metres")
+    if depth_units is not None and depth_units_m is not None:
+        raise ConfigError("record_frames: give depth_units_m (or its old name depth_units), "
+                          "not both")
+    depth_units_m = next((u for u in (depth_units_m, depth_units) if u is not None), 0.001)
+    if not (depth_units_m > 0 and math.isfinite(depth_units_m)):
+        raise ConfigError(
+            f"depth_units_m={depth_units_m!r}: must be a positive number of metres"
+        )
     if not (isinstance(fps, int) and fps > 0):
         raise ConfigError(f"fps={fps!r}: must be a positive integer")
     frames = list(frames)
@@ -851,11 +866,11 @@ def record_frames(
             raise ConfigError(f"record_frames: frame {i} has other intrinsics than frame 0")
         if (f.rgb is not None) != with_color:
             raise ConfigError(f"record_frames: frame {i} {'lacks' if with_color else 'has'} rgb")
-        counts = np.rint(f.depth.astype(np.float64) / depth_units)
+        counts = np.rint(f.depth.astype(np.float64) / depth_units_m)
         if counts.max(initial=0) > 65535:
             raise ConfigError(
                 f"record_frames: frame {i} has depth up to {f.depth.max():.2f} m, more than "
-                f"65535 x depth_units={depth_units:g} m: raise depth_units"
+                f"65535 x depth_units_m={depth_units_m:g} m: raise depth_units_m"
             )
         raws.append(np.ascontiguousarray(counts.astype(np.uint16)))
     p.parent.mkdir(parents=True, exist_ok=True)
@@ -867,7 +882,7 @@ def record_frames(
     dev.register_info(rs.camera_info.name, name)
     dev.register_info(rs.camera_info.serial_number, "0000synthetic")
     depth_sensor = dev.add_sensor("Stereo Module")
-    depth_sensor.add_read_only_option(rs.option.depth_units, float(depth_units))
+    depth_sensor.add_read_only_option(rs.option.depth_units, float(depth_units_m))
     dprof = depth_sensor.add_video_stream(
         _video_stream(rs, rs.stream.depth, 0, intr, fps, 2, rs.format.z16, ri)
     )
@@ -896,7 +911,7 @@ def record_frames(
         for i, (f, raw, t) in enumerate(zip(frames, raws, stamps, strict=True)):
             ms = t * 1000.0
             depth_sensor.on_video_frame(
-                _video_frame(rs, raw, 2 * intr.width, 2, ms, i + 1, dprof, depth_units)
+                _video_frame(rs, raw, 2 * intr.width, 2, ms, i + 1, dprof, depth_units_m)
             )
             if with_color:
                 rgb = np.ascontiguousarray(f.rgb)
@@ -934,7 +949,7 @@ def _video_stream(rs, stype, uid, intr: Intrinsics, fps, bpp, fmt, ri):
     return vs
 
 
-def _video_frame(rs, pixels, stride, bpp, ms, number, prof, depth_units):
+def _video_frame(rs, pixels, stride, bpp, ms, number, prof, depth_units_m):
     f = rs.software_video_frame()
     f.pixels = pixels
     f.stride = stride
@@ -943,6 +958,6 @@ def _video_frame(rs, pixels, stride, bpp, ms, number, prof, depth_units):
     f.domain = rs.timestamp_domain.hardware_clock
     f.frame_number = number
     f.profile = prof.as_video_stream_profile()
-    if depth_units is not None:
-        f.depth_units = float(depth_units)
+    if depth_units_m is not None:
+        f.depth_units = float(depth_units_m)
     return f

@@ -75,7 +75,7 @@ def test_bag_plays_aligned_to_colour_with_colour_intrinsics():
         np.testing.assert_allclose(
             [K.fx, K.fy, K.cx, K.cy], [613.204, 613.419, 319.939, 239.183], atol=1e-3
         )
-        assert cam.depth_units == pytest.approx(0.001, rel=1e-6)
+        assert cam.depth_units_m == pytest.approx(0.001, rel=1e-6)
         frame = cam.capture()
         with pytest.raises(EndOfStream, match="end of the recording"):
             cam.capture()
@@ -110,7 +110,7 @@ def test_synthetic_session_plays_back_identically(synthetic_session):
         assert isinstance(cam, Camera)
         assert cam.intrinsics == frames[0].intrinsics
         assert not cam.aligned  # same grid, identity extrinsic: alignment is skipped
-        assert cam.depth_units == pytest.approx(0.001, rel=1e-6)
+        assert cam.depth_units_m == pytest.approx(0.001, rel=1e-6)
         out = list(cam.frames())
     assert len(out) == len(frames)  # nothing dropped, nothing duplicated
     for i, (a, b) in enumerate(zip(frames, out, strict=True)):
@@ -127,7 +127,7 @@ def test_synthetic_session_plays_back_identically(synthetic_session):
 def test_synthetic_depth_only_848_with_distortion(tmp_path):
     intr = Intrinsics(848, 480, 424.0, 424.0, 423.5, 239.5, (0.125, -0.0625, 0.0, 0.0, 0.0))
     frames = synthetic_frames(2, intr, color=False)
-    path = record_frames(tmp_path / "depth_only.db3", frames, fps=15, depth_units=0.0001)
+    path = record_frames(tmp_path / "depth_only.db3", frames, fps=15, depth_units_m=0.0001)
     with RealSenseCamera.from_file(path) as cam:
         out = list(cam.frames())
         assert cam.intrinsics == intr
@@ -168,6 +168,17 @@ def test_record_frames_checks_its_input(tmp_path):
     other = synthetic_frames(1, Intrinsics(640, 480, 500.0, 500.0, 320.0, 240.0))
     with pytest.raises(ConfigError, match="other intrinsics"):
         record_frames(tmp_path / "x.db3", [frames[0], other[0]])
+    with pytest.raises(ConfigError, match="not both"):
+        record_frames(tmp_path / "x.db3", frames, depth_units_m=0.001, depth_units=0.001)
+
+
+def test_record_frames_takes_the_old_depth_units_keyword(tmp_path):
+    frames = synthetic_frames(1)
+    path = record_frames(tmp_path / "old.db3", frames, depth_units=0.0001)
+    with RealSenseCamera.from_file(path) as cam:
+        out = cam.capture()
+        assert cam.depth_units == cam.depth_units_m
+    assert out.meta["depth_units_m"] == pytest.approx(0.0001, rel=1e-5)
 
 
 def test_from_file_errors(tmp_path):
