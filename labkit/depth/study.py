@@ -19,11 +19,20 @@ motion compensation instead), ``regions.csv``,
 ``timing.csv``, ``tum.csv`` (when the TUM frames are in a data root), ``heldout_scenes.csv``
 (the same protocol on ``heldout_scenes`` random held-out scenes, :func:`heldout_sequences`),
 the figures (PNG) and the metrics returned to ``metrics.json``.
+
+Results as data: :func:`evaluate` measures everything into one long-form table, a row per
+(scene, variant kind, variant, region, metric) with its ``value``
+(:mod:`labkit.depth.study_results` describes the rows), written as ``results.csv``. Every
+CSV above is a pivot of it, ``metrics.json`` its flattening with the key names of
+:func:`labkit.depth.study_results.metrics_key`, and :func:`summary` / :func:`findings`
+state its numbers in words. A number that could not be measured (a region out of view, no
+TUM data, no held-out scenes) is absent, never a placeholder.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import functools
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -492,11 +501,11 @@ class _Env:
     def name(self) -> str:
         return f"env{self.env}"
 
-    @property
+    @functools.cached_property
     def reals(self) -> list:
         return [f.depth for f in self.frames]
 
-    @property
+    @functools.cached_property
     def fg_masks(self) -> list:
         from labkit.sim import REGIONS
 
