@@ -17,6 +17,7 @@ import numpy as np
 
 from labkit.camera import Intrinsics
 from labkit.errors import ConfigError
+from labkit.results import check_targets, load_targets
 
 __all__ = [
     "CalibrationResult",
@@ -194,8 +195,16 @@ def plot_corners(
     return plots.save(fig, path)
 
 
-def plot_per_view(result: CalibrationResult, path=None, target_px: float = 0.3):
-    """Bar chart of the RMS reprojection error per view, with the study's target."""
+def _rms_target_px() -> float | None:
+    """The reprojection target of ``experiments/calibration.toml`` ``[targets]`` (px)."""
+    return next((t.limit for t in load_targets("calibration") if t.metric == "rms_px"), None)
+
+
+def plot_per_view(result: CalibrationResult, path=None, target_px: float | None = None):
+    """Bar chart of the RMS reprojection error per view, with the target line (default: the
+    ``rms_px`` target of ``experiments/calibration.toml``)."""
+    if target_px is None:
+        target_px = _rms_target_px()
     import matplotlib.pyplot as plt
 
     from labkit import plots
@@ -281,11 +290,11 @@ def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
             out_dir / "corners.png",
             f"view {i0}",
         ),
-        plot_per_view(result, out_dir / "reprojection_per_view.png"),
+        plot_per_view(result, out_dir / "reprojection_per_view.png", _rms_target_px()),
         plot_model_error(result, views.intrinsics, out_dir / "model_error_map.png"),
     ):
         plt.close(fig)
-    return {
+    m = {
         "rms_px": result.rms_px,
         "views_rendered": len(views.images),
         "views_used": len(result.used_views),
@@ -293,10 +302,9 @@ def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
         "fy": result.intrinsics.fy,
         "cx": result.intrinsics.cx,
         "cy": result.intrinsics.cy,
-        "target_rms_px": 0.3,
-        "target_focal_rel_err_pct": 0.5,
-        "meets_targets": bool(
-            result.rms_px < 0.3 and cmp["fx_rel_err_pct"] < 0.5 and cmp["fy_rel_err_pct"] < 0.5
-        ),
         **cmp,
     }
+    # the targets of experiments/calibration.toml [targets] (also in the run's targets.csv)
+    status = check_targets(m, load_targets("calibration"))["status"]
+    m["meets_targets"] = bool((status == "met").all())
+    return m

@@ -55,6 +55,7 @@ from pathlib import Path
 from typing import Any
 
 from labkit.errors import ConfigError
+from labkit.results import check_targets, load_targets
 
 try:  # Python 3.11 has tomllib; tomli is the same parser for older ones
     import tomllib
@@ -67,9 +68,9 @@ CONFIG_DIR = REPO_ROOT / "experiments"
 #: experiment name -> "module:function"
 EXPERIMENTS: dict[str, str] = {
     "calibration": "labkit.calibration:run_experiment",
-    "figure-scan": "labkit.scans:run_figure_scan",
-    "room-scan": "labkit.scans:run_room_scan",
-    "mobile-scan": "labkit.scans:run_mobile_scan",
+    "figure-scan": "labkit.scan_experiments:run_figure_scan",
+    "room-scan": "labkit.scan_experiments:run_room_scan",
+    "mobile-scan": "labkit.scan_experiments:run_mobile_scan",
     "depth-study": "labkit.depth.study:run_experiment",
 }
 
@@ -231,6 +232,7 @@ def load_config(
         raw = tomllib.load(fh)
     quick_values = raw.pop("quick", {})
     limits = raw.pop("limits", {})
+    raw.pop("targets", None)  # labkit.results.load_targets reads them
     config = dict(raw)
     if quick:
         config.update(quick_values)
@@ -703,7 +705,20 @@ def run_experiment(
         metrics.setdefault("seed", int(seed))
         metrics.setdefault("time_total_s", time.perf_counter() - t0)
         write_metrics(out_dir, metrics)
+        write_targets(out_dir, name, metrics)
     return metrics
+
+
+def write_targets(out_dir: Path, name: str, metrics: dict[str, Any]) -> Path | None:
+    """``out_dir/targets.csv``: the run's metrics against the ``[targets]`` of experiment
+    ``name``'s TOML (:func:`labkit.results.check_targets`); None when it has none."""
+    path = CONFIG_DIR / f"{name.replace('-', '_')}.toml"
+    targets = load_targets(name, CONFIG_DIR) if path.is_file() else []
+    if not targets:
+        return None
+    path = Path(out_dir) / "targets.csv"
+    check_targets(metrics, targets).to_csv(path)
+    return path
 
 
 def _run_options(name: str, resume: bool, save_frames: bool | None) -> dict[str, Any]:

@@ -46,6 +46,7 @@ def load_settings(
         with path.open("rb") as fh:
             raw = tomllib.load(fh)
     quick_values = raw.pop("quick", {})
+    raw.pop("targets", None)  # labkit.results.load_targets reads them
     merged = {**raw, **(quick_values if quick else {})}
     defaults = {f.name: f.default for f in dataclasses.fields(ReconstructionParams)}
     known = {**SEQUENCE_KEYS, **defaults}

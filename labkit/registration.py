@@ -13,6 +13,7 @@ import math
 
 import numpy as np
 
+from labkit.camera import rotation
 from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
 
@@ -23,6 +24,7 @@ __all__ = [
     "refine_multiscale",
     "refine_schedule",
     "project_to_yaw",
+    "yaw_about",
     "pose_graph",
     "correction_size",
 ]
@@ -128,8 +130,6 @@ def project_to_yaw(T: np.ndarray, pivot, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     single degree of freedom (the yaw angle of ``T``'s rotation about ``up``; the only
     translation is the one the rotation about the pivot implies).
     """
-    from labkit.camera import rotation
-
     up_v = np.asarray(up, dtype=np.float64)
     up_v = up_v / np.linalg.norm(up_v)
     R = np.asarray(T)[:3, :3]
@@ -138,11 +138,17 @@ def project_to_yaw(T: np.ndarray, pivot, up=(0.0, 0.0, 1.0)) -> np.ndarray:
     e2 = np.cross(up_v, e1)
     v = R @ e1
     yaw = math.atan2(v @ e2, v @ e1)
-    Rz = rotation(up_v, yaw)
+    return yaw_about(pivot, yaw, up_v)
+
+
+def yaw_about(pivot, angle_rad: float, up=(0.0, 0.0, 1.0)) -> np.ndarray:
+    """(4, 4) rotation by ``angle_rad`` about the axis ``up`` through ``pivot`` (a pan head's
+    turn about its pan axis): ``x -> R (x - pivot) + pivot``."""
+    R = rotation(up, angle_rad)
     c = np.asarray(pivot, dtype=np.float64)
     out = np.eye(4)
-    out[:3, :3] = Rz
-    out[:3, 3] = c - Rz @ c
+    out[:3, :3] = R
+    out[:3, 3] = c - R @ c
     return out
 
 

@@ -20,6 +20,8 @@ import numpy as np
 from labkit import metrics, plots, scans
 from labkit.camera import Frame, realsense_preset
 from labkit.errors import ConfigError
+from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
+from labkit.sim.truth import figure_truth, plain_wall, room_truth_samples
 
 __all__ = [
     "depth_config",
@@ -232,35 +234,6 @@ def open_devices(
 # --------------------------------------------------------------------------------------------
 
 
-def figure_truth(
-    scene,
-    true_rig,
-    *,
-    n: int = 200_000,
-    seed: int = 0,
-    orbit_step_deg: float = 5,
-    crop_center=(0.0, 0.0, 0.103),
-    crop_size=(0.26, 0.26, 0.2),
-):
-    """Ground truth of the figure scan: the object and its support inside the crop box, as
-    far as a camera anywhere on the rig's circle could see it.
-
-    Returns
-    -------
-    samples : (M, 3) observable surface samples; mesh : the objects' mesh (for exact
-    point-to-surface distances); samples_all : every sample in the box (full surface)
-    """
-    ids = [o.object_id for o in scene.objects if o.region != "floor"]
-    orbit = [true_rig.T_world_cam(a)[:3, 3] for a in np.arange(0.0, 360.0, orbit_step_deg)]
-    pts, _, _ = scans.observable_samples(scene, orbit, n, seed, ids)
-    lo = np.asarray(crop_center) - 0.5 * np.asarray(crop_size)
-    hi = np.asarray(crop_center) + 0.5 * np.asarray(crop_size)
-    inside = np.all((pts >= lo) & (pts <= hi), axis=1)
-    all_pts, _, _ = scene.sample_surface(n, np.random.default_rng(seed), ids)
-    all_in = all_pts[np.all((all_pts >= lo) & (all_pts <= hi), axis=1)]
-    return pts[inside], scene.mesh(ids), all_in
-
-
 def fragments(cloud, eps_m: float = 0.004, min_points: int = 30) -> int:
     """Number of connected pieces of a cloud (DBSCAN, ``eps_m``) with >= ``min_points``."""
     import open3d as o3d
@@ -322,26 +295,13 @@ def figure_metrics(result: scans.ScanResult, truth, config: dict[str, Any]) -> d
     return m | _pose_errors(result) | _times(result)
 
 
-def _plain_wall(scene, name: str, margin_m: float = 0.25):
-    """True plane (``n . x = offset``, n into the room) and the interior bounds of a wall."""
-    n, d = scene.planes[name]
-    n = np.asarray(n, dtype=np.float64)
-    offset = -float(d)
-    sx, sy, h = scene.meta["size_m"]
-    lo = np.array([-sx / 2 + margin_m, -sy / 2 + margin_m, margin_m])
-    hi = np.array([sx / 2 - margin_m, sy / 2 - margin_m, h - margin_m])
-    axis = int(np.argmax(np.abs(n)))
-    lo[axis], hi[axis] = -10.0, 10.0
-    return n, offset, (lo, hi)
-
-
 def _wall_rms(points, scene, key: str) -> dict[str, float]:
     """RMS of ``points`` on each plain wall of the scene to its true plane
     (``wall_rms_<key><wall>_mm``) and the means over the walls to the true and to a fitted
     plane (``wall_rms_<key>mm``, ``wall_rms_<key>fit_mm``); NaN without plain walls."""
     m, rms, rms_fit = {}, [], []
     for w in scene.meta.get("plain_walls", []):
-        n, off, bounds = _plain_wall(scene, w)
+        n, off, bounds = plain_wall(scene, w)
         r = metrics.wall_rms(points, n, off, band_m=0.1, bounds=bounds)
         m[f"wall_rms_{key}{w}_mm"] = r["wall_rms_mm"]
         rms.append(r["wall_rms_mm"])
@@ -387,7 +347,7 @@ def room_metrics(
     samples = (
         truth
         if truth is not None
-        else scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+        else room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     )
     tau = config["tau_mm"] / 1000
     gt_mesh = scene.mesh()
@@ -424,7 +384,7 @@ def mobile_metrics(
     seams = []
     panos = result.clouds
     for w in scene.meta.get("plain_walls", []):
-        n, off, bounds = _plain_wall(scene, w)
+        n, off, bounds = plain_wall(scene, w)
         lo, hi = bounds
         for j in range(1, stops):
             a = metrics.as_points(panos[0])
@@ -539,25 +499,17 @@ def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str
         io.write_mesh(out_dir / f"{name}_mesh.ply", result.mesh)
 
 
+#: the parameters dataclass of each scan procedure
+SCAN_PARAMS = {"figure": FigureScanParams, "room": RoomScanParams, "mobile": MobileScanParams}
+
+
 def scan_kwargs(config: dict[str, Any], experiment: str) -> dict[str, Any]:
-    """The keyword arguments of ``scans.<experiment>_scan`` that a config sets (every config
-    key named like one of the procedure's keyword parameters)."""
-    func = {"figure": scans.figure_scan, "room": scans.room_scan, "mobile": scans.mobile_scan}[
-        experiment
-    ]
-    return _config_kwargs(config, func)
-
-
-def _config_kwargs(config: dict[str, Any], func) -> dict[str, Any]:
-    """The config's values of ``func``'s keyword-only parameters (the keys it has)."""
-    import inspect
-
-    params = inspect.signature(func).parameters
-    return {
-        k: config[k]
-        for k, p in params.items()
-        if k in config and p.kind is inspect.Parameter.KEYWORD_ONLY
-    }
+    """``{"params": ...}``: the keyword of ``scans.<experiment>_scan`` for a loaded config,
+    its parameters dataclass (:mod:`labkit.scan_params`), which refuses a config key that
+    nothing reads. Extra keywords after it override single parameters."""
+    if experiment not in SCAN_PARAMS:
+        raise ConfigError(f"experiment={experiment!r}: use 'figure', 'room' or 'mobile'")
+    return {"params": SCAN_PARAMS[experiment].from_config(config)}
 
 
 #: where a scan run keeps its raw frames, inside the run folder
@@ -744,7 +696,7 @@ def room_step_study(config: dict[str, Any], steps: Sequence[float] = (10, 20, 30
     from labkit.sim import scenes
 
     scene = scenes.room(int(config.get("scene_seed", 0)))
-    truth = scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     rows = {}
     for step in steps:
         cfg = {**config, "step_deg": step, "mesh": False}
@@ -771,7 +723,7 @@ def static_vs_mobile(config: dict[str, Any], stops_list: Sequence[int] = (1, 2))
     from labkit.sim import scenes
 
     scene = scenes.room(int(config.get("scene_seed", 0)))
-    truth = scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     rows = {}
     for stops in stops_list:
         cfg = {**config, "stops": stops, "mesh": False}
@@ -802,7 +754,15 @@ def mesh_methods(result: scans.ScanResult, config: dict[str, Any]) -> dict[str, 
     its captured frames at their final poses (:func:`labkit.scans.remesh`) rather than
     scanning again; the method that made ``result.mesh`` keeps ``result`` itself. Meshing
     settings (Poisson depth, TSDF voxel and truncation, depth_max_m) come from ``config``."""
-    kw = _config_kwargs(config, scans.remesh)
+    keys = (
+        "poisson_depth",
+        "density_quantile",
+        "smooth_iterations",
+        "tsdf_voxel_m",
+        "tsdf_trunc_voxels",
+        "depth_max_m",
+    )
+    kw = {k: config[k] for k in keys if k in config}
     return {
         method: result if result.mesh_method == method else scans.remesh(result, method, **kw)
         for method in scans.MESH_METHODS
@@ -819,7 +779,7 @@ def mesh_method_table(
     import pandas as pd
 
     if truth is None:
-        truth = scans.room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+        truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     rows = (
         "mesh_accuracy_mm",
         "mesh_accuracy_median_mm",

@@ -10,15 +10,24 @@
   uncertainty exceeds 20 mm, and a pose graph over the stops keeps later stops from inheriting
   every earlier error; the rover returns to the start and the pan head unwinds.
 
-Every stage is a plain function (capture, per-frame cloud, registration, fusion, meshing) that a
-notebook cell can call and inspect. The room and mobile scans mesh by the study's screened
-Poisson of the fused cloud (``mesh_method="poisson"``, the default) or by a TSDF volume of the
-frames at their final poses (``"tsdf"``, :func:`tsdf_mesh`); :func:`remesh` meshes a finished
-scan the other way without scanning again. The same calls drive the simulator
+The three share one skeleton of stages, each a plain function a notebook cell can call:
+
+1. :func:`acquire_panorama` (:func:`acquire_stop` on a rover): capture a pan
+   (:func:`capture_pan`), per-view clouds, the pan head's own yaw refinement
+   (:func:`refine_views`) -> a :class:`Panorama`;
+2. :func:`register_panoramas` (mobile scan only, pure: no device): gated ICP of each panorama
+   against those before it and the pose graph over the stops -> :class:`PanoramaRegistration`;
+3. :func:`place_frames`: every frame and cloud at its final pose;
+4. :func:`fuse` and :func:`scan_mesh`: the fused cloud and the mesh.
+
+Parameters come from one frozen dataclass per procedure (:mod:`labkit.scan_params`), built
+from the experiment's TOML, which is their one source of defaults; keywords override single
+values with ``--set``'s type checks. The room and mobile scans mesh by the study's screened
+Poisson of the fused cloud (``mesh_method="poisson"``) or by a TSDF volume of the frames at
+their final poses (``"tsdf"``, :func:`tsdf_mesh`); :func:`remesh` meshes a finished scan the
+other way without scanning again. The same calls drive the simulator
 (:class:`labkit.devices.sim.SimRig`), a playback camera with emulated serial devices, or the
-real rig: the procedures only use ``camera.capture()``, ``servo.rotate()``, ``servo.angle_deg``,
-``rover.forward()/backward()/turn()/odometry()`` and the rig geometry (:mod:`labkit.rig`).
-The ``run_*`` functions are the experiments behind ``python -m labkit run ...``.
+real rig: the procedures only use the :mod:`labkit.devices.base` protocols.
 """
 
 from __future__ import annotations
@@ -30,35 +39,52 @@ import time
 from collections import deque
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from labkit import fusion, registration
 from labkit.camera import Frame, invert
 from labkit.errors import ConfigError
+from labkit.meshing import poisson_mesh
+from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams, ScanParams
+from labkit.sim.truth import observable_samples, room_truth_samples
+
+if TYPE_CHECKING:
+    from labkit.devices.base import Camera, PanServo, Rig, Rover
 
 __all__ = [
     "ScanResult",
     "Timer",
+    "Panorama",
+    "PanoramaRegistration",
     "capture_pan",
+    "acquire_panorama",
+    "acquire_stop",
     "figure_frame_cloud",
+    "pan_clouds",
     "register_sequential",
+    "refine_views",
+    "register_panoramas",
+    "place_frames",
+    "fuse",
     "figure_scan",
     "mesh_cloud",
     "MESH_METHODS",
     "check_mesh_options",
     "tsdf_mesh",
+    "scan_mesh",
     "remesh",
     "room_scan",
     "odometric_uncertainty_m",
+    "icp_levels",
+    "stop_pose_graph",
     "mobile_scan",
     "observable_samples",
     "room_truth_samples",
-    "run_figure_scan",
-    "run_room_scan",
-    "run_mobile_scan",
+    "FigureScanParams",
+    "RoomScanParams",
+    "MobileScanParams",
 ]
 
 log = logging.getLogger(__name__)
@@ -98,7 +124,6 @@ class ScanResult:
     clouds : per-frame (or per-panorama) processed world-frame clouds, after refinement
     cloud : the fused cloud
     mesh : the mesh (None when meshing was off)
-    mesh_method : what made ``mesh``: "poisson" or "tsdf" (None without a mesh)
     poses : (N, 4, 4) final ``T_world_cam`` per frame (after any refinement)
     believed_poses : (N, 4, 4) poses from the commanded angles / odometry
     true_poses : (N, 4, 4) or None, ground truth (simulator only)
@@ -107,6 +132,8 @@ class ScanResult:
     timer : per-stage processing times
     time_acquisition_sim_s : simulated servo, settling and drive time (None on real hardware)
     extra : procedure-specific results (stop poses, uncertainties, ...)
+    mesh_method : what made ``mesh``: "poisson" or "tsdf" (None without a mesh)
+    params : the procedure's parameters (:mod:`labkit.scan_params`)
     """
 
     frames: list[Frame]
@@ -122,20 +149,23 @@ class ScanResult:
     time_acquisition_sim_s: float | None
     extra: dict[str, Any] = dataclasses.field(default_factory=dict)
     mesh_method: str | None = None
+    params: ScanParams | None = None
 
 
 def _result(
-    frames,
-    truths,
+    *,
+    frames: list[Frame],
+    truths: list[Any],
     poses,
-    clouds,
+    clouds: list[Any],
     fused,
     mesh,
-    icp_results,
-    notes,
-    timer,
-    sim_time,
-    extra=None,
+    icp: list[registration.IcpResult],
+    notes: list[str],
+    timer: Timer,
+    sim_time: float | None,
+    params: ScanParams,
+    extra: dict[str, Any] | None = None,
     mesh_method: str = "poisson",
 ) -> ScanResult:
     """Assemble a ScanResult; true poses only when every frame has ground truth."""
@@ -144,20 +174,30 @@ def _result(
     if truths and all(g is not None for g in truths):
         true = np.array([g.T_world_cam for g in truths])
     return ScanResult(
-        frames,
-        clouds,
-        fused,
-        mesh,
-        np.asarray(poses),
-        believed,
-        true,
-        icp_results,
-        notes,
-        timer,
-        sim_time,
-        extra or {},
-        mesh_method if mesh is not None else None,
+        frames=frames,
+        clouds=clouds,
+        cloud=fused,
+        mesh=mesh,
+        poses=np.asarray(poses),
+        believed_poses=believed,
+        true_poses=true,
+        icp=icp,
+        log=notes,
+        timer=timer,
+        time_acquisition_sim_s=sim_time,
+        extra=extra or {},
+        mesh_method=mesh_method if mesh is not None else None,
+        params=params,
     )
+
+
+def _params(cls: type[ScanParams], params: ScanParams | None, overrides: dict[str, Any]):
+    """``params`` (the TOML's defaults when None) with ``overrides`` applied (checked)."""
+    if params is None:
+        params = cls.defaults()
+    elif not isinstance(params, cls):
+        raise ConfigError(f"params: expected {cls.__name__}, got {type(params).__name__}")
+    return params.replace(**overrides) if overrides else params
 
 
 def _sim_time(*devices: Any) -> float | None:
@@ -183,13 +223,13 @@ def _ground_truth(camera: Any):
 
 
 def capture_pan(
-    camera: Any,
-    servo: Any,
-    rig: Any,
+    camera: Camera,
+    servo: PanServo,
+    rig: Rig,
     *,
     stops: int,
     step_deg: float,
-    settle_s: float = 1.0,
+    settle_s: float,
     T_world_base: np.ndarray | None = None,
     writer: Any = None,
     on_frame: Callable[[int, Frame], None] | None = None,
@@ -279,19 +319,19 @@ def _check_replayed(queue: deque, taken: int) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# Figure scan
+# Per-view clouds
 # --------------------------------------------------------------------------------------------
 
 
 def figure_frame_cloud(
     frame: Frame,
     *,
-    crop_center: Sequence[float] = (0.0, 0.0, 0.1),
-    crop_size: Sequence[float] = (0.26, 0.26, 0.2),
-    normals_radius_m: float = 0.1,
-    normals_max_nn: int = 30,
-    sor_neighbors: int = 100,
-    sor_std_ratio: float = 2.0,
+    crop_center: Sequence[float],
+    crop_size: Sequence[float],
+    normals_radius_m: float,
+    normals_max_nn: int,
+    sor_neighbors: int,
+    sor_std_ratio: float,
     stride: int = 1,
 ):
     """One view of the figure scan: cloud with camera-oriented normals, world transform,
@@ -303,12 +343,61 @@ def figure_frame_cloud(
     return fusion.remove_outliers(pcd, sor_neighbors, sor_std_ratio)
 
 
+def pan_clouds(
+    frames: list[Frame],
+    *,
+    voxel_m: float,
+    depth_max_m: float,
+    stride: int,
+    sor_neighbors: int,
+    sor_std_ratio: float,
+) -> list[Any]:
+    """Per-frame world clouds of a room-scale pan, without normals (estimated once after
+    merging): back-projection up to ``depth_max_m``, voxel down-sampling, outlier removal."""
+    out = []
+    for f in frames:
+        pcd = f.to_pointcloud(stride=stride, depth_max=depth_max_m)
+        if voxel_m:
+            pcd = pcd.voxel_down_sample(voxel_m)
+        out.append(fusion.remove_outliers(pcd, sor_neighbors, sor_std_ratio))
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# View refinement: the pan head's own error
+# --------------------------------------------------------------------------------------------
+
+
+def _icp_pair(source, target, voxel_m: float | None, **refine_kw) -> registration.IcpResult:
+    """Gated :func:`labkit.registration.refine` of ``source`` to ``target`` from the
+    identity, both voxel down-sampled to ``voxel_m`` when given (normals on the target)."""
+    if voxel_m:
+        target = target.voxel_down_sample(voxel_m)
+        source = source.voxel_down_sample(voxel_m)
+    if not target.has_normals() and len(target.points):
+        target.estimate_normals()
+    return registration.refine(source, target, np.eye(4), **refine_kw)
+
+
+def _spread_loop_yaw(
+    corrections: list[np.ndarray], loop: registration.IcpResult, pivot
+) -> list[np.ndarray]:
+    """Spread the yaw of an accepted loop-closure refinement linearly over a chain of views
+    (view k gets ``k / (N - 1)`` of it, a rotation about the pan axis through ``pivot``)."""
+    R = loop.transformation[:3, :3]
+    delta = math.atan2(R[1, 0], R[0, 0])
+    n = len(corrections) - 1
+    return [corrections[0]] + [
+        registration.yaw_about(pivot, delta * k / n) @ corrections[k] for k in range(1, n + 1)
+    ]
+
+
 def register_sequential(
     clouds: list[Any],
     *,
     threshold_m: float,
-    max_iterations: int = 30,
-    min_fitness: float = 0.3,
+    max_iterations: int,
+    min_fitness: float,
     max_correction_m: float | None = None,
     max_correction_deg: float | None = None,
     method: str = "point_to_plane",
@@ -338,85 +427,150 @@ def register_sequential(
 
     if against not in ("accumulated", "previous"):
         raise ConfigError(f"against={against!r}: use 'accumulated' or 'previous'")
+    gate = dict(
+        threshold_m=threshold_m,
+        max_iterations=max_iterations,
+        method=method,
+        min_fitness=min_fitness,
+        max_correction_deg=max_correction_deg,
+        yaw_pivot=yaw_pivot,
+    )
     corrections = [np.eye(4)]
     results = []
     refined = [clouds[0]]
     for k in range(1, len(clouds)):
-        if against == "accumulated":
-            target = fusion.merge_clouds(refined)
-        else:
-            target = refined[-1]
-        if voxel_m:
-            target = target.voxel_down_sample(voxel_m)
-        source = clouds[k].voxel_down_sample(voxel_m) if voxel_m else clouds[k]
-        if not target.has_normals() and len(target.points):
-            target.estimate_normals()
-        res = registration.refine(
-            source,
-            target,
-            np.eye(4),
-            threshold_m=threshold_m,
-            max_iterations=max_iterations,
-            method=method,
-            min_fitness=min_fitness,
-            max_correction_m=max_correction_m,
-            max_correction_deg=max_correction_deg,
-            yaw_pivot=yaw_pivot,
-            label=f"view {k}",
+        target = fusion.merge_clouds(refined) if against == "accumulated" else refined[-1]
+        res = _icp_pair(
+            clouds[k], target, voxel_m, max_correction_m=max_correction_m, label=f"view {k}", **gate
         )
         results.append(res)
         corrections.append(res.transformation)
         refined.append(copy.deepcopy(clouds[k]).transform(res.transformation))
     if close_loop and yaw_pivot is not None and len(clouds) > 2:
-        source = refined[-1].voxel_down_sample(voxel_m) if voxel_m else refined[-1]
-        target = refined[0].voxel_down_sample(voxel_m) if voxel_m else refined[0]
-        if not target.has_normals() and len(target.points):
-            target.estimate_normals()
-        loop = registration.refine(
-            source,
-            target,
-            np.eye(4),
-            threshold_m=threshold_m,
-            max_iterations=max_iterations,
-            method=method,
-            min_fitness=min_fitness,
-            max_correction_deg=max_correction_deg,
-            yaw_pivot=yaw_pivot,
-            label="loop closure",
-        )
+        loop = _icp_pair(refined[-1], refined[0], voxel_m, label="loop closure", **gate)
         results.append(loop)
         if loop.accepted:
-            R = loop.transformation[:3, :3]
-            delta = math.atan2(R[1, 0], R[0, 0])
-            from labkit.camera import rotation
-
-            c = np.asarray(yaw_pivot, dtype=np.float64)
-            n = len(clouds) - 1
-            for k in range(1, len(clouds)):
-                Rk = rotation((0.0, 0.0, 1.0), delta * k / n)
-                Tk = np.eye(4)
-                Tk[:3, :3] = Rk
-                Tk[:3, 3] = c - Rk @ c
-                corrections[k] = Tk @ corrections[k]
+            corrections = _spread_loop_yaw(corrections, loop, yaw_pivot)
     return corrections, results
 
 
-def _refine_views(clouds, enabled: bool, timer: Timer, what: str, **icp_kw):
-    """Optional :func:`register_sequential` of per-view clouds, timed as the "icp" stage.
+def refine_views(
+    clouds: list[Any], *, label: str, **icp_kw: Any
+) -> tuple[list[Any], list[np.ndarray], list[registration.IcpResult], list[str]]:
+    """:func:`register_sequential` of a pan's per-view clouds, applied to them (in place).
 
-    Returns the (transformed) clouds, the corrections, the ICP results and a note per
-    rejected refinement ("<what> k: ICP rejected (...)").
+    Returns
+    -------
+    clouds (transformed), corrections (4, 4) per view, the ICP results and a note per
+    rejected refinement ("<label> k: ICP rejected (...)")
     """
-    corrections = [np.eye(4)] * len(clouds)
-    if not enabled or len(clouds) < 2:
-        return clouds, corrections, [], []
-    with timer.stage("icp"):
-        corrections, results = register_sequential(clouds, **icp_kw)
+    corrections, results = register_sequential(clouds, **icp_kw)
     notes = [
-        f"{what} {k}: ICP rejected ({r.reason})" for k, r in enumerate(results, 1) if not r.accepted
+        f"{label} {k}: ICP rejected ({r.reason})"
+        for k, r in enumerate(results, 1)
+        if not r.accepted
     ]
     clouds = [c.transform(T) for c, T in zip(clouds, corrections, strict=True)]
     return clouds, corrections, results, notes
+
+
+# --------------------------------------------------------------------------------------------
+# Panoramas: one pan's frames and clouds
+# --------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Panorama:
+    """One pan of the camera at a fixed base: the first stage of every scan.
+
+    Attributes
+    ----------
+    stop : index of the base position (0 for the figure and room scans)
+    frames : the pan's frames, stamped with the believed ``T_world_cam``
+    truths : ground truth per frame (None entries on real hardware)
+    T_world_base : (4, 4) believed base pose (odometry on a rover; the fixed base otherwise)
+    T_true_base : (4, 4) true base pose, or None (only a simulated rover knows it)
+    clouds : per-view world clouds at the believed poses, after the view refinement
+    view_corrections : (4, 4) world-frame correction per view (identity when not refined)
+    view_icp : ICP results of the view refinement (empty when off)
+    cloud : the views merged (voxel down-sampled on a rover; None otherwise)
+    notes : rejected view refinements
+    """
+
+    stop: int
+    frames: list[Frame]
+    truths: list[Any]
+    T_world_base: np.ndarray
+    T_true_base: np.ndarray | None
+    clouds: list[Any]
+    view_corrections: list[np.ndarray]
+    view_icp: list[registration.IcpResult]
+    cloud: Any = None
+    notes: list[str] = dataclasses.field(default_factory=list)
+
+
+def acquire_panorama(
+    camera: Camera,
+    servo: PanServo,
+    rig: Rig,
+    *,
+    stops: int,
+    step_deg: float,
+    settle_s: float,
+    view_cloud: Callable[[list[Frame]], list[Any]],
+    refine: dict[str, Any] | None,
+    timer: Timer,
+    T_world_base: np.ndarray | None = None,
+    stop: int = 0,
+    capture: dict[str, Any] | None = None,
+    refine_stage: str = "icp",
+    refine_label: str = "view",
+) -> Panorama:
+    """Capture a pan (:func:`capture_pan`; ``capture``: its ``writer``, ``replay``,
+    ``view_offset``, ``meta`` keywords), make each view's cloud (``view_cloud``, timed as
+    "clouds") and refine the views (:func:`refine_views` with the ``refine`` keywords, timed as
+    ``refine_stage``; None: off)."""
+    frames, truths = capture_pan(
+        camera,
+        servo,
+        rig,
+        stops=stops,
+        step_deg=step_deg,
+        settle_s=settle_s,
+        T_world_base=T_world_base,
+        **(capture or {}),
+    )
+    base = np.eye(4) if T_world_base is None else np.asarray(T_world_base, dtype=np.float64)
+    with timer.stage("clouds"):
+        clouds = view_cloud(frames)
+    corrections, results, notes = [np.eye(4)] * len(clouds), [], []
+    if refine is not None and len(clouds) > 1:
+        with timer.stage(refine_stage):
+            clouds, corrections, results, notes = refine_views(clouds, label=refine_label, **refine)
+    return Panorama(stop, frames, truths, base, None, clouds, corrections, results, notes=notes)
+
+
+# --------------------------------------------------------------------------------------------
+# Fusion and meshing
+# --------------------------------------------------------------------------------------------
+
+
+def fuse(clouds, voxel_m: float, normals_radius_m: float, normals_max_nn: int, viewpoints):
+    """Merge clouds, down-sample, estimate normals once, orient them towards the nearest of
+    the scan positions ``viewpoints`` ((V, 3), metres; the room is seen from inside)."""
+    import open3d as o3d
+    from scipy.spatial import cKDTree
+
+    fused = fusion.merge_clouds(clouds, voxel_m)
+    fused.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(normals_radius_m, normals_max_nn))
+    pts = np.asarray(fused.points)
+    n = np.asarray(fused.normals)
+    vp = np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3)
+    _, idx = cKDTree(vp).query(pts)
+    flip = np.einsum("ij,ij->i", n, vp[idx] - pts) < 0
+    n[flip] *= -1
+    fused.normals = o3d.utility.Vector3dVector(n)
+    return fused
 
 
 def mesh_cloud(
@@ -436,8 +590,6 @@ def mesh_cloud(
     normals, screened Poisson, trimming of low-density vertices, Laplacian smoothing."""
     import open3d as o3d
 
-    from labkit.meshing import poisson_mesh
-
     down = pcd.voxel_down_sample(voxel_m) if voxel_m else pcd
     down = fusion.remove_outliers(down, sor_neighbors, sor_std_ratio)
     if not down.has_normals():
@@ -456,9 +608,7 @@ def mesh_cloud(
 MESH_METHODS = ("poisson", "tsdf")
 
 
-def check_mesh_options(
-    mesh_method: str, tsdf_voxel_m: float = 0.02, tsdf_trunc_voxels: float = 4.0
-) -> str:
+def check_mesh_options(mesh_method: str, tsdf_voxel_m: float, tsdf_trunc_voxels: float) -> str:
     """``mesh_method`` when it and the TSDF settings are valid, else a ConfigError naming the
     key and what it may be (before a scan starts, not after its acquisition)."""
     if mesh_method not in MESH_METHODS:
@@ -477,9 +627,9 @@ def tsdf_mesh(
     frames: Sequence[Frame],
     poses: np.ndarray,
     *,
-    voxel_m: float = 0.02,
-    trunc_voxels: float = 4.0,
-    depth_max_m: float = 6.0,
+    voxel_m: float,
+    trunc_voxels: float,
+    depth_max_m: float,
     min_observations: int = 1,
     device: str | None = "auto",
 ):
@@ -507,161 +657,146 @@ def tsdf_mesh(
     return volume.mesh(min_observations=min_observations)
 
 
-def _scan_mesh(enabled: bool, method: str, timer: Timer, fused, frames, poses, poisson, tsdf):
-    """A scan's mesh, timed as its "mesh" stage (None when ``enabled`` is false): Poisson of
-    the fused cloud (``poisson``: :func:`labkit.meshing.poisson_mesh` keywords) or the TSDF of
-    the frames at ``poses`` (``tsdf``: :func:`tsdf_mesh` keywords)."""
-    if not enabled:
+def scan_mesh(
+    params: RoomScanParams | MobileScanParams, fused, frames, poses, method: str | None = None
+):
+    """A room or mobile scan's mesh by ``method`` (default ``params.mesh_method``): screened
+    Poisson of the fused cloud, or the TSDF of the frames at ``poses``."""
+    method = method or params.mesh_method
+    if method == "tsdf":
+        return tsdf_mesh(
+            frames,
+            poses,
+            voxel_m=params.tsdf_voxel_m,
+            trunc_voxels=params.tsdf_trunc_voxels,
+            depth_max_m=params.depth_max_m,
+        )
+    return poisson_mesh(
+        fused,
+        depth=params.poisson_depth,
+        density_quantile=params.density_quantile,
+        smooth_iterations=params.smooth_iterations,
+    )
+
+
+def _timed_mesh(params, timer: Timer, fused, frames, poses):
+    """:func:`scan_mesh`, timed as "mesh"; None when ``params.mesh`` is off."""
+    if not params.mesh:
         return None
-    from labkit.meshing import poisson_mesh
-
     with timer.stage("mesh"):
-        if method == "tsdf":
-            return tsdf_mesh(frames, poses, **tsdf)
-        return poisson_mesh(fused, **poisson)
+        return scan_mesh(params, fused, frames, poses)
 
 
-def remesh(
-    result: ScanResult,
-    mesh_method: str,
-    *,
-    poisson_depth: int = 9,
-    density_quantile: float = 0.02,
-    smooth_iterations: int = 3,
-    tsdf_voxel_m: float = 0.02,
-    tsdf_trunc_voxels: float = 4.0,
-    depth_max_m: float = 6.0,
-) -> ScanResult:
+def remesh(result: ScanResult, mesh_method: str, **overrides: Any) -> ScanResult:
     """The same room or mobile scan meshed by ``mesh_method``, without scanning again.
 
     Poisson meshes the fused cloud (``result.cloud``, as the scan does); the TSDF integrates
-    ``result.frames`` at ``result.poses`` (the final poses). Returns a copy of ``result``
-    with the new mesh, ``mesh_method`` and "mesh" time; everything else is shared.
+    ``result.frames`` at ``result.poses`` (the final poses). Meshing settings are the scan's
+    own parameters (``result.params``) with ``overrides`` (e.g. ``tsdf_voxel_m=0.01``).
+    Returns a copy of ``result`` with the new mesh, ``mesh_method`` and "mesh" time;
+    everything else is shared.
     """
-    check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
+    if not isinstance(result.params, RoomScanParams | MobileScanParams):
+        raise ConfigError("remesh: only a room or mobile scan (a ScanResult with its params)")
+    params = result.params.replace(mesh_method=mesh_method, **overrides)
+    check_mesh_options(params.mesh_method, params.tsdf_voxel_m, params.tsdf_trunc_voxels)
     timer = Timer()
     timer.times = {k: v for k, v in result.timer.times.items() if k != "mesh"}
-    mesh = _scan_mesh(
-        True,
-        mesh_method,
-        timer,
-        result.cloud,
-        result.frames,
-        result.poses,
-        poisson=dict(
-            depth=poisson_depth,
-            density_quantile=density_quantile,
-            smooth_iterations=smooth_iterations,
-        ),
-        tsdf=dict(voxel_m=tsdf_voxel_m, trunc_voxels=tsdf_trunc_voxels, depth_max_m=depth_max_m),
+    with timer.stage("mesh"):
+        mesh = scan_mesh(params, result.cloud, result.frames, result.poses)
+    return dataclasses.replace(
+        result, mesh=mesh, mesh_method=mesh_method, timer=timer, params=params
     )
-    return dataclasses.replace(result, mesh=mesh, mesh_method=mesh_method, timer=timer)
+
+
+# --------------------------------------------------------------------------------------------
+# Figure scan
+# --------------------------------------------------------------------------------------------
 
 
 def figure_scan(
-    camera: Any,
-    servo: Any,
-    rig: Any,
+    camera: Camera,
+    servo: PanServo,
+    rig: Rig,
+    params: FigureScanParams | None = None,
     *,
-    stops: int = 6,
-    settle_s: float = 1.0,
-    crop_center: Sequence[float] = (0.0, 0.0, 0.1),
-    crop_size: Sequence[float] = (0.26, 0.26, 0.2),
-    normals_radius_m: float = 0.1,
-    normals_max_nn: int = 30,
-    sor_neighbors: int = 100,
-    sor_std_ratio: float = 2.0,
-    stride: int = 1,
-    icp: bool = False,
-    icp_threshold_m: float = 0.005,
-    icp_max_iterations: int = 30,
-    icp_min_fitness: float = 0.3,
-    icp_max_correction_m: float = 0.02,
-    icp_max_correction_deg: float = 5.0,
-    mesh: bool = True,
-    mesh_voxel_m: float = 0.002,
-    poisson_depth: int = 8,
-    density_quantile: float = 0.02,
-    smooth_iterations: int = 5,
     writer: Any = None,
     replay: Sequence[Frame] | None = None,
+    **overrides: Any,
 ) -> ScanResult:
     """The figure (object) scan: ``stops`` views at ``360 / stops`` deg around the object.
 
-    Parameters mirror Study A: the rig geometry (radius 0.375 m, eccentricity 35 mm, height
-    0.165 m, digital angle = 360 - servo angle) lives in ``rig``
-    (:class:`labkit.rig.TurntableRig`); 1 s settling; normals by hybrid search (0.1 m, 30);
-    crop box 0.26 x 0.26 x 0.2 m; statistical outlier removal (100 neighbours, 2.0 sigma);
-    optional ICP of each view against the views before it (gated by ``icp_min_fitness`` and
-    the largest plausible correction); Poisson (octree ``poisson_depth``) with density
-    trimming and ``smooth_iterations`` of Laplacian smoothing. ``writer`` keeps every new
-    frame in a capture session; ``replay`` holds the frames a resumed scan already took
-    (:func:`capture_pan`).
+    Parameters mirror Study A (:class:`labkit.scan_params.FigureScanParams`, values in
+    ``experiments/figure_scan.toml``; keywords override single ones): the rig geometry
+    (radius 0.375 m, eccentricity 35 mm, height 0.165 m, digital angle = 360 - servo angle)
+    lives in ``rig`` (:class:`labkit.rig.TurntableRig`); settling; normals by hybrid search;
+    crop box; statistical outlier removal; optional ICP of each view against the views before
+    it (gated by ``icp_min_fitness`` and the largest plausible correction); Poisson with
+    density trimming and Laplacian smoothing. ``writer`` keeps every new frame in a capture
+    session; ``replay`` holds the frames a resumed scan already took (:func:`capture_pan`).
     """
+    p = _params(FigureScanParams, params, overrides)
     timer = Timer()
     queue = _replay_queue(replay)
-    frames, truths = capture_pan(
+    refine = dict(
+        threshold_m=p.icp_threshold_m,
+        max_iterations=p.icp_max_iterations,
+        min_fitness=p.icp_min_fitness,
+        max_correction_m=p.icp_max_correction_m,
+        max_correction_deg=p.icp_max_correction_deg,
+    )
+    pano = acquire_panorama(
         camera,
         servo,
         rig,
-        stops=stops,
-        step_deg=360.0 / stops,
-        settle_s=settle_s,
-        writer=writer,
-        replay=queue,
-    )
-    _check_replayed(queue, len(frames))
-    with timer.stage("clouds"):
-        clouds = [
+        stops=p.stops,
+        step_deg=360.0 / p.stops,
+        settle_s=p.settle_s,
+        view_cloud=lambda frames: [
             figure_frame_cloud(
                 f,
-                crop_center=crop_center,
-                crop_size=crop_size,
-                normals_radius_m=normals_radius_m,
-                normals_max_nn=normals_max_nn,
-                sor_neighbors=sor_neighbors,
-                sor_std_ratio=sor_std_ratio,
-                stride=stride,
+                crop_center=p.crop_center,
+                crop_size=p.crop_size,
+                normals_radius_m=p.normals_radius_m,
+                normals_max_nn=p.normals_max_nn,
+                sor_neighbors=p.sor_neighbors,
+                sor_std_ratio=p.sor_std_ratio,
+                stride=p.stride,
             )
             for f in frames
-        ]
-    clouds, corrections, icp_results, notes = _refine_views(
-        clouds,
-        icp,
-        timer,
-        "view",
-        threshold_m=icp_threshold_m,
-        max_iterations=icp_max_iterations,
-        min_fitness=icp_min_fitness,
-        max_correction_m=icp_max_correction_m,
-        max_correction_deg=icp_max_correction_deg,
+        ],
+        refine=refine if p.icp else None,
+        timer=timer,
+        capture=dict(writer=writer, replay=queue),
     )
+    _check_replayed(queue, len(pano.frames))
     with timer.stage("fusion"):
-        fused = fusion.merge_clouds(clouds)
+        fused = fusion.merge_clouds(pano.clouds)
     mesh_out = None
-    if mesh and len(fused.points) >= 100:
+    if p.mesh and len(fused.points) >= 100:
         with timer.stage("mesh"):
             mesh_out = mesh_cloud(
                 fused,
-                voxel_m=mesh_voxel_m,
-                sor_neighbors=sor_neighbors,
-                sor_std_ratio=sor_std_ratio,
-                depth=poisson_depth,
-                density_quantile=density_quantile,
-                smooth_iterations=smooth_iterations,
+                voxel_m=p.mesh_voxel_m,
+                sor_neighbors=p.sor_neighbors,
+                sor_std_ratio=p.sor_std_ratio,
+                depth=p.poisson_depth,
+                density_quantile=p.density_quantile,
+                smooth_iterations=p.smooth_iterations,
             )
-    poses = np.array([T @ f.T_world_cam for T, f in zip(corrections, frames, strict=True)])
+    poses = place_frames([pano], [pano.T_world_base])[0]
     return _result(
-        frames,
-        truths,
-        poses,
-        clouds,
-        fused,
-        mesh_out,
-        icp_results,
-        notes,
-        timer,
-        _sim_time(servo, camera),
+        frames=pano.frames,
+        truths=pano.truths,
+        poses=poses,
+        clouds=pano.clouds,
+        fused=fused,
+        mesh=mesh_out,
+        icp=pano.view_icp,
+        notes=pano.notes,
+        timer=timer,
+        sim_time=_sim_time(servo, camera),
+        params=p,
     )
 
 
@@ -670,170 +805,102 @@ def figure_scan(
 # --------------------------------------------------------------------------------------------
 
 
-def _pan_clouds(
-    frames: list[Frame],
-    *,
-    voxel_m: float,
-    depth_max_m: float,
-    stride: int,
-    sor_neighbors: int,
-    sor_std_ratio: float,
-) -> list[Any]:
-    """Per-frame world clouds without normals (the room scan estimates them after merging)."""
-    out = []
-    for f in frames:
-        pcd = f.to_pointcloud(stride=stride, depth_max=depth_max_m)
-        if voxel_m:
-            pcd = pcd.voxel_down_sample(voxel_m)
-        out.append(fusion.remove_outliers(pcd, sor_neighbors, sor_std_ratio))
-    return out
-
-
-def room_scan(
-    camera: Any,
-    servo: Any,
-    rig: Any,
-    *,
-    step_deg: float = 20.0,
-    settle_s: float = 1.0,
-    depth_max_m: float = 6.0,
-    stride: int = 1,
-    voxel_m: float = 0.01,
-    sor_neighbors: int = 50,
-    sor_std_ratio: float = 1.5,
-    normals_radius_m: float = 0.1,
-    normals_max_nn: int = 30,
-    icp: bool = False,
-    icp_voxel_m: float = 0.05,
-    icp_iterations: int = 20,
-    icp_min_fitness: float = 0.3,
-    icp_max_correction_m: float = 0.05,
-    icp_max_correction_deg: float = 5.0,
-    icp_against: str = "previous",
-    icp_close_loop: bool = True,
-    mesh: bool = True,
-    mesh_method: str = "poisson",
-    poisson_depth: int = 9,
-    density_quantile: float = 0.02,
-    smooth_iterations: int = 3,
-    tsdf_voxel_m: float = 0.02,
-    tsdf_trunc_voxels: float = 4.0,
-    T_world_base: np.ndarray | None = None,
-    writer: Any = None,
-    replay: Sequence[Frame] | None = None,
-) -> ScanResult:
-    """The room scan: a full 360 deg pan at ``step_deg`` (10, 20 or 30 deg), pure yaw placement.
-
-    Depth is truncated at ``depth_max_m`` (6 m); each view is voxel down-sampled and cleaned
-    by statistical outlier removal retuned for sparse wall-scale data (the report gives both 2
-    and 50 neighbours with 1.5 sigma: 50 is the default); normals are estimated once after
-    merging, oriented towards the pan axis. Optional sector-to-sector ICP: point-to-plane,
-    threshold ``2 x icp_voxel_m`` (0.1 m), ``icp_iterations`` (20), each sector against the one
-    before (``icp_against="previous"``, the study's; ``"accumulated"`` registers each sector
-    to all sectors before it), restricted to a yaw about the pan axis (the only way a pan head
-    can be wrong) and gated; with ``icp_close_loop`` the last sector is also registered to the
-    first and the residual yaw spread over the chain. The mesh: the study's screened Poisson of
-    the fused cloud (``mesh_method="poisson"``) or a TSDF volume (``tsdf_voxel_m``,
-    ``tsdf_trunc_voxels``) of the frames at their final poses (``"tsdf"``). ``writer`` keeps
-    every new frame in a capture session; ``replay`` holds the frames a resumed scan already
-    took (:func:`capture_pan`).
-    """
-    check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
+def _pan_stops(step_deg: float) -> int:
+    """Views of a full 360 deg pan at ``step_deg`` (which must divide 360)."""
     if not 0 < step_deg <= 180:
         raise ConfigError(f"step_deg={step_deg}: must be in (0, 180]")
     stops = int(round(360.0 / step_deg))
     if abs(stops * step_deg - 360.0) > 1e-6:
         raise ConfigError(f"step_deg={step_deg} does not divide 360 deg")
+    return stops
+
+
+def room_scan(
+    camera: Camera,
+    servo: PanServo,
+    rig: Rig,
+    params: RoomScanParams | None = None,
+    *,
+    T_world_base: np.ndarray | None = None,
+    writer: Any = None,
+    replay: Sequence[Frame] | None = None,
+    **overrides: Any,
+) -> ScanResult:
+    """The room scan: a full 360 deg pan at ``step_deg`` (10, 20 or 30 deg), pure yaw placement.
+
+    Parameters: :class:`labkit.scan_params.RoomScanParams` (values in
+    ``experiments/room_scan.toml``; keywords override single ones). Depth is truncated at
+    ``depth_max_m``; each view is voxel down-sampled and cleaned by statistical outlier
+    removal retuned for sparse wall-scale data (the report gives both 2 and 50 neighbours
+    with 1.5 sigma: 50 is the default); normals are estimated once after merging, oriented
+    towards the pan axis. Optional sector-to-sector ICP: point-to-plane, threshold
+    ``2 x icp_voxel_m``, ``icp_iterations``, each sector against the one before
+    (``icp_against="previous"``, the study's; ``"accumulated"`` registers each sector to all
+    sectors before it), restricted to a yaw about the pan axis (the only way a pan head can
+    be wrong) and gated; with ``icp_close_loop`` the last sector is also registered to the
+    first and the residual yaw spread over the chain. The mesh: the study's screened Poisson
+    of the fused cloud (``mesh_method="poisson"``) or a TSDF volume of the frames at their
+    final poses (``"tsdf"``). ``writer`` keeps every new frame in a capture session;
+    ``replay`` holds the frames a resumed scan already took (:func:`capture_pan`).
+    """
+    p = _params(RoomScanParams, params, overrides)
+    check_mesh_options(p.mesh_method, p.tsdf_voxel_m, p.tsdf_trunc_voxels)
+    stops = _pan_stops(p.step_deg)
     timer = Timer()
     queue = _replay_queue(replay)
-    frames, truths = capture_pan(
+    # the pan axis passes through the base origin (the rig's radius offset turns about it)
+    base = np.eye(4) if T_world_base is None else np.asarray(T_world_base)
+    refine = dict(
+        threshold_m=2 * p.icp_voxel_m,
+        max_iterations=p.icp_iterations,
+        min_fitness=p.icp_min_fitness,
+        max_correction_m=p.icp_max_correction_m,
+        max_correction_deg=p.icp_max_correction_deg,
+        against=p.icp_against,
+        voxel_m=p.icp_voxel_m,
+        yaw_pivot=base[:3, 3],
+        close_loop=p.icp_close_loop,
+    )
+    pano = acquire_panorama(
         camera,
         servo,
         rig,
         stops=stops,
-        step_deg=step_deg,
-        settle_s=settle_s,
-        T_world_base=T_world_base,
-        writer=writer,
-        replay=queue,
-    )
-    _check_replayed(queue, len(frames))
-    # the pan axis passes through the base origin (the rig's radius offset turns about it)
-    base = np.eye(4) if T_world_base is None else np.asarray(T_world_base)
-    pan_axis = base[:3, 3]
-    with timer.stage("clouds"):
-        clouds = _pan_clouds(
+        step_deg=p.step_deg,
+        settle_s=p.settle_s,
+        view_cloud=lambda frames: pan_clouds(
             frames,
-            voxel_m=voxel_m,
-            depth_max_m=depth_max_m,
-            stride=stride,
-            sor_neighbors=sor_neighbors,
-            sor_std_ratio=sor_std_ratio,
-        )
-    clouds, corrections, icp_results, notes = _refine_views(
-        clouds,
-        icp,
-        timer,
-        "sector",
-        threshold_m=2 * icp_voxel_m,
-        max_iterations=icp_iterations,
-        min_fitness=icp_min_fitness,
-        max_correction_m=icp_max_correction_m,
-        max_correction_deg=icp_max_correction_deg,
-        against=icp_against,
-        voxel_m=icp_voxel_m,
-        yaw_pivot=pan_axis,
-        close_loop=icp_close_loop,
-    )
-    centre = np.asarray(frames[0].T_world_cam)[:3, 3]
-    with timer.stage("fusion"):
-        fused = _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, [centre])
-    poses = np.array([T @ f.T_world_cam for T, f in zip(corrections, frames, strict=True)])
-    mesh_out = _scan_mesh(
-        mesh,
-        mesh_method,
-        timer,
-        fused,
-        frames,
-        poses,
-        dict(
-            depth=poisson_depth,
-            density_quantile=density_quantile,
-            smooth_iterations=smooth_iterations,
+            voxel_m=p.voxel_m,
+            depth_max_m=p.depth_max_m,
+            stride=p.stride,
+            sor_neighbors=p.sor_neighbors,
+            sor_std_ratio=p.sor_std_ratio,
         ),
-        dict(voxel_m=tsdf_voxel_m, trunc_voxels=tsdf_trunc_voxels, depth_max_m=depth_max_m),
+        refine=refine if p.icp else None,
+        timer=timer,
+        T_world_base=T_world_base,
+        capture=dict(writer=writer, replay=queue),
+        refine_label="sector",
     )
+    _check_replayed(queue, len(pano.frames))
+    centre = np.asarray(pano.frames[0].T_world_cam)[:3, 3]
+    with timer.stage("fusion"):
+        fused = fuse(pano.clouds, p.voxel_m, p.normals_radius_m, p.normals_max_nn, [centre])
+    poses = place_frames([pano], [pano.T_world_base])[0]
     return _result(
-        frames,
-        truths,
-        poses,
-        clouds,
-        fused,
-        mesh_out,
-        icp_results,
-        notes,
-        timer,
-        _sim_time(servo, camera),
-        mesh_method=mesh_method,
+        frames=pano.frames,
+        truths=pano.truths,
+        poses=poses,
+        clouds=pano.clouds,
+        fused=fused,
+        mesh=_timed_mesh(p, timer, fused, pano.frames, poses),
+        icp=pano.view_icp,
+        notes=pano.notes,
+        timer=timer,
+        sim_time=_sim_time(servo, camera),
+        params=p,
+        mesh_method=p.mesh_method,
     )
-
-
-def _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, viewpoints):
-    """Merge clouds, down-sample, estimate normals once, orient them towards the nearest of
-    the scan positions (the room is seen from inside)."""
-    import open3d as o3d
-    from scipy.spatial import cKDTree
-
-    fused = fusion.merge_clouds(clouds, voxel_m)
-    fused.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(normals_radius_m, normals_max_nn))
-    pts = np.asarray(fused.points)
-    n = np.asarray(fused.normals)
-    vp = np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3)
-    _, idx = cKDTree(vp).query(pts)
-    flip = np.einsum("ij,ij->i", n, vp[idx] - pts) < 0
-    n[flip] *= -1
-    fused.normals = o3d.utility.Vector3dVector(n)
-    return fused
 
 
 # --------------------------------------------------------------------------------------------
@@ -844,9 +911,9 @@ def _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, viewp
 def odometric_uncertainty_m(
     distance_m: float,
     *,
-    drift_per_m: float = 0.0175,
-    heading_sigma_deg: float = 0.87,
-    lever_arm_m: float = 1.5,
+    drift_per_m: float,
+    heading_sigma_deg: float,
+    lever_arm_m: float,
     include_heading: bool = True,
 ) -> float:
     """1-sigma odometric uncertainty (metres) accumulated over ``distance_m`` of driving.
@@ -861,332 +928,218 @@ def odometric_uncertainty_m(
     return float(math.hypot(t, h))
 
 
-def mobile_scan(
-    camera: Any,
-    servo: Any,
-    rover: Any,
-    rig: Any,
-    *,
-    stops: int = 2,
-    hop_m: float = 0.40,
-    pan_stops: int = 12,
-    pan_step_deg: float = 30.0,
-    settle_s: float = 1.0,
-    depth_max_m: float = 6.0,
-    stride: int = 1,
-    voxel_m: float = 0.01,
-    sor_neighbors: int = 50,
-    sor_std_ratio: float = 1.5,
-    normals_radius_m: float = 0.1,
-    normals_max_nn: int = 30,
-    icp_gate_m: float = 0.020,
-    icp_threshold_m: float = 0.1,
-    icp_iterations: int = 50,
-    icp_voxel_m: float = 0.05,
-    icp_min_fitness: float = 0.5,
-    icp_fine_levels: int = 2,
-    sector_icp: bool = True,
-    sector_icp_iterations: int = 20,
-    sector_icp_max_correction_deg: float = 8.0,
-    uncertainty_drift_per_m: float = 0.0175,
-    uncertainty_heading_sigma_deg: float = 0.87,
-    uncertainty_pan_sigma_deg: float = 2.0,
-    uncertainty_lever_arm_m: float = 1.5,
-    uncertainty_heading: bool = True,
-    pose_graph: bool = True,
-    return_to_start: bool = True,
-    mesh: bool = True,
-    mesh_method: str = "poisson",
-    poisson_depth: int = 9,
-    density_quantile: float = 0.02,
-    smooth_iterations: int = 3,
-    tsdf_voxel_m: float = 0.02,
-    tsdf_trunc_voxels: float = 4.0,
-    writer: Any = None,
-    replay: Sequence[Frame] | None = None,
-) -> ScanResult:
-    """Hop and spin: ``stops`` panoramas ``hop_m`` apart along the rover's heading.
-
-    At each stop the pan head sweeps ``pan_stops`` x ``pan_step_deg`` and unwinds. The
-    panorama is placed by the rover's odometry (the rig's 35 mm bracket offset included in
-    ``rig``, :class:`labkit.rig.RoverPanRig`). When the odometric uncertainty accumulated
-    since the last registered stop exceeds ``icp_gate_m`` (20 mm), the panorama is refined
-    (coarse to fine, ``icp_fine_levels`` below the study's level)
-    by point-to-plane ICP (``icp_threshold_m`` 0.1 m, ``icp_iterations`` 50) against the map
-    so far, gated by fitness and by 3 sigma of that uncertainty. With ``pose_graph`` the stop
-    poses are then optimised over odometry edges and every accepted ICP edge, so that a
-    later stop registered against stop 0 does not inherit the errors in between. Finally
-    the rover drives back to the start. The mesh: the study's Poisson of the fused cloud
-    (``mesh_method="poisson"``) or a TSDF volume (``tsdf_voxel_m``, ``tsdf_trunc_voxels``) of
-    every frame at its final pose (``"tsdf"``). ``writer`` keeps every new frame in a
-    capture session (meta: ``rover_stop`` and its odometry ``T_world_base``); ``replay`` holds
-    the frames a resumed scan already took (:func:`capture_pan`).
-    """
-    import open3d as o3d
-
-    check_mesh_options(mesh_method, tsdf_voxel_m, tsdf_trunc_voxels)
-    if stops < 1:
-        raise ConfigError(f"stops={stops}: must be >= 1")
-    timer = Timer()
-    notes: list[str] = []
-    frames: list[Frame] = []
-    truths: list[Any] = []
-    stop_of_frame: list[int] = []
-    odo_base: list[np.ndarray] = []
-    true_base: list[np.ndarray | None] = []
-    panos: list[Any] = []
-    pano_frames: list[list[int]] = []
-    uncertainty: list[float] = []
-    sector_corr: list[np.ndarray] = []
-    since_fix = 0.0
-    queue = _replay_queue(replay)
-    pan = dict(stops=pan_stops, step_deg=pan_step_deg, settle_s=settle_s, writer=writer)
-    for s in range(stops):
-        since_fix += hop_m if s > 0 else 0.0
-        T_odo, T_true, f_s, t_s = _capture_stop(
-            camera, servo, rover, rig, s, hop_m, pan, queue, len(frames)
-        )
-        odo_base.append(T_odo)
-        true_base.append(T_true)
-        idx = list(range(len(frames), len(frames) + len(f_s)))
-        frames += f_s
-        truths += t_s
-        stop_of_frame += [s] * len(f_s)
-        pano_frames.append(idx)
-        with timer.stage("clouds"):
-            cl = _pan_clouds(
-                f_s,
-                voxel_m=voxel_m,
-                depth_max_m=depth_max_m,
-                stride=stride,
-                sor_neighbors=sor_neighbors,
-                sor_std_ratio=sor_std_ratio,
-            )
-        if sector_icp and len(cl) > 1:
-            # the pan head's own error first: yaw-only sector-to-sector ICP about the pan axis
-            with timer.stage("sector_icp"):
-                corr, res_s = _sector_refine(
-                    cl,
-                    f_s,
-                    rig,
-                    T_odo,
-                    icp_voxel_m,
-                    sector_icp_iterations,
-                    sector_icp_max_correction_deg,
-                    close_loop=pan_stops * pan_step_deg >= 360.0 - 1e-6,
-                )
-                sector_corr += corr
-                notes += [
-                    f"stop {s} sector {j}: ICP rejected ({r.reason})"
-                    for j, r in enumerate(res_s, 1)
-                    if not r.accepted
-                ]
-        else:
-            sector_corr += [np.eye(4)] * len(cl)
-        with timer.stage("clouds"):
-            panos.append(fusion.merge_clouds(cl, voxel_m))
-        uncertainty.append(
-            odometric_uncertainty_m(
-                since_fix,
-                drift_per_m=uncertainty_drift_per_m,
-                heading_sigma_deg=uncertainty_heading_sigma_deg,
-                lever_arm_m=uncertainty_lever_arm_m,
-                include_heading=uncertainty_heading,
-            )
-        )
-
-    # registration of the panoramas (after acquisition: the same decisions, one place): the
-    # study's ICP (0.1 m, 50 iterations on 5 cm voxels), then finer levels
-    levels = _icp_levels(icp_voxel_m, icp_threshold_m, icp_iterations, icp_fine_levels)
-    # gates: 3 sigma of the yaw a panorama can be off (rover heading and the pan servo's own
-    # accumulated angle, which the sector ICP cannot see) and of the position it implies
-    yaw_sigma_deg = math.hypot(uncertainty_heading_sigma_deg, uncertainty_pan_sigma_deg)
-    max_deg = 3 * yaw_sigma_deg + 1.0
-    pan_lever = uncertainty_lever_arm_m * math.radians(uncertainty_pan_sigma_deg)
-    corrections = [np.eye(4) for _ in range(stops)]
-    icp_results: list[registration.IcpResult] = []
-    icp_invoked = [False] * stops
-    since = 0.0
-    with timer.stage("icp"):
-        for s in range(1, stops):
-            since += hop_m
-            sigma = odometric_uncertainty_m(
-                since,
-                drift_per_m=uncertainty_drift_per_m,
-                heading_sigma_deg=uncertainty_heading_sigma_deg,
-                lever_arm_m=uncertainty_lever_arm_m,
-                include_heading=uncertainty_heading,
-            )
-            if sigma <= icp_gate_m:
-                continue
-            icp_invoked[s] = True
-            target = o3d.geometry.PointCloud()
-            for j in range(s):
-                target += o3d.geometry.PointCloud(panos[j]).transform(corrections[j])
-            res = registration.refine_multiscale(
-                panos[s],
-                target,
-                np.eye(4),
-                levels=levels,
-                min_fitness=icp_min_fitness,
-                max_correction_m=3 * math.hypot(sigma, pan_lever),
-                max_correction_deg=max_deg,
-                label=f"stop {s}",
-            )
-            icp_results.append(res)
-            if res.accepted:
-                corrections[s] = res.transformation
-                since = 0.0
-            else:
-                notes.append(f"stop {s}: ICP rejected ({res.reason}); odometry kept")
-    _check_replayed(queue, len(frames))
-    base_final = [corrections[s] @ odo_base[s] for s in range(stops)]
-    if pose_graph and stops > 2 and any(r.accepted for r in icp_results):
-        with timer.stage("pose_graph"):
-            base_final = _stop_pose_graph(
-                odo_base,
-                panos,
-                corrections,
-                uncertainty,
-                levels,
-                icp_min_fitness,
-                notes,
-                max_deg,
-            )
-    # re-place every frame with its stop's final base pose
-    poses = []
-    for k, f in enumerate(frames):
-        s = stop_of_frame[k]
-        T_base_cam = invert(odo_base[s]) @ sector_corr[k] @ f.T_world_cam
-        poses.append(base_final[s] @ T_base_cam)
-    poses = np.array(poses)
-    clouds = [
-        o3d.geometry.PointCloud(p).transform(base_final[s] @ invert(odo_base[s]))
-        for s, p in enumerate(panos)
-    ]
-    with timer.stage("fusion"):
-        viewpoints = [T[:3, 3] for T in poses]
-        fused = _merge_with_normals(clouds, voxel_m, normals_radius_m, normals_max_nn, viewpoints)
-    if return_to_start and stops > 1:
-        rover.backward(hop_m * (stops - 1))
-    mesh_out = _scan_mesh(
-        mesh,
-        mesh_method,
-        timer,
-        fused,
-        frames,
-        poses,
-        dict(
-            depth=poisson_depth,
-            density_quantile=density_quantile,
-            smooth_iterations=smooth_iterations,
-        ),
-        dict(voxel_m=tsdf_voxel_m, trunc_voxels=tsdf_trunc_voxels, depth_max_m=depth_max_m),
-    )
-    extra = {
-        "stop_of_frame": np.array(stop_of_frame),
-        "odometry_base": np.array(odo_base),
-        "final_base": np.array(base_final),
-        "true_base": None if any(t is None for t in true_base) else np.array(true_base),
-        "uncertainty_m": np.array(uncertainty),
-        "icp_invoked": np.array(icp_invoked),
-        "panoramas": panos,
-    }
-    return _result(
-        frames,
-        truths,
-        poses,
-        clouds,
-        fused,
-        mesh_out,
-        icp_results,
-        notes,
-        timer,
-        _sim_time(servo, rover, camera),
-        extra,
-        mesh_method,
+def _uncertainty(p: MobileScanParams, distance_m: float) -> float:
+    """:func:`odometric_uncertainty_m` with the scan's uncertainty model."""
+    return odometric_uncertainty_m(
+        distance_m,
+        drift_per_m=p.uncertainty_drift_per_m,
+        heading_sigma_deg=p.uncertainty_heading_sigma_deg,
+        lever_arm_m=p.uncertainty_lever_arm_m,
+        include_heading=p.uncertainty_heading,
     )
 
 
-def _capture_stop(camera, servo, rover, rig, s, hop_m, pan, queue, view_offset):
-    """Stop ``s`` of the mobile scan: drive ``hop_m`` (not before stop 0), read the odometry,
-    pan (:func:`capture_pan` with ``pan``'s keywords, frames from ``queue`` first) and
-    unwind the cable.
-
-    Returns
-    -------
-    T_odo : (4, 4) odometry base pose; T_true : true base pose or None; frames; ground truths
-    """
-    if s > 0:
-        rover.forward(hop_m)
-    T_odo = np.asarray(rover.odometry(), dtype=np.float64)
-    T_true = np.asarray(rover.true_pose()) if hasattr(rover, "true_pose") else None
-    frames, truths = capture_pan(
-        camera,
-        servo,
-        rig,
-        T_world_base=T_odo,
-        replay=queue,
-        view_offset=view_offset,
-        meta={"rover_stop": s, "T_world_base": T_odo.tolist()},
-        **pan,
-    )
-    servo.rotate(-pan["step_deg"] * (pan["stops"] - 1))  # unwind the cable
-    _settle(servo, pan["settle_s"])
-    return T_odo, T_true, frames, truths
-
-
-def _sector_refine(
-    clouds, frames, rig, T_world_base, voxel_m, iterations, max_correction_deg, close_loop
+def icp_levels(
+    voxel_m: float, threshold_m: float, iterations: int, fine_levels: int, fine_iterations: int
 ):
-    """Yaw-only sector-to-sector ICP of one panorama about its pan axis (the pan head's own
-    error): threshold 2 x ``voxel_m``, fitness 0.3, at most ``max_correction_deg``. The
-    clouds are transformed in place and each frame's ``meta["sector_correction"]`` set.
-
-    Returns
-    -------
-    corrections : list of (4, 4) world-frame corrections; results : the ICP results
-    """
-    mount = np.r_[getattr(rig, "mount_x_m", 0.0), getattr(rig, "mount_y_m", 0.0), 0.0, 1.0]
-    corr, results = register_sequential(
-        clouds,
-        threshold_m=2 * voxel_m,
-        max_iterations=iterations,
-        min_fitness=0.3,
-        max_correction_deg=max_correction_deg,
-        against="previous",
-        voxel_m=voxel_m,
-        yaw_pivot=(T_world_base @ mount)[:3],
-        close_loop=close_loop,
-    )
-    for j, (T, f) in enumerate(zip(corr, frames, strict=True)):
-        f.meta["sector_correction"] = T.tolist()
-        clouds[j] = clouds[j].transform(T)
-    return corr, results
-
-
-def _icp_levels(voxel_m: float, threshold_m: float, iterations: int, fine_levels: int):
-    """Coarse-to-fine ICP levels: the given one, then ``fine_levels`` at half the voxel and
-    0.4 x the threshold each (5 cm / 0.1 m -> 2.5 cm / 4 cm -> 1.25 cm / 1.6 cm)."""
+    """Coarse-to-fine ICP levels ``(voxel_m, threshold_m, iterations)``: the given one, then
+    ``fine_levels`` at half the voxel and 0.4 x the threshold each, ``fine_iterations`` each
+    (5 cm / 0.1 m -> 2.5 cm / 4 cm -> 1.25 cm / 1.6 cm)."""
     levels = [(voxel_m, threshold_m, iterations)]
     for _ in range(fine_levels):
         v, t, _ = levels[-1]
-        levels.append((v / 2, t * 0.4, 30))
+        levels.append((v / 2, t * 0.4, fine_iterations))
     return levels
 
 
-def _stop_pose_graph(
-    odo_base,
-    panos,
-    corrections,
-    uncertainty,
+def acquire_stop(
+    camera: Camera,
+    servo: PanServo,
+    rover: Rover,
+    rig: Rig,
+    stop: int,
+    p: MobileScanParams,
+    *,
+    timer: Timer,
+    queue: deque,
+    view_offset: int,
+    writer: Any = None,
+) -> Panorama:
+    """Stop ``stop`` of the mobile scan: drive ``hop_m`` (not before stop 0), read the
+    odometry, pan (frames from ``queue`` first), unwind the cable, make the views' clouds,
+    refine them by the yaw-only sector ICP about the pan axis (the pan head's own error:
+    threshold 2 x ``icp_voxel_m``; each frame's ``meta["sector_correction"]`` is set) and
+    merge them at ``voxel_m`` into the panorama's cloud."""
+    if stop > 0:
+        rover.forward(p.hop_m)
+    T_odo = np.asarray(rover.odometry(), dtype=np.float64)
+    T_true = np.asarray(rover.true_pose()) if hasattr(rover, "true_pose") else None
+    mount = np.r_[getattr(rig, "mount_x_m", 0.0), getattr(rig, "mount_y_m", 0.0), 0.0, 1.0]
+    refine = dict(
+        threshold_m=2 * p.icp_voxel_m,
+        max_iterations=p.sector_icp_iterations,
+        min_fitness=p.sector_icp_min_fitness,
+        max_correction_deg=p.sector_icp_max_correction_deg,
+        against="previous",
+        voxel_m=p.icp_voxel_m,
+        yaw_pivot=(T_odo @ mount)[:3],
+        close_loop=p.pan_stops * p.pan_step_deg >= 360.0 - 1e-6,
+    )
+    pano = acquire_panorama(
+        camera,
+        servo,
+        rig,
+        stops=p.pan_stops,
+        step_deg=p.pan_step_deg,
+        settle_s=p.settle_s,
+        view_cloud=lambda frames: pan_clouds(
+            frames,
+            voxel_m=p.voxel_m,
+            depth_max_m=p.depth_max_m,
+            stride=p.stride,
+            sor_neighbors=p.sor_neighbors,
+            sor_std_ratio=p.sor_std_ratio,
+        ),
+        refine=refine if p.sector_icp else None,
+        timer=timer,
+        T_world_base=T_odo,
+        stop=stop,
+        capture=dict(
+            writer=writer,
+            replay=queue,
+            view_offset=view_offset,
+            meta={"rover_stop": stop, "T_world_base": T_odo.tolist()},
+        ),
+        refine_stage="sector_icp",
+        refine_label=f"stop {stop} sector",
+    )
+    servo.rotate(-p.pan_step_deg * (p.pan_stops - 1))  # unwind the cable
+    _settle(servo, p.settle_s)
+    pano.T_true_base = T_true
+    if pano.view_icp:
+        for T, f in zip(pano.view_corrections, pano.frames, strict=True):
+            f.meta["sector_correction"] = T.tolist()
+    with timer.stage("clouds"):
+        pano.cloud = fusion.merge_clouds(pano.clouds, p.voxel_m)
+    return pano
+
+
+@dataclasses.dataclass
+class PanoramaRegistration:
+    """What :func:`register_panoramas` decided.
+
+    Attributes
+    ----------
+    corrections : (4, 4) world-frame correction per panorama from its gated ICP (identity
+        where ICP was not invoked or was rejected)
+    final_base : (4, 4) final ``T_world_base`` per panorama (after the pose graph, if any)
+    icp : the ICP results of the invoked stops, in order
+    invoked : per stop, whether its uncertainty exceeded the gate (stop 0 never)
+    uncertainty_m : per stop, the odometric uncertainty accumulated from the start
+    notes : rejected refinements and pose-graph edges
+    """
+
+    corrections: list[np.ndarray]
+    final_base: list[np.ndarray]
+    icp: list[registration.IcpResult]
+    invoked: list[bool]
+    uncertainty_m: list[float]
+    notes: list[str]
+
+
+def _yaw_gate(p: MobileScanParams) -> tuple[float, float]:
+    """The panorama ICP's gate: the largest plausible yaw correction (3 sigma of the rover's
+    heading and the pan servo's accumulated angle, which the sector ICP cannot see, plus
+    ``icp_max_correction_margin_deg``) and the lever arm of the pan sigma (metres)."""
+    yaw_sigma_deg = math.hypot(p.uncertainty_heading_sigma_deg, p.uncertainty_pan_sigma_deg)
+    max_deg = 3 * yaw_sigma_deg + p.icp_max_correction_margin_deg
+    pan_lever = p.uncertainty_lever_arm_m * math.radians(p.uncertainty_pan_sigma_deg)
+    return max_deg, pan_lever
+
+
+def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> PanoramaRegistration:
+    """Place the panoramas of a mobile scan: no device, only their clouds and odometry.
+
+    Each stop after the first whose odometric uncertainty since the last accepted fix
+    (:func:`odometric_uncertainty_m`) exceeds ``icp_gate_m`` is registered by coarse-to-fine
+    point-to-plane ICP (:func:`icp_levels`) to the union of the stops before it, gated by
+    ``icp_min_fitness`` and a correction of at most 3 sigma (:func:`_yaw_gate`). With
+    ``pose_graph``, more than two stops and an accepted ICP, a pose graph over the stops
+    (:func:`stop_pose_graph`) gives the final base poses.
+    """
+    import open3d as o3d
+
+    n = len(panoramas)
+    odo = [pano.T_world_base for pano in panoramas]
+    distance, uncertainty = 0.0, []
+    for s in range(n):
+        distance += p.hop_m if s > 0 else 0.0
+        uncertainty.append(_uncertainty(p, distance))
+    levels = icp_levels(
+        p.icp_voxel_m, p.icp_threshold_m, p.icp_iterations, p.icp_fine_levels, p.icp_fine_iterations
+    )
+    max_deg, pan_lever = _yaw_gate(p)
+    corrections = [np.eye(4) for _ in range(n)]
+    results: list[registration.IcpResult] = []
+    invoked, notes = [False] * n, []
+    since = 0.0
+    for s in range(1, n):
+        since += p.hop_m
+        sigma = _uncertainty(p, since)
+        if sigma <= p.icp_gate_m:
+            continue
+        invoked[s] = True
+        target = o3d.geometry.PointCloud()
+        for j in range(s):
+            target += o3d.geometry.PointCloud(panoramas[j].cloud).transform(corrections[j])
+        res = registration.refine_multiscale(
+            panoramas[s].cloud,
+            target,
+            np.eye(4),
+            levels=levels,
+            min_fitness=p.icp_min_fitness,
+            max_correction_m=3 * math.hypot(sigma, pan_lever),
+            max_correction_deg=max_deg,
+            label=f"stop {s}",
+        )
+        results.append(res)
+        if res.accepted:
+            corrections[s] = res.transformation
+            since = 0.0
+        else:
+            notes.append(f"stop {s}: ICP rejected ({res.reason}); odometry kept")
+    final = [corrections[s] @ odo[s] for s in range(n)]
+    if p.pose_graph and n > 2 and any(r.accepted for r in results):
+        final = stop_pose_graph(
+            odo,
+            [pano.cloud for pano in panoramas],
+            corrections,
+            uncertainty,
+            levels,
+            min_fitness=p.icp_min_fitness,
+            max_correction_m=p.pose_graph_max_correction_m,
+            max_correction_deg=max_deg,
+            notes=notes,
+        )
+    return PanoramaRegistration(corrections, final, results, invoked, uncertainty, notes)
+
+
+def stop_pose_graph(
+    odo_base: Sequence[np.ndarray],
+    clouds: Sequence[Any],
+    corrections: Sequence[np.ndarray],
+    uncertainty: Sequence[float],
     levels,
-    min_fitness,
-    notes,
-    max_correction_deg: float = 5.0,
-):
-    """Pose graph over the stops: odometry edges between neighbours, ICP edges between every
-    pair of stops that overlap; returns optimised ``T_world_base`` per stop."""
+    *,
+    min_fitness: float,
+    max_correction_m: float,
+    max_correction_deg: float,
+    notes: list[str],
+) -> list[np.ndarray]:
+    """Pose graph over the stops: odometry edges between neighbours (information from the
+    uncertainty of each hop and 1 deg of rotation), ICP edges between every pair of stops
+    that overlap (rejected ones noted in ``notes``); returns optimised ``T_world_base`` per
+    stop."""
     import open3d as o3d
 
     n = len(odo_base)
@@ -1201,15 +1154,15 @@ def _stop_pose_graph(
         for j in range(i + 1, n):
             # panorama j in the frame of panorama i: points of j (world, odometry placement)
             # mapped by the current estimate
-            src = o3d.geometry.PointCloud(panos[j]).transform(init[j] @ invert(odo_base[j]))
-            tgt = o3d.geometry.PointCloud(panos[i]).transform(init[i] @ invert(odo_base[i]))
+            src = o3d.geometry.PointCloud(clouds[j]).transform(init[j] @ invert(odo_base[j]))
+            tgt = o3d.geometry.PointCloud(clouds[i]).transform(init[i] @ invert(odo_base[i]))
             res = registration.refine_multiscale(
                 src,
                 tgt,
                 np.eye(4),
                 levels=levels,
                 min_fitness=min_fitness,
-                max_correction_m=0.1,
+                max_correction_m=max_correction_m,
                 max_correction_deg=max_correction_deg,
                 label=f"edge {i}-{j}",
             )
@@ -1222,89 +1175,122 @@ def _stop_pose_graph(
     return registration.pose_graph(init, edges, max_correspondence_m=levels[0][1])
 
 
-# --------------------------------------------------------------------------------------------
-# Ground truth for the metrics
-# --------------------------------------------------------------------------------------------
+def place_frames(
+    panoramas: Sequence[Panorama], final_base: Sequence[np.ndarray]
+) -> tuple[np.ndarray, list[Any]]:
+    """Every frame and panorama cloud at its final pose.
 
+    A frame's pose is its view correction applied to the believed pose, carried from its
+    panorama's believed base pose to the final one (``final_base``, one per panorama; the
+    panorama's own ``T_world_base`` object where the base did not move, as in the figure and
+    room scans, which leaves poses and clouds as they are).
 
-def observable_samples(
-    scene,
-    viewpoints: np.ndarray,
-    n: int = 200_000,
-    seed: int = 0,
-    object_ids: Sequence[int] | None = None,
-    max_range_m: float = 10.0,
-):
-    """Ground-truth surface samples that at least one of ``viewpoints`` can see.
-
-    A sample counts when its face points towards a viewpoint and the segment between them is
-    not blocked. For the figure scan the viewpoints are a dense orbit of the rig, so that
-    completeness measures what the rig could have captured (the inside of a closed cup or
-    the face resting on the plinth cannot be seen from anywhere on the circle).
+    Returns
+    -------
+    poses : (N, 4, 4) final ``T_world_cam`` of every frame, in capture order
+    clouds : per panorama, its merged cloud moved to the final base pose (None where a
+        panorama has no merged cloud)
     """
-    pts, nrm, ids = scene.sample_surface(n, np.random.default_rng(seed), object_ids)
-    vp = np.asarray(viewpoints, dtype=np.float64).reshape(-1, 3)
-    seen = np.zeros(len(pts), bool)
-    for v in vp:
-        todo = ~seen
-        d = v - pts[todo]
-        dist = np.linalg.norm(d, axis=1)
-        facing = (np.einsum("ij,ij->i", nrm[todo], d) > 0) & (dist < max_range_m)
-        cand = np.flatnonzero(todo)[facing]
-        if len(cand) == 0:
+    import open3d as o3d
+
+    poses, clouds = [], []
+    for pano, T_final in zip(panoramas, final_base, strict=True):
+        views = zip(pano.view_corrections, pano.frames, strict=True)
+        if T_final is pano.T_world_base:  # not moved (a fixed base): the view corrections only
+            poses += [T_corr @ f.T_world_cam for T_corr, f in views]
+            clouds.append(pano.cloud)
             continue
-        blocked = scene.occluded(np.repeat(v[None], len(cand), 0), pts[cand], margin_m=1e-3)
-        seen[cand[~blocked]] = True
-    return pts[seen], nrm[seen], ids[seen]
+        T_inv = invert(pano.T_world_base)
+        poses += [T_final @ (T_inv @ T_corr @ f.T_world_cam) for T_corr, f in views]
+        to_final = T_final @ T_inv
+        clouds.append(
+            None if pano.cloud is None else o3d.geometry.PointCloud(pano.cloud).transform(to_final)
+        )
+    return np.array(poses), clouds
 
 
-def room_truth_samples(scene, n: int = 400_000, seed: int = 0):
-    """Interior surface samples of a room scene: inside the room's box, without the faces
-    resting on the floor (never visible) and without the corridor beyond the door."""
-    sx, sy, h = scene.meta["size_m"]
-    pts, nrm, ids = scene.sample_surface(n, np.random.default_rng(seed))
-    eps = 0.02
-    inside = (
-        (np.abs(pts[:, 0]) <= sx / 2 + eps)
-        & (np.abs(pts[:, 1]) <= sy / 2 + eps)
-        & (pts[:, 2] >= -eps)
-        & (pts[:, 2] <= h + eps)
+def mobile_scan(
+    camera: Camera,
+    servo: PanServo,
+    rover: Rover,
+    rig: Rig,
+    params: MobileScanParams | None = None,
+    *,
+    writer: Any = None,
+    replay: Sequence[Frame] | None = None,
+    **overrides: Any,
+) -> ScanResult:
+    """Hop and spin: ``stops`` panoramas ``hop_m`` apart, placed by odometry and refined by
+    gated ICP, then a pose graph over the stops; the rover returns to the start.
+
+    Parameters: :class:`labkit.scan_params.MobileScanParams` (values in
+    ``experiments/mobile_scan.toml``; keywords override single ones). The stages:
+    :func:`acquire_stop` per stop (devices), :func:`register_panoramas` (pure),
+    :func:`place_frames`, :func:`fuse` and the mesh (:func:`scan_mesh`). The rover drives
+    back after the last panorama, before the processing. ``writer`` / ``replay``: as
+    :func:`capture_pan`.
+
+    Returns
+    -------
+    ScanResult whose ``clouds`` are the panoramas at their final poses and whose ``extra``
+    holds ``stop_of_frame``, ``odometry_base``, ``final_base``, ``true_base`` (or None),
+    ``uncertainty_m``, ``icp_invoked`` and ``panoramas`` (the merged clouds, odometry
+    placement)
+    """
+    p = _params(MobileScanParams, params, overrides)
+    check_mesh_options(p.mesh_method, p.tsdf_voxel_m, p.tsdf_trunc_voxels)
+    if p.stops < 1:
+        raise ConfigError(f"stops={p.stops}: must be >= 1")
+    timer = Timer()
+    queue = _replay_queue(replay)
+    panoramas: list[Panorama] = []
+    for s in range(p.stops):
+        offset = sum(len(pano.frames) for pano in panoramas)
+        panoramas.append(
+            acquire_stop(
+                camera,
+                servo,
+                rover,
+                rig,
+                s,
+                p,
+                timer=timer,
+                queue=queue,
+                view_offset=offset,
+                writer=writer,
+            )
+        )
+    _check_replayed(queue, sum(len(pano.frames) for pano in panoramas))
+    if p.return_to_start and p.stops > 1:
+        rover.backward(p.hop_m * (p.stops - 1))
+    with timer.stage("icp"):
+        reg = register_panoramas(panoramas, p)
+    poses, clouds = place_frames(panoramas, reg.final_base)
+    frames = [f for pano in panoramas for f in pano.frames]
+    with timer.stage("fusion"):
+        fused = fuse(clouds, p.voxel_m, p.normals_radius_m, p.normals_max_nn, poses[:, :3, 3])
+    true_base = [pano.T_true_base for pano in panoramas]
+    extra = {
+        "stop_of_frame": np.array([pano.stop for pano in panoramas for _ in pano.frames]),
+        "odometry_base": np.array([pano.T_world_base for pano in panoramas]),
+        "final_base": np.array(reg.final_base),
+        "true_base": None if any(t is None for t in true_base) else np.array(true_base),
+        "uncertainty_m": np.array(reg.uncertainty_m),
+        "icp_invoked": np.array(reg.invoked),
+        "panoramas": [pano.cloud for pano in panoramas],
+    }
+    return _result(
+        frames=frames,
+        truths=[t for pano in panoramas for t in pano.truths],
+        poses=poses,
+        clouds=clouds,
+        fused=fused,
+        mesh=_timed_mesh(p, timer, fused, frames, poses),
+        icp=reg.icp,
+        notes=[n for pano in panoramas for n in pano.notes] + reg.notes,
+        timer=timer,
+        sim_time=_sim_time(servo, rover, camera),
+        params=p,
+        extra=extra,
+        mesh_method=p.mesh_method,
     )
-    # faces that only look into the wall's inside (outer faces of walls) or into the floor
-    resting = (nrm[:, 2] < -0.9) & (pts[:, 2] < 0.01)
-    keep = inside & ~resting
-    # wall faces pointing outwards (the outer face of an inner wall box) are not interior
-    centre = np.array([0.0, 0.0, h / 2])
-    outward = np.einsum("ij,ij->i", nrm, pts - centre) > 0
-    on_shell = (
-        (np.abs(np.abs(pts[:, 0]) - sx / 2) < eps)
-        | (np.abs(np.abs(pts[:, 1]) - sy / 2) < eps)
-        | (pts[:, 2] < eps)
-        | (pts[:, 2] > h - eps)
-    )
-    keep &= ~(on_shell & outward)
-    return pts[keep], nrm[keep], ids[keep]
-
-
-# --------------------------------------------------------------------------------------------
-# Experiments (python -m labkit run figure-scan | room-scan | mobile-scan)
-# --------------------------------------------------------------------------------------------
-# They live in labkit.scan_experiments to keep this module about procedures.
-
-
-def run_figure_scan(config: dict[str, Any], out_dir: Path, **run_options: Any) -> dict[str, Any]:
-    from labkit.scan_experiments import run_figure_scan as run
-
-    return run(config, out_dir, **run_options)
-
-
-def run_room_scan(config: dict[str, Any], out_dir: Path, **run_options: Any) -> dict[str, Any]:
-    from labkit.scan_experiments import run_room_scan as run
-
-    return run(config, out_dir, **run_options)
-
-
-def run_mobile_scan(config: dict[str, Any], out_dir: Path, **run_options: Any) -> dict[str, Any]:
-    from labkit.scan_experiments import run_mobile_scan as run
-
-    return run(config, out_dir, **run_options)
