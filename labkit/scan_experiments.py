@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit import metrics, plots, scans
+from labkit import metrics, plots, results, scans
 from labkit.camera import Frame, realsense_preset
 from labkit.errors import ConfigError
 from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
@@ -46,9 +46,14 @@ __all__ = [
     "run_figure_scan",
     "run_room_scan",
     "run_mobile_scan",
+    "metrics_table",
+    "wide",
     "figure_variants",
     "room_step_study",
     "static_vs_mobile",
+    "static_vs_mobile_metrics",
+    "drift_study",
+    "variant_metrics",
 ]
 
 
@@ -597,6 +602,7 @@ def run_figure_scan(
     m = figure_metrics(result, truth, config)
     _write_outputs(result, out_dir, "figure", "iso")
     (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
+    results.write_table(metrics_table(m, _scene_name(config)), out_dir)
     return {"object": config["object"], **m}
 
 
@@ -620,6 +626,7 @@ def run_room_scan(
         result, _, scene = room_scan_sim(config, **c)
     m = room_metrics(result, scene, config)
     _write_outputs(result, out_dir, "room", "top")
+    results.write_table(metrics_table(m, _scene_name(config, "room")), out_dir)
     return {"step_deg": config["step_deg"], **m}
 
 
@@ -646,6 +653,7 @@ def run_mobile_scan(
     m = mobile_metrics(result, scene, config)
     _write_outputs(result, out_dir, "mobile", "top")
     (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
+    results.write_table(metrics_table(m, _scene_name(config, "room")), out_dir)
     return m
 
 
@@ -654,11 +662,86 @@ def run_mobile_scan(
 # --------------------------------------------------------------------------------------------
 
 
-def figure_variants(config: dict[str, Any], variants: dict[str, dict[str, Any]]):
-    """Run the figure scan once per variant (config overrides) and tabulate the metrics."""
+def metrics_table(
+    metrics: dict[str, Any], scene: str, variant_kind: str = "run", variant: str = ""
+):
+    """A run's (or a study variant's) metrics as long-form rows (:mod:`labkit.results`): one
+    row per numeric metric (strings and flags are labels, not measurements, and are left
+    out; missing values are absent)."""
+    rows = [
+        {"scene": scene, "variant_kind": variant_kind, "variant": variant, "metric": k, "value": v}
+        for k, v in metrics.items()
+        if isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
+    ]
+    return results.tidy(rows)
+
+
+def wide(table, keys: Sequence[str] | None = None):
+    """The long table of a study as the familiar wide one: a row per variant (in the order
+    they were run), a column per metric (``keys``: these, in this order; missing -> NaN);
+    integer-valued columns as integers."""
     import pandas as pd
 
-    rows = {}
+    order = list(dict.fromkeys(table["variant"]))
+    out = table.pivot_table(index="variant", columns="metric", values="value", aggfunc="first")
+    out = out.reindex(index=order, columns=list(keys) if keys is not None else None)
+    for c in out.columns:
+        col = out[c]
+        if col.notna().all() and len(col) and (col == col.round()).all() and c in _INT_METRICS:
+            out[c] = col.astype(int)
+    out.index.name = None
+    out.columns.name = None
+    return pd.DataFrame(out)
+
+
+#: metrics that are counts
+_INT_METRICS = frozenset(
+    {"points", "fragments", "icp_accepted", "icp_rejected", "mesh_triangles", "stops"}
+)
+
+
+def _scene_name(config: dict[str, Any], kind: str | None = None) -> str:
+    return (
+        f"{kind or config.get('object', config.get('scene', 'room'))}:{config.get('scene_seed', 0)}"
+    )
+
+
+def _reusable(result: scans.ScanResult | None, params) -> bool:
+    """Whether ``result`` is a scan with exactly ``params`` except its meshing (a study that
+    only measures the cloud can take it instead of scanning again)."""
+    if result is None or result.params is None or type(result.params) is not type(params):
+        return False
+    return result.params.replace(mesh=params.mesh) == params
+
+
+#: the figure scan variants' columns
+FIGURE_VARIANT_KEYS = (
+    "accuracy_mm",
+    "completeness_pct",
+    "fscore",
+    "fragments",
+    "points",
+    "pose_err_believed_mm",
+    "icp_accepted",
+    "icp_rejected",
+    "time_processing_s",
+)
+
+
+def figure_variants(
+    config: dict[str, Any], variants: dict[str, dict[str, Any]], *, long: bool = False
+):
+    """Run the figure scan once per variant (config overrides) and measure each against the
+    truth of its own rig.
+
+    Returns
+    -------
+    the long table (``long=True``; variant_kind "figure_variant") or its :func:`wide` form
+    (a row per variant, :data:`FIGURE_VARIANT_KEYS` columns)
+    """
+    import pandas as pd
+
+    tables = []
     scene = _scene(config)
     for name, over in variants.items():
         cfg = {**config, **over}
@@ -671,78 +754,173 @@ def figure_variants(config: dict[str, Any], variants: dict[str, dict[str, Any]])
             crop_center=cfg["crop_center"],
             crop_size=cfg["crop_size"],
         )
-        m = figure_metrics(result, truth, cfg)
-        rows[name] = {
-            k: m.get(k)
-            for k in (
-                "accuracy_mm",
-                "completeness_pct",
-                "fscore",
-                "fragments",
-                "points",
-                "pose_err_believed_mm",
-                "icp_accepted",
-                "icp_rejected",
-                "time_processing_s",
-            )
+        m = {
+            k: v for k, v in figure_metrics(result, truth, cfg).items() if k in FIGURE_VARIANT_KEYS
         }
-    return pd.DataFrame(rows).T
+        tables.append(metrics_table(m, _scene_name(cfg), "figure_variant", name))
+    table = pd.concat(tables, ignore_index=True)
+    return table if long else wide(table, FIGURE_VARIANT_KEYS)
 
 
-def room_step_study(config: dict[str, Any], steps: Sequence[float] = (10, 20, 30)):
-    """Completeness and voxel gap of the room scan against the pan step."""
+#: the pan step study's columns
+ROOM_STEP_KEYS = (
+    "completeness_pct",
+    "voxel_gap_pct",
+    "accuracy_mm",
+    "fscore",
+    "points",
+    "time_acquisition_sim_s",
+)
+
+
+def room_step_study(
+    config: dict[str, Any],
+    steps: Sequence[float] = (10, 20, 30),
+    *,
+    reuse: Sequence[scans.ScanResult] = (),
+    long: bool = False,
+):
+    """Completeness and voxel gap of the room scan against the pan step.
+
+    A scan in ``reuse`` with the parameters of one of the steps (meshing aside, which the
+    study does not measure) is measured instead of scanning again: the same seed gives the
+    same frames, so the numbers are those of a new scan.
+
+    Returns
+    -------
+    the long table (``long=True``; variant_kind "pan_step") or its :func:`wide` form
+    """
     import pandas as pd
 
     from labkit.sim import scenes
 
     scene = scenes.room(int(config.get("scene_seed", 0)))
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    rows = {}
+    tables = []
     for step in steps:
         cfg = {**config, "step_deg": step, "mesh": False}
-        result, _, _ = room_scan_sim(cfg, scene)
-        m = room_metrics(result, scene, cfg, truth)
-        rows[f"{step:g} deg ({int(round(360 / step))} views)"] = {
-            k: m.get(k)
-            for k in (
-                "completeness_pct",
-                "voxel_gap_pct",
-                "accuracy_mm",
-                "fscore",
-                "points",
-                "time_acquisition_sim_s",
-            )
+        params = RoomScanParams.from_config(cfg)
+        result = next((r for r in reuse if _reusable(r, params)), None)
+        if result is None:
+            result, _, _ = room_scan_sim(cfg, scene)
+        m = {
+            k: v for k, v in room_metrics(result, scene, cfg, truth).items() if k in ROOM_STEP_KEYS
         }
-    return pd.DataFrame(rows).T
+        label = f"{step:g} deg ({int(round(360 / step))} views)"
+        tables.append(metrics_table(m, _scene_name(cfg, "room"), "pan_step", label))
+    table = pd.concat(tables, ignore_index=True)
+    return table if long else wide(table, ROOM_STEP_KEYS)
 
 
-def static_vs_mobile(config: dict[str, Any], stops_list: Sequence[int] = (1, 2)):
-    """Voxel gap and point count of a static panorama (1 stop) against the mobile scan."""
+#: the static against mobile study's columns
+STATIC_MOBILE_KEYS = (
+    "voxel_gap_pct",
+    "completeness_pct",
+    "points",
+    "accuracy_mm",
+    "seam_mm",
+    "drift_odometry_mm_per_2m",
+    "drift_registered_mm_per_2m",
+)
+
+
+def _stops_label(stops: int) -> str:
+    return "static (1 stop)" if stops == 1 else f"mobile ({stops} stops)"
+
+
+def static_vs_mobile(
+    config: dict[str, Any],
+    stops_list: Sequence[int] = (1, 2),
+    *,
+    reuse: Sequence[scans.ScanResult] = (),
+    long: bool = False,
+):
+    """Voxel gap and point count of a static panorama (1 stop) against the mobile scan
+    (``reuse``: as :func:`room_step_study`).
+
+    Returns
+    -------
+    the long table (``long=True``; variant_kind "stops") or its :func:`wide` form
+    """
     import pandas as pd
 
     from labkit.sim import scenes
 
     scene = scenes.room(int(config.get("scene_seed", 0)))
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    rows = {}
+    tables = []
     for stops in stops_list:
         cfg = {**config, "stops": stops, "mesh": False}
-        result, _, _ = mobile_scan_sim(cfg, scene)
+        params = MobileScanParams.from_config(cfg)
+        result = next((r for r in reuse if _reusable(r, params)), None)
+        if result is None:
+            result, _, _ = mobile_scan_sim(cfg, scene)
         m = mobile_metrics(result, scene, cfg, truth)
-        label = "static (1 stop)" if stops == 1 else f"mobile ({stops} stops)"
-        rows[label] = {
-            k: m.get(k)
-            for k in (
-                "voxel_gap_pct",
-                "completeness_pct",
-                "points",
-                "accuracy_mm",
-                "seam_mm",
-                "drift_odometry_mm_per_2m",
-                "drift_registered_mm_per_2m",
-            )
-        }
-    return pd.DataFrame(rows).T
+        m = {k: v for k, v in m.items() if k in STATIC_MOBILE_KEYS}
+        tables.append(metrics_table(m, _scene_name(cfg, "room"), "stops", _stops_label(stops)))
+    table = pd.concat(tables, ignore_index=True)
+    return table if long else wide(table, STATIC_MOBILE_KEYS)
+
+
+def static_vs_mobile_metrics(table, mobile_stops: int = 2) -> dict[str, float]:
+    """The study's comparison as metrics for the targets (``static_vs_mobile.*``): the static
+    voxel gap, the static minus the mobile (``mobile_stops``) voxel gap and the mobile to
+    static point ratio, from :func:`static_vs_mobile`'s wide table."""
+    static, mobile = table.loc[_stops_label(1)], table.loc[_stops_label(mobile_stops)]
+    return {
+        "static_vs_mobile.static_voxel_gap_pct": float(static["voxel_gap_pct"]),
+        "static_vs_mobile.voxel_gap_static_minus_mobile_pct": float(
+            static["voxel_gap_pct"] - mobile["voxel_gap_pct"]
+        ),
+        "static_vs_mobile.points_mobile_over_static": float(mobile["points"] / static["points"]),
+    }
+
+
+#: the drift study's columns
+DRIFT_KEYS = (
+    "drift_odometry_mm_per_2m",
+    "drift_registered_mm_per_2m",
+    "seam_mm",
+    "accuracy_mm",
+    "wall_rms_cloud_mm",
+    "icp_invoked_fraction",
+)
+
+#: the drift study's variants: config overrides by label
+DRIFT_VARIANTS = {
+    "odometry only": {"sector_icp": False, "icp_gate_m": 1e9},
+    "registered": {},
+}
+
+
+def drift_study(config: dict[str, Any], stops: int, start=(-1.0, 0.0, 0.0), *, long: bool = False):
+    """Drift of a longer traverse (``stops`` stops from ``start``), placed by odometry alone
+    and with the sector ICP, gated panorama ICP and pose graph (:data:`DRIFT_VARIANTS`).
+
+    Returns
+    -------
+    the long table (``long=True``; variant_kind "registration") or its :func:`wide` form
+    """
+    import pandas as pd
+
+    base = {**config, "stops": stops, "mesh": False, "start": list(start)}
+    tables = []
+    for label, over in DRIFT_VARIANTS.items():
+        cfg = {**base, **over}
+        result, _, scene = mobile_scan_sim(cfg)
+        m = {k: v for k, v in mobile_metrics(result, scene, cfg).items() if k in DRIFT_KEYS}
+        tables.append(metrics_table(m, _scene_name(cfg, "room"), "registration", label))
+    table = pd.concat(tables, ignore_index=True)
+    return table if long else wide(table, DRIFT_KEYS)
+
+
+def variant_metrics(table, variant: str, prefix: str, keys: Sequence[str]) -> dict[str, float]:
+    """``{prefix.key: value}`` of one row of a study's wide table (for the targets of a
+    study, e.g. ``stops24_icp.accuracy_mm``); empty when the study did not run ``variant``
+    (QUICK mode)."""
+    if variant not in table.index:
+        return {}
+    return {f"{prefix}.{k}": float(table.loc[variant, k]) for k in keys}
 
 
 #: The study's meshing (Poisson) first, then the alternative; column labels of the table.

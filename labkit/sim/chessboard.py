@@ -15,6 +15,7 @@ import numpy as np
 
 from labkit.camera import Intrinsics, invert, make_pose, project, rotation
 from labkit.errors import ConfigError
+from labkit.sim.actuators import make_rng
 from labkit.sim.scene import Light, Material, Scene, plane_quad
 from labkit.sim.sensor import ColorCameraConfig, d435_rgb, render_color
 
@@ -185,7 +186,7 @@ def render_chessboard_views(
     lo_f, hi_f = fill_range
     if not 0 < lo_f <= hi_f < 1:
         raise ConfigError(f"render_chessboard_views: fill_range={fill_range}; need 0 < a <= b < 1")
-    rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(int(rng))
+    rng = make_rng(rng, name="rng")
     cfg = color_config or d435_rgb(supersample=2)
     intr = cfg.intrinsics
     s = float(square_size_m)

@@ -23,6 +23,7 @@ from typing import Any
 import numpy as np
 
 from labkit.errors import ConfigError
+from labkit.sim.actuators import make_rng
 
 __all__ = [
     "SURFACE_CLASSES",
@@ -669,7 +670,7 @@ class Scene:
         n = int(n)
         if n < 1:
             raise ConfigError(f"sample_surface: n={n}; must be >= 1")
-        rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng or 0)
+        rng = make_rng(rng, default=0, name="rng")
         tri, ids = self._triangles(object_ids)
         if within is not None:
             lo = np.asarray(within[0], float) - 1e-9
