@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -773,6 +773,43 @@ ROOM_STEP_KEYS = (
 )
 
 
+def _room_study(
+    config: dict[str, Any],
+    key: str,
+    values: Sequence[Any],
+    *,
+    reuse: Sequence[scans.ScanResult],
+    columns: Sequence[str],
+    kind: str,
+    label: Callable[[Any], str],
+):
+    """One room-scene study: the scan (``key`` = ``"step_deg"``: the room scan; ``"stops"``:
+    the mobile scan) once per value of ``key``, without meshing, measured against the room's
+    truth (built once); a scan in ``reuse`` with a value's parameters is measured instead of
+    scanning again. Returns the long table (variant_kind ``kind``, variant ``label(value)``)."""
+    import pandas as pd
+
+    from labkit.sim import scenes
+
+    mobile = key == "stops"
+    params_cls, sim = (
+        (MobileScanParams, mobile_scan_sim) if mobile else (RoomScanParams, room_scan_sim)
+    )
+    scene = scenes.room(int(config.get("scene_seed", 0)))
+    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
+    tables = []
+    for value in values:
+        cfg = {**config, key: value, "mesh": False}
+        params = params_cls.from_config(cfg)
+        result = next((r for r in reuse if _reusable(r, params)), None)
+        if result is None:
+            result, _, _ = sim(cfg, scene)
+        m = (mobile_metrics if mobile else room_metrics)(result, scene, cfg, truth)
+        m = {k: v for k, v in m.items() if k in columns}
+        tables.append(metrics_table(m, _scene_name(cfg, "room"), kind, label(value)))
+    return pd.concat(tables, ignore_index=True)
+
+
 def room_step_study(
     config: dict[str, Any],
     steps: Sequence[float] = (10, 20, 30),
@@ -790,25 +827,15 @@ def room_step_study(
     -------
     the long table (``long=True``; variant_kind "pan_step") or its :func:`wide` form
     """
-    import pandas as pd
-
-    from labkit.sim import scenes
-
-    scene = scenes.room(int(config.get("scene_seed", 0)))
-    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    tables = []
-    for step in steps:
-        cfg = {**config, "step_deg": step, "mesh": False}
-        params = RoomScanParams.from_config(cfg)
-        result = next((r for r in reuse if _reusable(r, params)), None)
-        if result is None:
-            result, _, _ = room_scan_sim(cfg, scene)
-        m = {
-            k: v for k, v in room_metrics(result, scene, cfg, truth).items() if k in ROOM_STEP_KEYS
-        }
-        label = f"{step:g} deg ({int(round(360 / step))} views)"
-        tables.append(metrics_table(m, _scene_name(cfg, "room"), "pan_step", label))
-    table = pd.concat(tables, ignore_index=True)
+    table = _room_study(
+        config,
+        "step_deg",
+        steps,
+        reuse=reuse,
+        columns=ROOM_STEP_KEYS,
+        kind="pan_step",
+        label=lambda step: f"{step:g} deg ({int(round(360 / step))} views)",
+    )
     return table if long else wide(table, ROOM_STEP_KEYS)
 
 
@@ -842,23 +869,15 @@ def static_vs_mobile(
     -------
     the long table (``long=True``; variant_kind "stops") or its :func:`wide` form
     """
-    import pandas as pd
-
-    from labkit.sim import scenes
-
-    scene = scenes.room(int(config.get("scene_seed", 0)))
-    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    tables = []
-    for stops in stops_list:
-        cfg = {**config, "stops": stops, "mesh": False}
-        params = MobileScanParams.from_config(cfg)
-        result = next((r for r in reuse if _reusable(r, params)), None)
-        if result is None:
-            result, _, _ = mobile_scan_sim(cfg, scene)
-        m = mobile_metrics(result, scene, cfg, truth)
-        m = {k: v for k, v in m.items() if k in STATIC_MOBILE_KEYS}
-        tables.append(metrics_table(m, _scene_name(cfg, "room"), "stops", _stops_label(stops)))
-    table = pd.concat(tables, ignore_index=True)
+    table = _room_study(
+        config,
+        "stops",
+        stops_list,
+        reuse=reuse,
+        columns=STATIC_MOBILE_KEYS,
+        kind="stops",
+        label=_stops_label,
+    )
     return table if long else wide(table, STATIC_MOBILE_KEYS)
 
 

@@ -22,7 +22,14 @@ from typing import Any, ClassVar
 from labkit.errors import ConfigError
 from labkit.experiment import check_type, load_config
 
-__all__ = ["ScanParams", "FigureScanParams", "RoomScanParams", "MobileScanParams"]
+__all__ = [
+    "ScanParams",
+    "PanCloudParams",
+    "MeshParams",
+    "FigureScanParams",
+    "RoomScanParams",
+    "MobileScanParams",
+]
 
 #: keys every loaded config has (added by load_config)
 _RUN_KEYS = frozenset({"seed", "quick"})
@@ -164,7 +171,39 @@ class FigureScanParams(ScanParams):
 
 
 @dataclasses.dataclass(frozen=True)
-class RoomScanParams(ScanParams):
+class PanCloudParams:
+    """Per-view clouds of a room-scale pan and the normals of their fusion (the room and
+    mobile scans): depth cut ``depth_max_m``, pixel ``stride``, voxel ``voxel_m``, outlier
+    removal ``sor_neighbors`` / ``sor_std_ratio``, normals ``normals_radius_m`` /
+    ``normals_max_nn``."""
+
+    depth_max_m: float
+    stride: int
+    voxel_m: float
+    sor_neighbors: int
+    sor_std_ratio: float
+    normals_radius_m: float
+    normals_max_nn: int
+
+
+@dataclasses.dataclass(frozen=True)
+class MeshParams:
+    """The mesh of a room or mobile scan: ``mesh`` on/off, ``mesh_method`` ("poisson": the
+    study's screened Poisson of the fused cloud, octree ``poisson_depth``, density trimming
+    ``density_quantile``, ``smooth_iterations``; "tsdf": a TSDF volume of ``tsdf_voxel_m``
+    voxels truncated at ``tsdf_trunc_voxels`` voxels)."""
+
+    mesh: bool
+    mesh_method: str
+    poisson_depth: int
+    density_quantile: float
+    smooth_iterations: int
+    tsdf_voxel_m: float
+    tsdf_trunc_voxels: float
+
+
+@dataclasses.dataclass(frozen=True)
+class RoomScanParams(ScanParams, PanCloudParams, MeshParams):
     """:func:`labkit.scans.room_scan`: a full pan at ``step_deg``, pure yaw placement.
 
     Attributes (values in ``experiments/room_scan.toml``)
@@ -180,13 +219,6 @@ class RoomScanParams(ScanParams):
 
     step_deg: float
     settle_s: float
-    depth_max_m: float
-    stride: int
-    voxel_m: float
-    sor_neighbors: int
-    sor_std_ratio: float
-    normals_radius_m: float
-    normals_max_nn: int
     icp: bool
     icp_voxel_m: float
     icp_iterations: int
@@ -195,13 +227,6 @@ class RoomScanParams(ScanParams):
     icp_max_correction_deg: float
     icp_against: str
     icp_close_loop: bool
-    mesh: bool
-    mesh_method: str
-    poisson_depth: int
-    density_quantile: float
-    smooth_iterations: int
-    tsdf_voxel_m: float
-    tsdf_trunc_voxels: float
 
     EXPERIMENT: ClassVar[str] = "room-scan"
     OTHER_KEYS: ClassVar[frozenset[str]] = frozenset(
@@ -210,7 +235,7 @@ class RoomScanParams(ScanParams):
 
 
 @dataclasses.dataclass(frozen=True)
-class MobileScanParams(ScanParams):
+class MobileScanParams(ScanParams, PanCloudParams, MeshParams):
     """:func:`labkit.scans.mobile_scan`: hop and spin.
 
     Attributes (values in ``experiments/mobile_scan.toml``)
@@ -239,13 +264,6 @@ class MobileScanParams(ScanParams):
     pan_stops: int
     pan_step_deg: float
     settle_s: float
-    depth_max_m: float
-    stride: int
-    voxel_m: float
-    sor_neighbors: int
-    sor_std_ratio: float
-    normals_radius_m: float
-    normals_max_nn: int
     icp_gate_m: float
     icp_threshold_m: float
     icp_iterations: int
@@ -266,13 +284,6 @@ class MobileScanParams(ScanParams):
     pose_graph: bool
     pose_graph_max_correction_m: float
     return_to_start: bool
-    mesh: bool
-    mesh_method: str
-    poisson_depth: int
-    density_quantile: float
-    smooth_iterations: int
-    tsdf_voxel_m: float
-    tsdf_trunc_voxels: float
 
     EXPERIMENT: ClassVar[str] = "mobile-scan"
     OTHER_KEYS: ClassVar[frozenset[str]] = frozenset(

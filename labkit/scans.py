@@ -47,7 +47,13 @@ from labkit import fusion, registration
 from labkit.camera import Frame, invert
 from labkit.errors import ConfigError
 from labkit.meshing import poisson_mesh
-from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams, ScanParams
+from labkit.scan_params import (
+    FigureScanParams,
+    MobileScanParams,
+    PanCloudParams,
+    RoomScanParams,
+    ScanParams,
+)
 from labkit.sim.truth import observable_samples, room_truth_samples
 
 if TYPE_CHECKING:
@@ -361,6 +367,17 @@ def pan_clouds(
             pcd = pcd.voxel_down_sample(voxel_m)
         out.append(fusion.remove_outliers(pcd, sor_neighbors, sor_std_ratio))
     return out
+
+
+def _pan_cloud_kw(p: PanCloudParams) -> dict[str, Any]:
+    """:func:`pan_clouds`' keywords from a scan's parameters."""
+    return dict(
+        voxel_m=p.voxel_m,
+        depth_max_m=p.depth_max_m,
+        stride=p.stride,
+        sor_neighbors=p.sor_neighbors,
+        sor_std_ratio=p.sor_std_ratio,
+    )
 
 
 # --------------------------------------------------------------------------------------------
@@ -868,14 +885,7 @@ def room_scan(
         stops=stops,
         step_deg=p.step_deg,
         settle_s=p.settle_s,
-        view_cloud=lambda frames: pan_clouds(
-            frames,
-            voxel_m=p.voxel_m,
-            depth_max_m=p.depth_max_m,
-            stride=p.stride,
-            sor_neighbors=p.sor_neighbors,
-            sor_std_ratio=p.sor_std_ratio,
-        ),
+        view_cloud=lambda frames: pan_clouds(frames, **_pan_cloud_kw(p)),
         refine=refine if p.icp else None,
         timer=timer,
         T_world_base=T_world_base,
@@ -992,14 +1002,7 @@ def acquire_stop(
         stops=p.pan_stops,
         step_deg=p.pan_step_deg,
         settle_s=p.settle_s,
-        view_cloud=lambda frames: pan_clouds(
-            frames,
-            voxel_m=p.voxel_m,
-            depth_max_m=p.depth_max_m,
-            stride=p.stride,
-            sor_neighbors=p.sor_neighbors,
-            sor_std_ratio=p.sor_std_ratio,
-        ),
+        view_cloud=lambda frames: pan_clouds(frames, **_pan_cloud_kw(p)),
         refine=refine if p.sector_icp else None,
         timer=timer,
         T_world_base=T_odo,
