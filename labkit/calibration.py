@@ -15,9 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Intrinsics
+from labkit import io, plots
+from labkit.camera import Intrinsics, pixel_rays, project
 from labkit.errors import ConfigError
 from labkit.results import check_targets, load_targets
+from labkit.sim import chessboard, sensor
 
 __all__ = [
     "CalibrationResult",
@@ -136,8 +138,6 @@ def distortion_difference_px(
     the whole calibration error (focal, centre and distortion) in the image, one number per
     grid point.
     """
-    from labkit.camera import pixel_rays, project
-
     rays = pixel_rays(true, step_px).reshape(-1, 2)
     pts = np.c_[rays, np.ones(len(rays))]
     uv_true, _ = project(pts, true)
@@ -184,8 +184,6 @@ def plot_corners(
     import cv2
     import matplotlib.pyplot as plt
 
-    from labkit import plots
-
     img = np.ascontiguousarray(np.asarray(image).copy())
     cv2.drawChessboardCorners(img, pattern_size, corners.reshape(-1, 1, 2).astype(np.float32), True)
     fig, ax = plt.subplots(figsize=(7, 5.4))
@@ -207,8 +205,6 @@ def plot_per_view(result: CalibrationResult, path=None, target_px: float | None 
         target_px = _rms_target_px()
     import matplotlib.pyplot as plt
 
-    from labkit import plots
-
     fig, ax = plt.subplots(figsize=(7, 3.2))
     ax.bar([str(v) for v in result.used_views], result.per_view_rms_px, color="tab:blue")
     ax.axhline(target_px, color="tab:red", ls="--", label=f"target {target_px} px")
@@ -223,8 +219,6 @@ def plot_model_error(result: CalibrationResult, true: Intrinsics, path=None, ste
     """Map of the image displacement between the calibrated and the true camera model,
     with the region covered by detected corners outlined."""
     import matplotlib.pyplot as plt
-
-    from labkit import plots
 
     diff = distortion_difference_px(result.intrinsics, true, step_px)
     gw = len(range(0, true.width, step_px))
@@ -247,8 +241,6 @@ def plot_model_error(result: CalibrationResult, true: Intrinsics, path=None, ste
 
 def simulate_views(config: dict[str, Any]):
     """Render the chessboard views of a calibration config on the simulated colour camera."""
-    from labkit.sim import chessboard, sensor
-
     cfg = sensor.d435_rgb(
         width=int(config["width"]),
         height=int(config["height"]),
@@ -270,8 +262,6 @@ def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
     ``reprojection_per_view.png`` and ``model_error_map.png``.
     """
     import matplotlib.pyplot as plt
-
-    from labkit import io
 
     views = simulate_views(config)
     result = calibrate_chessboard(

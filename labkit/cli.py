@@ -26,11 +26,11 @@ import sys
 from pathlib import Path
 
 from labkit.errors import LabkitError
+from labkit.experiment import parse_value, run_experiment
+from labkit.reproduce import reproduce
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    from labkit.reproduce import reproduce
-
     results = reproduce(quick=args.quick, only=args.only, seed=args.seed)
     failed = [r for r in results if r.status == "failed"]
     print(
@@ -41,8 +41,6 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
 
 
 def _overrides(items: list[str]) -> dict:
-    from labkit.experiment import parse_value
-
     overrides = {}
     for item in items:
         if "=" not in item:
@@ -53,8 +51,6 @@ def _overrides(items: list[str]) -> dict:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    from labkit.experiment import run_experiment
-
     overrides = _overrides(args.set)
     out = Path(args.out or f"reports/runs/{args.experiment}")
     metrics = run_experiment(
@@ -80,7 +76,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_datasets(args: argparse.Namespace) -> int:
-    from labkit import datasets
+    from labkit import datasets  # lazy: pulls numpy (CLI start-up)
 
     print("data roots: " + ", ".join(str(r) for r in datasets.data_roots()))
     for name, spec in datasets.DATASETS.items():
@@ -91,13 +87,13 @@ def _cmd_datasets(args: argparse.Namespace) -> int:
 
 
 def _cmd_devices(args: argparse.Namespace) -> int:
-    from labkit.devices.listing import print_devices
+    from labkit.devices.listing import print_devices  # lazy: pulls numpy (CLI start-up)
 
     return print_devices()
 
 
 def _cmd_train_depth(args: argparse.Namespace) -> int:
-    from labkit.depth.train import main as train_main
+    from labkit.depth.train import main as train_main  # lazy: pulls numpy (CLI start-up)
 
     return train_main(
         member=args.member,
@@ -108,7 +104,7 @@ def _cmd_train_depth(args: argparse.Namespace) -> int:
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from labkit.reconstruct import run
+    from labkit.reconstruct import run  # lazy: pulls numpy (CLI start-up)
 
     out = Path(args.out or f"reports/reconstruct/{Path(args.source).resolve().name}")
     metrics = run(

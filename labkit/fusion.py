@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame
+from labkit.camera import Frame, invert
 from labkit.errors import ConfigError
 
 __all__ = [
@@ -161,8 +161,6 @@ class TsdfVolume:
     def integrate(self, frame: Frame, T_world_cam: np.ndarray | None = None) -> None:
         """Integrate one frame at ``T_world_cam`` (default: the frame's own pose)."""
         import open3d as o3d
-
-        from labkit.camera import invert
 
         o3c = o3d.core
         intr = frame.intrinsics

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics
+from labkit.camera import Frame, Intrinsics, orthonormalize_poses
 from labkit.errors import (
     CaptureWriteError,
     ConfigError,
@@ -876,8 +876,6 @@ def read_redwood_log(path: PathLike) -> tuple[list[tuple[int, ...]], np.ndarray]
         row other than ``0 0 0 1`` or a matrix that is not a rotation plus a translation
         (each names ``file:line``).
     """
-    from labkit.camera import orthonormalize_poses
-
     p = _need_file(path)
     numbered = [(i, ln) for i, ln in enumerate(_read_text(p).splitlines(), 1) if ln.strip()]
     if len(numbered) % 5 or not numbered:

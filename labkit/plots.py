@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from labkit.metrics import align_umeyama
+
 __all__ = [
     "show_rgbd",
     "depth_colormap",
@@ -192,8 +194,6 @@ def plot_trajectory(estimated, reference=None, *, valid=None, path=None, title: 
     """Camera centres of an estimated trajectory, aligned (SE(3) Umeyama) onto the reference
     when one is given, in two projections (x-y and x-z). Returns the figure."""
     import matplotlib.pyplot as plt
-
-    from labkit.metrics import align_umeyama
 
     est = np.asarray(estimated, dtype=np.float64)
     e = est[:, :3, 3]

@@ -24,9 +24,13 @@ from typing import Any
 
 import numpy as np
 
+from labkit import io
 from labkit.errors import ConfigError
 from labkit.experiment import CONFIG_DIR, RunFolder, check_type, tomllib, write_metrics
+from labkit.metrics import trajectory_errors
+from labkit.plots import plot_trajectory
 from labkit.reconstruction import Reconstruction, ReconstructionParams, reconstruct
+from labkit.sequences import open_sequence
 
 __all__ = ["SEQUENCE_KEYS", "load_settings", "write_outputs", "run"]
 
@@ -80,9 +84,6 @@ def _keyframe_cloud(rec: Reconstruction):
 
 def write_outputs(rec: Reconstruction, sequence, out_dir: Path) -> dict[str, Any]:
     """Write the run folder's files; returns the metrics (also written as metrics.json)."""
-    from labkit import io
-    from labkit.metrics import trajectory_errors
-
     out_dir.mkdir(parents=True, exist_ok=True)
     ts = np.asarray(sequence.timestamps, dtype=np.float64)
     io.write_tum_trajectory(out_dir / "trajectory.txt", ts, rec.poses)
@@ -109,8 +110,6 @@ def write_outputs(rec: Reconstruction, sequence, out_dir: Path) -> dict[str, Any
         title += f", ATE {1000 * metrics['ate_rmse_m']:.1f} mm"
     import matplotlib.pyplot as plt
 
-    from labkit.plots import plot_trajectory
-
     fig = plot_trajectory(
         rec.poses, gt, valid=valid, path=out_dir / "trajectory.png", title=title
     )
@@ -135,8 +134,6 @@ def run(
     the run folder ``out_dir`` (owned by the run: ``run.json``, see
     :class:`labkit.experiment.RunFolder`; a folder holding a previous run is refused unless
     ``overwrite``); returns the metrics."""
-    from labkit.sequences import open_sequence
-
     t0 = time.perf_counter()
     seq_cfg, params = load_settings(overrides, quick=quick)
     out = Path(out_dir)

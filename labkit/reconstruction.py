@@ -36,6 +36,7 @@ import numpy as np
 from labkit.camera import Frame, Intrinsics, backproject, invert
 from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
+from labkit.fusion import TsdfVolume
 from labkit.registration import IcpResult, correction_size, pose_graph, refine_schedule
 
 __all__ = [
@@ -793,8 +794,6 @@ def optimize_trajectory(
 
 
 def _volume(params: ReconstructionParams, voxel_m: float):
-    from labkit.fusion import TsdfVolume
-
     return TsdfVolume(
         params.tsdf_voxel_m or 0.5 * voxel_m,
         trunc_voxels=params.tsdf_trunc_voxels,

@@ -72,6 +72,7 @@ import numpy as np
 
 from labkit import io
 from labkit.camera import Frame, Intrinsics, left_handed_to_opencv, orthonormalize_poses
+from labkit.devices.realsense import RealSenseCamera
 from labkit.errors import ConfigError, DataFormatError, DatasetNotFoundError, LabkitWarning
 
 __all__ = [
@@ -1268,8 +1269,6 @@ class _BagSequence(Sequence):
         return f"frame {f.meta.get('frame_number', '?')}"
 
     def _play(self) -> Iterator[Frame]:
-        from labkit.devices.realsense import RealSenseCamera
-
         with RealSenseCamera.from_file(self._bag) as cam:
             yield from cam.frames()
 
@@ -1341,8 +1340,6 @@ def _open_bag(p: Path, intrinsics, color_registered, stride, max_frames, detecte
         if isinstance(intrinsics, Intrinsics):
             intr = intrinsics
         else:
-            from labkit.devices.realsense import RealSenseCamera
-
             with RealSenseCamera.from_file(p) as cam:
                 size = cam.intrinsics.size
             intr = _intrinsics_file(Path(intrinsics), *size)

@@ -28,7 +28,13 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from labkit.depth.models import DepthModel, check_output_kind, check_rgb
+from labkit.depth.models import (
+    BUILTIN_MEMBERS,
+    DepthModel,
+    check_output_kind,
+    check_rgb,
+    load_builtin,
+)
 from labkit.errors import ConfigError
 
 __all__ = [
@@ -244,8 +250,6 @@ def default_ensemble(
 
     ``weights`` maps a member name *or* role to its weight and overrides the defaults.
     """
-    from labkit.depth.models import BUILTIN_MEMBERS, load_builtin
-
     members, ws = [], []
     for name, spec in BUILTIN_MEMBERS.items():
         members.append(load_builtin(name, model_dir, threads=threads))

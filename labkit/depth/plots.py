@@ -10,7 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from labkit.plots import save
+from labkit.camera import rot_x, rot_y
+from labkit.plots import render_point_cloud, save
 
 __all__ = [
     "panels",
@@ -212,9 +213,6 @@ def overlay_point_clouds(
     about its horizontal axis (around the reference cloud's centre) and seen from behind
     the camera, so depth errors show as offsets between the two colours.
     """
-    from labkit.camera import rot_x, rot_y
-    from labkit.plots import render_point_cloud
-
     ref = np.asarray(reference, dtype=np.float64)
     cor = np.asarray(corrected, dtype=np.float64)
     centre = np.median(ref, axis=0) if len(ref) else np.zeros(3)

@@ -40,10 +40,26 @@ from typing import Any
 
 import numpy as np
 
+from labkit import datasets, results
+from labkit.camera import backproject, pixel_rays, realsense_preset
 from labkit.depth import align as al
 from labkit.depth import metrics as mt
-from labkit.depth.study_results import findings, summary, weights_tag
+from labkit.depth import plots as dp
+from labkit.depth import study_results as sr
+from labkit.depth.ensemble import NORMALISATIONS, Ensemble, combine
+from labkit.depth.models import load_builtin
+from labkit.depth.study_results import column, findings, summary, weights_tag
 from labkit.errors import ConfigError
+from labkit.experiment import load_config as load_experiment_config
+from labkit.sim import (
+    REGIONS,
+    DepthSensorConfig,
+    d415_rgb,
+    depth_environments,
+    look_at,
+    random_vignette,
+    render_frame,
+)
 
 __all__ = [
     "StudyResult",
@@ -91,9 +107,7 @@ class StudyResult:
 
 def load_config(quick: bool = False, seed: int = 0, **overrides) -> dict[str, Any]:
     """``experiments/depth_study.toml`` (``[quick]`` applied when ``quick``)."""
-    from labkit.experiment import load_config as _load
-
-    return _load("depth-study", overrides, quick=quick, seed=seed)
+    return load_experiment_config("depth-study", overrides, quick=quick, seed=seed)
 
 
 def camera_poses(T_start: np.ndarray, n_frames: int, dt_s: float, speed_mps: float) -> list:
@@ -107,9 +121,6 @@ def camera_poses(T_start: np.ndarray, n_frames: int, dt_s: float, speed_mps: flo
 
 
 def _sensor(config: dict[str, Any]):
-    from labkit.camera import realsense_preset
-    from labkit.sim import DepthSensorConfig, d415_rgb
-
     model = str(config["sensor_model"])
     w, h = int(config["width"]), int(config["height"])
     intr = realsense_preset(model, "depth", 640, 480)
@@ -121,8 +132,6 @@ def _sensor(config: dict[str, Any]):
 def render_environment(scene, config: dict[str, Any], seed: int, T_start=None) -> list:
     """The frames of one environment: list of :class:`labkit.sim.RenderResult`, from
     ``T_start`` (default ``scene.meta["T_world_cam_start"]``)."""
-    from labkit.sim import render_frame
-
     dcfg, ccfg = _sensor(config)
     poses = camera_poses(
         scene.meta["T_world_cam_start"] if T_start is None else T_start,
@@ -150,8 +159,6 @@ def far_wall_mask(frame, scene, tol_m: float = 0.05) -> np.ndarray:
     -------
     (H, W) bool
     """
-    from labkit.camera import pixel_rays
-
     if "far_wall" not in scene.planes:
         return frame.object_id == scene.meta["far_wall_id"]
     n, off = scene.planes["far_wall"]
@@ -164,9 +171,6 @@ def far_wall_mask(frame, scene, tol_m: float = 0.05) -> np.ndarray:
 
 
 def _ensemble(config: dict[str, Any], normalisation: str | None = None):
-    from labkit.depth.ensemble import Ensemble
-    from labkit.depth.models import load_builtin
-
     names = list(config["members"])
     weights = [float(w) for w in config["weights"]]
     if len(names) != len(weights):
@@ -190,8 +194,6 @@ def time_models(ensemble, rgb: np.ndarray, runs: int = 20) -> Any:
     call per member is not counted.
     """
     import pandas as pd
-
-    import labkit.depth.models as _models  # noqa: F401 - torch is imported by the members
 
     totals = np.zeros(runs)
     rows = []
@@ -228,8 +230,6 @@ def tum_evaluation(ensemble, frames: list[str]) -> Any:
     """
     import pandas as pd
 
-    from labkit import datasets
-
     rows = []
     if not datasets.available("tum_rgbd"):
         return pd.DataFrame(rows)
@@ -258,8 +258,6 @@ def tum_evaluation(ensemble, frames: list[str]) -> Any:
 
 
 def _cloud(depth: np.ndarray, intr, stride: int = 4) -> np.ndarray:
-    from labkit.camera import backproject
-
     d = np.where(np.isfinite(depth) & (depth > 0), depth, 0).astype(np.float32)
     pts = backproject(d, intr, stride=stride)[0]
     return pts[np.isfinite(pts).all(1)]
@@ -280,8 +278,6 @@ def oracle_prediction(
     flipped inverse depth, which is not affine in depth: the study's linear correction then
     errs even on a perfect prediction. The two oracles measure the floor of the method.
     """
-    from labkit.depth.ensemble import combine
-
     if kind not in ORACLES:
         raise ConfigError(f"oracle kind {kind!r}; choose one of {ORACLES}")
     g = np.asarray(gt_depth, dtype=np.float32)
@@ -378,11 +374,8 @@ def heldout_sequences(
     """
     import pandas as pd
 
-    from labkit.sim import REGIONS, look_at, random_vignette
-
     if n_scenes < 1:
         raise ConfigError(f"heldout_sequences: n_scenes={n_scenes}; need at least 1")
-    from labkit.depth.ensemble import NORMALISATIONS
 
     for n in normalisations:
         if n not in NORMALISATIONS:
@@ -507,8 +500,6 @@ class _Env:
 
     @functools.cached_property
     def fg_masks(self) -> list:
-        from labkit.sim import REGIONS
-
         return [ri == REGIONS.index("foreground") for ri in self.region_idx]
 
     def pooled(self, corr, masks=None, refs=None, grid=None) -> dict[str, Any]:
@@ -557,8 +548,6 @@ def _stats_rows(scene: str, region: str, s: dict[str, Any]) -> list[dict[str, An
 def _study_rows(e: _Env) -> list[dict[str, Any]]:
     """Table 3.1 (the study's correction against the reference, region ``all``) and the
     regions (wall, floor, foreground and the environment's trap object)."""
-    from labkit.sim import REGIONS
-
     st = e.pooled(e.corrected)
     st_gt = e.pooled(e.corrected, refs=[f.gt_depth for f in e.frames])
     shifts = np.array([a.shift for a in e.als])
@@ -667,8 +656,6 @@ def _env_figures(e: _Env, config: dict[str, Any], figs: _Figures) -> None:
     study-wide ones."""
     import matplotlib.pyplot as plt
 
-    from labkit.depth import plots as dp
-
     i = min(int(config["figure_frame"]), int(config["n_frames"]) - 1)
     f0 = e.frames[i]
     figs.panels.append({"title": f"env {e.env}", "rgb": f0.rgb, "reference": f0.depth,
@@ -698,8 +685,6 @@ def _env_figures(e: _Env, config: dict[str, Any], figs: _Figures) -> None:
 def _study_figures(figs: _Figures, timing_table) -> None:
     """The study-wide figures: panels, the linearity plots and the timing bars."""
     import matplotlib.pyplot as plt
-
-    from labkit.depth import plots as dp
 
     for name, fig_fn, arg in (
         ("rgb_reference_prediction.png", dp.panels, figs.panels),
@@ -745,8 +730,6 @@ def _heldout_rows(ens, config: dict[str, Any], weight_sets) -> list[dict[str, An
     """The same protocol on ``heldout_scenes`` held-out random scenes
     (:func:`heldout_sequences`): per scene, its statistics (mean, median, paired fraction
     better than the study's single-frame result) and the counts; none when 0 are asked."""
-    from labkit.depth.study_results import column
-
     if int(config.get("heldout_scenes", 0)) <= 0:
         return []
     df = heldout_sequences(
@@ -816,10 +799,6 @@ def evaluate(config: dict[str, Any], out_dir: Path | str) -> tuple[Any, dict[str
     import pandas as pd
     import torch
 
-    from labkit import results
-    from labkit.depth import study_results as sr
-    from labkit.sim import depth_environments
-
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(int(config["threads"]))
@@ -851,8 +830,6 @@ def evaluate(config: dict[str, Any], out_dir: Path | str) -> tuple[Any, dict[str
 def tabulate(table, labels: dict[str, Any], out_dir: Path, figures: list) -> StudyResult:
     """The :class:`StudyResult` of a results table: its pivots and ``metrics.json``'s flat
     dict (:func:`labkit.depth.study_results.flat_metrics`)."""
-    from labkit.depth import study_results as sr
-
     return StudyResult(
         table=sr.table_3_1(table),
         alignment=sr.alignment(table),
@@ -872,8 +849,6 @@ def write_tables(res: StudyResult) -> list[Path]:
     """The study's CSV tables in ``res.out_dir``: ``results.csv`` (the long table), Table
     3.1, the comparisons, the windows, the regions, the timing, and where measured the
     held-out scenes and the TUM frames."""
-    from labkit import results
-
     out = res.out_dir
     paths = results.write_table(res.results, out, "results")
     for name, df in (

@@ -46,8 +46,21 @@ from typing import Any
 
 import numpy as np
 
+from labkit.camera import realsense_preset
+from labkit.depth.align import align_lsq_depth, align_lsq_disparity
+from labkit.depth.metrics import depth_metrics
 from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config, weights_sha256
 from labkit.errors import ConfigError
+from labkit.experiment import load_config
+from labkit.sim import (
+    REGIONS,
+    DepthSensorConfig,
+    d435_rgb,
+    look_at,
+    random_room,
+    random_vignette,
+    render_frame,
+)
 
 __all__ = [
     "CACHE_DIR",
@@ -78,8 +91,6 @@ CACHE_DIR = Path(__file__).resolve().parents[2] / "reports" / "cache" / "depth_t
 def sample_pose(scene, rng: np.random.Generator) -> np.ndarray:
     """A random ``T_world_cam`` inside a random room: half facing the far wall like the study
     (level, from 1-4.5 m), half anywhere with random yaw and a small pitch."""
-    from labkit.sim import look_at
-
     sx, sy, H = scene.meta["size_m"]
     X, Y = sx / 2, sy / 2
     h = rng.uniform(0.3, min(1.6, H - 0.3))
@@ -124,8 +135,6 @@ def level_vignette_pose(scene, rng: np.random.Generator) -> np.ndarray:
     position, nearly level (pitch -0.06..+0.03 rad) and nearly square to the far wall (yaw
     +-0.1 rad), moved forward by up to ``far_wall_distance_m - 0.6`` m, as the study's camera
     approaches its wall."""
-    from labkit.sim import look_at
-
     T = np.array(scene.meta["T_world_cam_start"], dtype=np.float64)
     c = T[:3, 3] + np.array([0.0, 1.0, 0.0]) * rng.uniform(
         0.0, max(0.0, float(scene.meta["far_wall_distance_m"]) - 0.6)
@@ -183,9 +192,6 @@ def render_dataset(
     truth, 0 = no surface), ``region`` (N, H, W) int8 (index into :data:`labkit.sim.REGIONS`,
     -1 = no surface), ``room`` (N,) int seeds (vignettes: ``-1 - seed``)
     """
-    from labkit.camera import realsense_preset
-    from labkit.sim import DepthSensorConfig, d435_rgb, random_room, random_vignette, render_frame
-
     if vignette_pose_kind not in VIGNETTE_POSES:
         raise ConfigError(
             f"vignette_pose_kind={vignette_pose_kind!r}; choose one of {sorted(VIGNETTE_POSES)}"
@@ -282,8 +288,6 @@ def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, n
 
 def _object_mask(region: np.ndarray) -> np.ndarray:
     """Pixels on objects: any region other than wall, floor, ceiling (and no surface)."""
-    from labkit.sim import REGIONS
-
     room = [REGIONS.index(r) for r in ("wall", "floor", "ceiling")]
     return (region >= 0) & ~np.isin(region, room)
 
@@ -414,9 +418,6 @@ def evaluate(model, data: dict[str, np.ndarray], max_depth_m: float = 10.0) -> d
     mean depth), so the gain is visible. Keys: ``abs_rel``, ``rmse``, ``delta1``,
     ``baseline_abs_rel``, ``baseline_rmse``, ``baseline_delta1``, ``n_frames``.
     """
-    from labkit.depth.align import align_lsq_depth, align_lsq_disparity
-    from labkit.depth.metrics import depth_metrics
-
     rows, base = [], []
     for rgb, gt in zip(data["rgb"], data["depth"], strict=True):
         pred = model.predict(rgb)
@@ -494,8 +495,6 @@ def default_config() -> dict[str, Any]:
     """The values of ``experiments/train_depth.toml`` (without ``[quick]``): the one source
     of train-depth defaults. :func:`train_member` and :func:`training_frames` take the keys
     a config lacks from here; this module has no defaults of its own."""
-    from labkit.experiment import load_config
-
     return load_config("train-depth")
 
 
@@ -839,8 +838,6 @@ def main(
     overrides: dict[str, Any] | None = None,
 ) -> int:
     """Train ``member`` (default: all three) with ``experiments/train_depth.toml``."""
-    from labkit.experiment import load_config
-
     config = load_config("train-depth", overrides, quick=quick)
     names = [member] if member else list(config["members"])
     for n in names:

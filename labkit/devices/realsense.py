@@ -45,6 +45,7 @@ import numpy as np
 
 from labkit.camera import Frame, Intrinsics
 from labkit.errors import ConfigError, DataFormatError, DeviceError
+from labkit.io import load_calibration
 
 __all__ = [
     "RealSenseCamera",
@@ -582,8 +583,6 @@ class RealSenseCamera:
             self._composed = rs.frame_queue(2, keep_frames=True)
             self._composer.start(self._composed)
         if calibration is not None:
-            from labkit.io import load_calibration
-
             self.intrinsics = load_calibration(calibration, stream_intr.width, stream_intr.height)
         else:
             self.intrinsics = stream_intr

@@ -31,6 +31,7 @@ from labkit.camera import Frame, Intrinsics, realsense_preset
 from labkit.errors import ConfigError, DeviceError
 from labkit.rig import PanRig, RoverPanRig, TurntableRig
 from labkit.sim.actuators import SeedLike, SimRoverModel, SimServoModel, make_rng
+from labkit.sim.sensor import render_frame
 
 __all__ = ["SimPanServo", "SimRover", "SimCamera", "GroundTruth", "SimRig", "default_renderer"]
 
@@ -267,14 +268,7 @@ class GroundTruth:
 
 
 def default_renderer() -> Renderer:
-    """``labkit.sim.sensor.render_frame`` (the D4xx sensor model), imported on first use."""
-    try:
-        from labkit.sim.sensor import render_frame
-    except ImportError as exc:
-        raise ConfigError(
-            "SimCamera needs labkit.sim.sensor.render_frame, which is not importable "
-            f"({exc}); pass renderer=<callable(scene, T_world_cam, rng, ...)>"
-        ) from exc
+    """``labkit.sim.sensor.render_frame`` (the D4xx sensor model)."""
     return render_frame
 
 

@@ -23,6 +23,7 @@ from collections.abc import Iterator
 import numpy as np
 
 from labkit.camera import look_at  # re-exported: labkit.sim.look_at
+from labkit.datasets import bunny_mesh_path
 from labkit.errors import ConfigError, DatasetNotFoundError
 from labkit.sim.scene import Light, Material, Scene, box, box_minmax, cylinder, lathe, rod
 
@@ -183,8 +184,6 @@ def bunny(
         When the bunny mesh is in no data root (set ``LABKIT_DATA``).
     """
     import open3d as o3d
-
-    from labkit.datasets import bunny_mesh_path
 
     path = bunny_mesh_path(resolution)
     if not path.exists():
