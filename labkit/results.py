@@ -103,6 +103,7 @@ def tidy(rows: Iterable[Mapping[str, Any]], columns: Iterable[str] = COLUMNS):
             raise ValueError(f"tidy: metric {row['metric']!r} has a non-numeric value {value!r}")
         out.append({**{c: "" for c in columns}, **row, "value": float(value)})
     extra = sorted({k for r in out for k in r} - set(columns) - {"value"})
+    out = [{**{k: "" for k in extra}, **r} for r in out]  # absent labels: "" as in the CSV
     return pd.DataFrame(out, columns=[*columns, "value", *extra])
 
 

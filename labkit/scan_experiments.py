@@ -17,10 +17,16 @@ from typing import Any
 
 import numpy as np
 
-from labkit import metrics, plots, results, scans
+from labkit import io, metrics, plots, results, scans
 from labkit.camera import Frame, realsense_preset
+from labkit.devices import open_camera, open_rover, open_servo
+from labkit.devices.sim import SimRig
 from labkit.errors import ConfigError
+from labkit.meshing import mesh_points
+from labkit.rig import PanRig, RoverPanRig, TurntableRig
 from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
+from labkit.sim import scenes
+from labkit.sim.sensor import DepthSensorConfig
 from labkit.sim.truth import figure_truth, plain_wall, room_truth_samples
 
 __all__ = [
@@ -64,8 +70,6 @@ __all__ = [
 
 def depth_config(width: int = 640, height: int = 480, model: str = "D435i", **kw: Any):
     """D4xx depth sensor config at any resolution (presets at 640/848 x 480, scaled below)."""
-    from labkit.sim.sensor import DepthSensorConfig
-
     try:
         intr = realsense_preset(model, "depth", width, height)
     except ConfigError:
@@ -74,8 +78,6 @@ def depth_config(width: int = 640, height: int = 480, model: str = "D435i", **kw
 
 
 def _scene(config: dict[str, Any]):
-    from labkit.sim import scenes
-
     kind = config.get("object", config.get("scene", "figurine"))
     seed = int(config.get("scene_seed", 0))
     if kind == "figurine":
@@ -89,9 +91,6 @@ def _scene(config: dict[str, Any]):
 
 def make_figure_rig(config: dict[str, Any], scene=None):
     """The simulated turntable rig of a figure-scan config (assumed and true geometry)."""
-    from labkit.devices.sim import SimRig
-    from labkit.rig import TurntableRig
-
     rig = TurntableRig(
         radius_m=config["radius_m"],
         eccentricity_m=config["eccentricity_m"],
@@ -115,9 +114,6 @@ def make_figure_rig(config: dict[str, Any], scene=None):
 
 
 def make_room_rig(config: dict[str, Any], scene=None):
-    from labkit.devices.sim import SimRig
-    from labkit.rig import PanRig
-
     scene = scene if scene is not None else _scene({**config, "scene": "room"})
     rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
     return SimRig.pan(
@@ -129,9 +125,6 @@ def make_room_rig(config: dict[str, Any], scene=None):
 
 
 def make_mobile_rig(config: dict[str, Any], scene=None):
-    from labkit.devices.sim import SimRig
-    from labkit.rig import RoverPanRig
-
     scene = scene if scene is not None else _scene({**config, "scene": "room"})
     rig = RoverPanRig(
         bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
@@ -193,8 +186,6 @@ def open_devices(
         with the serial devices on their ports (or emulators' pseudo-terminals).
     experiment : {"figure", "room", "mobile"}
     """
-    from labkit.rig import PanRig, RoverPanRig, TurntableRig
-
     makers = {"figure": make_figure_rig, "room": make_room_rig, "mobile": make_mobile_rig}
     if experiment not in makers:
         raise ConfigError(f"experiment={experiment!r}: use 'figure', 'room' or 'mobile'")
@@ -202,8 +193,6 @@ def open_devices(
         return makers[experiment](config)
     if device not in ("realsense", "bag"):
         raise ConfigError(f"device={device!r}: use 'sim', 'realsense' or 'bag'")
-    from labkit.devices import open_camera, open_rover, open_servo
-
     if servo_port is None:
         raise ConfigError("device='realsense'/'bag' needs servo_port= (python -m labkit devices)")
     if experiment == "mobile" and rover_port is None:
@@ -283,8 +272,6 @@ def figure_metrics(result: scans.ScanResult, truth, config: dict[str, Any]) -> d
     m["voxel_gap_m"] = config["voxel_gap_m"]
     m["fragments"] = fragments(result.cloud, 2 * config["tau_mm"] / 1000)
     if result.mesh is not None and len(result.mesh.triangles):
-        from labkit.meshing import mesh_points
-
         mp = mesh_points(result.mesh, 100_000, config["seed"])
         mm = metrics.reconstruction_metrics(mp, samples, tau, gt_mesh=mesh)
         m.update(
@@ -324,8 +311,6 @@ def room_mesh_metrics(
     samples at ``tau_mm`` (``mesh_*`` keys, with ``mesh_method`` and ``mesh_triangles``) and
     the plain walls' RMS to the true and to a fitted plane (``wall_rms_*``). Empty without
     a mesh; NaN values are left out."""
-    from labkit.meshing import mesh_points
-
     if result.mesh is None or len(result.mesh.triangles) == 0:
         return {}
     gt_mesh = gt_mesh if gt_mesh is not None else scene.mesh()
@@ -455,35 +440,13 @@ def render_clouds(
 
 
 def render_mesh(mesh, path, *, view: str = "iso", title: str = "") -> Path:
-    """Render a triangle mesh off screen (pyvista), shaded."""
-    import pyvista as pv
-
-    v = np.asarray(mesh.vertices)
-    f = np.asarray(mesh.triangles)
-    faces = np.c_[np.full(len(f), 3), f].ravel()
-    poly = pv.PolyData(v, faces)
-    p = pv.Plotter(off_screen=True, window_size=[900, 700])
-    p.set_background("white")
-    p.add_mesh(poly, color="lightsteelblue", smooth_shading=True)
-    if title:
-        p.add_text(title, font_size=10, color="black")
-    lo, hi = v.min(axis=0), v.max(axis=0)
-    c, ext = 0.5 * (lo + hi), float((hi - lo).max())
-    if view == "top":
-        p.camera_position = [tuple(c + [0, 0, 2.2 * ext]), tuple(c), (0, 1, 0)]
-    else:
-        p.camera_position = [tuple(c + np.array([1.0, -1.0, 0.8]) * 1.3 * ext), tuple(c), (0, 0, 1)]
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    p.screenshot(str(out))
-    p.close()
-    return out
+    """Render a scan's triangle mesh off screen (:func:`labkit.plots.render_mesh`, z up:
+    ``view`` "iso" or "top")."""
+    return plots.render_mesh(mesh, path, view=view, title=title or None)
 
 
 def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str) -> None:
     import matplotlib.pyplot as plt
-
-    from labkit import io
 
     fig = plot_views(result.frames, out_dir / f"{name}_views.png")
     plt.close(fig)
@@ -546,8 +509,6 @@ def scan_frames(
     ConfigError
         ``resume`` without a capture session in ``out_dir/frames``.
     """
-    from labkit import io
-
     folder = Path(out_dir) / FRAMES_DIR
     if not (save_frames or resume):
         yield {"writer": None, "replay": []}
@@ -788,8 +749,6 @@ def _room_study(
     truth (built once); a scan in ``reuse`` with a value's parameters is measured instead of
     scanning again. Returns the long table (variant_kind ``kind``, variant ``label(value)``)."""
     import pandas as pd
-
-    from labkit.sim import scenes
 
     mobile = key == "stops"
     params_cls, sim = (

@@ -1063,10 +1063,12 @@ def _yaw_gate(p: MobileScanParams) -> tuple[float, float]:
 def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> PanoramaRegistration:
     """Place the panoramas of a mobile scan: no device, only their clouds and odometry.
 
-    Each stop after the first whose odometric uncertainty since the last accepted fix
-    (:func:`odometric_uncertainty_m`) exceeds ``icp_gate_m`` is registered by coarse-to-fine
-    point-to-plane ICP (:func:`icp_levels`) to the union of the stops before it, gated by
-    ``icp_min_fitness`` and a correction of at most 3 sigma (:func:`_yaw_gate`). With
+    Each stop starts from the odometry carried by the last fix (the correction of the stop
+    before it: odometry between stops is relative). A stop whose odometric uncertainty since
+    the last accepted fix (:func:`odometric_uncertainty_m`) exceeds ``icp_gate_m`` is
+    registered by coarse-to-fine point-to-plane ICP (:func:`icp_levels`) to the union of the
+    stops before it, from there, gated by ``icp_min_fitness`` and a correction of at most
+    3 sigma (:func:`_yaw_gate`); a rejected or skipped stop keeps the carried placement. With
     ``pose_graph``, more than two stops and an accepted ICP, a pose graph over the stops
     (:func:`stop_pose_graph`) gives the final base poses.
     """
@@ -1088,6 +1090,9 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
     since = 0.0
     for s in range(1, n):
         since += p.hop_m
+        # odometry is relative: stop s starts where the last fix carries it (the previous
+        # stop's world correction), so its uncertainty is the drift since that fix only
+        corrections[s] = corrections[s - 1]
         sigma = _uncertainty(p, since)
         if sigma <= p.icp_gate_m:
             continue
@@ -1098,7 +1103,7 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
         res = registration.refine_multiscale(
             panoramas[s].cloud,
             target,
-            np.eye(4),
+            corrections[s],
             levels=levels,
             min_fitness=p.icp_min_fitness,
             max_correction_m=3 * math.hypot(sigma, pan_lever),

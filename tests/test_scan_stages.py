@@ -699,9 +699,10 @@ class TestStopPoseGraph:
 
 
 class TestGateAfterAFix:
-    """The gate counts the uncertainty "since the last accepted fix", but a fix is not
-    carried to the stops after it: a stop the gate skips keeps its raw odometry, whose error
-    has piled up since the start."""
+    """The gate counts the uncertainty "since the last accepted fix", so a fix must be carried
+    to the stops after it: a stop the gate skips is placed from the fixed stop by the relative
+    odometry, not left at its raw odometry, whose error has piled up since the start (a bug
+    this test found, fixed in register_panoramas)."""
 
     @pytest.fixture(scope="class")
     @classmethod
@@ -722,22 +723,17 @@ class TestGateAfterAFix:
         assert [r.accepted for r in reg.icp] == [True]
         assert reg.uncertainty_m[3] > p.icp_gate_m  # from the start: above the gate
 
-    @pytest.mark.xfail(
-        strict=True,
-        reason="register_panoramas resets the gate's distance after an accepted ICP "
-        "(since = 0) but places a stop the gate then skips by its raw odometry "
-        "(corrections[s] = identity), not relative to the fixed stop: stop 3 ends 46 mm / "
-        "1.5 deg off, its full 3-hop odometry error, though uncertainty_m[3] = 31 mm > the "
-        "25 mm gate",
-    )
+    # was a bug (found by this test): the skipped stop was left at its raw odometry
     def test_a_skipped_stop_after_a_fix_is_not_left_at_raw_odometry(self, skipped_after_fix):
         truth, odo, reg, _ = skipped_after_fix
         dt_odo, _ = pose_error(odo[3], truth[3])
         dt, _ = pose_error(reg.final_base[3], truth[3])
-        # placed from the fixed stop 2 by one hop of odometry (or registered), stop 3 would
-        # carry at most about two hops' error (the fix of stop 2 is itself 13 mm off: its map
-        # holds stop 1 unregistered); left at raw odometry it carries all three
-        assert dt < 0.6 * dt_odo, (dt, dt_odo)
+        # placed from the fixed stop 2 by one hop of odometry: exactly stop 2's correction
+        # carried along the relative odometry
+        np.testing.assert_allclose(reg.final_base[3], reg.corrections[2] @ odo[3], atol=1e-12)
+        # so it carries the fix's own error (13 mm: its map holds stop 1 unregistered) plus one
+        # hop of drift, not all three hops (measured 27.6 mm against 45.9 mm of raw odometry)
+        assert dt < 0.7 * dt_odo, (dt, dt_odo)
 
 
 # --------------------------------------------------------------------------------------------

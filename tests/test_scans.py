@@ -4,9 +4,10 @@ experiment end to end in QUICK mode."""
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
-from labkit import io, scan_experiments, scans
+from labkit import io, results, scan_experiments, scans
 from labkit.experiment import load_config, run_experiment
 from labkit.sim.actuators import SimServoModel
 
@@ -137,6 +138,20 @@ def test_experiment_quick_end_to_end(name, keys, tmp_path):
         assert saved["tau_mm"] == (2.0 if name == "figure-scan" else 10.0)
     if "mesh_method" in keys:
         assert saved["mesh_method"] == "poisson"  # the study's meshing is the default
+    # the long-form table is the same numbers (results as data), and the targets are checked
+    table = results.read_table(tmp_path / "results.csv")
+    flat = results.flatten(table, lambda r: r["metric"])
+    numeric = {
+        k: v for k, v in saved.items() if isinstance(v, int | float) and not isinstance(v, bool)
+    }
+    assert {k: flat[k] for k in numeric if k in flat} == pytest.approx(
+        {k: float(v) for k, v in numeric.items() if k in flat}
+    )
+    # added after the table: by the runner (seed, total time) and the room scan (its step)
+    assert set(numeric) - set(flat) <= {"seed", "time_total_s", "step_deg"}
+    checked = pd.read_csv(tmp_path / "targets.csv", index_col=0)
+    assert len(checked) == len(results.load_targets(name))
+    assert set(checked["status"]) <= {"met", "missed", "absent"}
     if name == "figure-scan":
         assert saved["accuracy_mm"] < 2.0  # exact geometry: sub-2 mm even at 320x240
         stl = io.read_mesh(tmp_path / "figure.stl")
@@ -197,3 +212,63 @@ def test_a_mesh_method_other_than_poisson_or_tsdf_is_refused(tmp_path):
         scans.room_scan(None, None, None, mesh_method="tsdf", tsdf_voxel_m=0.0)
     with pytest.raises(ConfigError, match="tsdf_trunc_voxels"):
         scans.check_mesh_options("tsdf", 0.02, 0.5)
+
+
+def test_a_study_table_is_long_and_its_wide_form_keeps_order_counts_and_gaps():
+    rows = [
+        scan_experiments.metrics_table(
+            {"points": 10, "accuracy_mm": 2.5, "mesh_method": "poisson", "quick": True},
+            "room:0",
+            "stops",
+            "static (1 stop)",
+        ),
+        scan_experiments.metrics_table(
+            {"points": 30, "accuracy_mm": 2.0, "seam_mm": 1.5},
+            "room:0",
+            "stops",
+            "mobile (2 stops)",
+        ),
+    ]
+    table = pd.concat(rows, ignore_index=True)
+    # labels (strings, flags) are not measurements
+    assert set(table["metric"]) == {"points", "accuracy_mm", "seam_mm"}
+    wide = scan_experiments.wide(table, ["points", "accuracy_mm", "seam_mm"])
+    assert list(wide.index) == ["static (1 stop)", "mobile (2 stops)"]  # the order they ran
+    assert wide["points"].dtype.kind == "i" and wide["points"].tolist() == [10, 30]
+    assert np.isnan(wide.loc["static (1 stop)", "seam_mm"])  # not measured: NaN, not -1
+    derived = scan_experiments.static_vs_mobile_metrics(
+        wide.assign(voxel_gap_pct=[30.0, 12.0]), mobile_stops=2
+    )
+    assert derived == {
+        "static_vs_mobile.static_voxel_gap_pct": 30.0,
+        "static_vs_mobile.voxel_gap_static_minus_mobile_pct": 18.0,
+        "static_vs_mobile.points_mobile_over_static": 3.0,
+    }
+    assert scan_experiments.variant_metrics(wide, "absent", "x", ["points"]) == {}
+    assert scan_experiments.variant_metrics(wide, "static (1 stop)", "s", ["points"]) == {
+        "s.points": 10.0
+    }
+
+
+def test_a_study_reuses_only_a_scan_of_the_same_parameters():
+    from labkit.scan_params import RoomScanParams
+
+    params = RoomScanParams.defaults(quick=True)
+    scan = scans.ScanResult(
+        frames=[],
+        clouds=[],
+        cloud=None,
+        mesh=None,
+        poses=np.zeros((0, 4, 4)),
+        believed_poses=np.zeros((0, 4, 4)),
+        true_poses=None,
+        icp=[],
+        log=[],
+        timer=scans.Timer(),
+        time_acquisition_sim_s=None,
+        params=params,
+    )
+    assert scan_experiments._reusable(scan, params.replace(mesh=False))  # meshing aside
+    assert not scan_experiments._reusable(scan, params.replace(step_deg=30.0))
+    assert not scan_experiments._reusable(scan, params.replace(icp=True))
+    assert not scan_experiments._reusable(None, params)
