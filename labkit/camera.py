@@ -291,16 +291,18 @@ class Frame:
         _check_pose(T, "Frame.T_world_cam")
         self.T_world_cam = T
 
-    def points(self, *, world: bool = True, stride: int = 1, depth_max: float | None = None):
+    def points(self, *, world: bool = True, stride: int = 1, depth_max_m: float | None = None):
         """Back-projected valid points ``(N, 3)`` and colours ``(N, 3)`` uint8 (or None)."""
         pts, cols, _ = backproject(
-            self.depth, self.intrinsics, self.rgb, stride=stride, depth_max=depth_max
+            self.depth, self.intrinsics, self.rgb, stride=stride, depth_max_m=depth_max_m
         )
         if world:
             pts = apply(self.T_world_cam, pts)
         return pts, cols
 
-    def to_pointcloud(self, *, world: bool = True, stride: int = 1, depth_max: float | None = None):
+    def to_pointcloud(
+        self, *, world: bool = True, stride: int = 1, depth_max_m: float | None = None
+    ):
         """Open3D point cloud of the valid pixels, in the world frame by default."""
         return to_pointcloud(
             self.depth,
@@ -308,7 +310,7 @@ class Frame:
             self.rgb,
             self.T_world_cam if world else None,
             stride=stride,
-            depth_max=depth_max,
+            depth_max_m=depth_max_m,
         )
 
 
@@ -362,8 +364,8 @@ def backproject(
     rgb: np.ndarray | None = None,
     *,
     stride: int = 1,
-    depth_min: float = 0.0,
-    depth_max: float | None = None,
+    depth_min_m: float = 0.0,
+    depth_max_m: float | None = None,
 ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray]:
     """Back-project a depth map to camera-frame points.
 
@@ -375,8 +377,8 @@ def backproject(
     rgb : (H, W, 3) uint8, optional
     stride : int
         Use every ``stride``-th row and column.
-    depth_min, depth_max : float, metres
-        Keep ``depth_min < z <= depth_max`` (``depth_max=None``: no upper limit).
+    depth_min_m, depth_max_m : float, metres
+        Keep ``depth_min_m < z <= depth_max_m`` (``depth_max_m=None``: no upper limit).
 
     Returns
     -------
@@ -395,9 +397,9 @@ def backproject(
         raise ConfigError(f"stride={stride}: must be >= 1")
     rays = pixel_rays(intrinsics, stride)
     z = depth[::stride, ::stride].astype(np.float64)
-    valid = np.isfinite(z) & (z > depth_min)
-    if depth_max is not None:
-        valid &= z <= depth_max
+    valid = np.isfinite(z) & (z > depth_min_m)
+    if depth_max_m is not None:
+        valid &= z <= depth_max_m
     vv, uu = np.nonzero(valid)
     zz = z[vv, uu]
     pts = np.empty((zz.size, 3), dtype=np.float64)
@@ -418,12 +420,12 @@ def to_pointcloud(
     T_world_cam: np.ndarray | None = None,
     *,
     stride: int = 1,
-    depth_max: float | None = None,
+    depth_max_m: float | None = None,
 ):
     """Open3D point cloud (colours in [0, 1] when ``rgb`` is given), optionally world frame."""
     import open3d as o3d
 
-    pts, cols, _ = backproject(depth, intrinsics, rgb, stride=stride, depth_max=depth_max)
+    pts, cols, _ = backproject(depth, intrinsics, rgb, stride=stride, depth_max_m=depth_max_m)
     if T_world_cam is not None:
         pts = apply(T_world_cam, pts)
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))

@@ -28,7 +28,7 @@ def fuse_point_clouds(
     *,
     voxel_size: float | None = 0.01,
     stride: int = 1,
-    depth_max: float | None = None,
+    depth_max_m: float | None = None,
 ):
     """Back-project every frame with its ``T_world_cam`` and merge the clouds.
 
@@ -39,7 +39,7 @@ def fuse_point_clouds(
         Voxel down-sampling of the merged cloud (None keeps every point).
     stride : int
         Pixel stride of the back-projection.
-    depth_max : float, metres, optional
+    depth_max_m : float, metres, optional
         Truncate depth beyond this (the room scan truncates at 6 m).
 
     Returns
@@ -51,7 +51,7 @@ def fuse_point_clouds(
     merged = o3d.geometry.PointCloud()
     n = 0
     for frame in frames:
-        merged += frame.to_pointcloud(stride=stride, depth_max=depth_max)
+        merged += frame.to_pointcloud(stride=stride, depth_max_m=depth_max_m)
         n += 1
     if n == 0:
         raise ConfigError("fuse_point_clouds: no frames given")
@@ -238,7 +238,7 @@ def tsdf_fuse(
     *,
     voxel_size: float = 0.01,
     trunc_voxels: float = 4.0,
-    depth_max: float = 6.0,
+    depth_max_m: float = 6.0,
     device: str | None = "auto",
 ) -> TsdfVolume:
     """Integrate frames (each at its ``T_world_cam``) into a :class:`TsdfVolume`.
@@ -246,7 +246,7 @@ def tsdf_fuse(
     Extract with ``volume.mesh()`` or ``volume.point_cloud()``.
     """
     volume = TsdfVolume(
-        voxel_size, trunc_voxels=trunc_voxels, depth_max_m=depth_max, device=device
+        voxel_size, trunc_voxels=trunc_voxels, depth_max_m=depth_max_m, device=device
     )
     for f in frames:
         volume.integrate(f)
@@ -272,23 +272,23 @@ def frame_cloud(
     frame: Frame,
     *,
     stride: int = 1,
-    depth_max: float | None = None,
-    normals_radius: float | None = 0.1,
+    depth_max_m: float | None = None,
+    normals_radius_m: float | None = 0.1,
     normals_max_nn: int = 30,
 ):
     """World-frame cloud of one frame with normals oriented towards the camera.
 
-    Normals use Open3D's hybrid KD-tree search (``normals_radius`` metres, at most
+    Normals use Open3D's hybrid KD-tree search (``normals_radius_m`` metres, at most
     ``normals_max_nn`` neighbours; the study's 0.1 m / 30), estimated in the camera frame
     and oriented towards the optical centre before the world transform, so that each
-    normal points to where it was seen from. ``normals_radius=None`` skips normals.
+    normal points to where it was seen from. ``normals_radius_m=None`` skips normals.
     """
     import open3d as o3d
 
-    pcd = frame.to_pointcloud(world=False, stride=stride, depth_max=depth_max)
-    if normals_radius and len(pcd.points) >= 3:
+    pcd = frame.to_pointcloud(world=False, stride=stride, depth_max_m=depth_max_m)
+    if normals_radius_m and len(pcd.points) >= 3:
         pcd.estimate_normals(
-            o3d.geometry.KDTreeSearchParamHybrid(radius=normals_radius, max_nn=normals_max_nn)
+            o3d.geometry.KDTreeSearchParamHybrid(radius=normals_radius_m, max_nn=normals_max_nn)
         )
         pcd.orient_normals_towards_camera_location(np.zeros(3))
     return pcd.transform(frame.T_world_cam)

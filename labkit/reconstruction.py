@@ -234,13 +234,13 @@ def scene_depth(frame: Frame, depth_max_m: float | None = None) -> float:
     return float(np.median(d))
 
 
-def _camera_points(frame: Frame, depth_min: float, depth_max: float, stride: int = 1):
+def _camera_points(frame: Frame, depth_min_m: float, depth_max_m: float, stride: int = 1):
     """Camera-frame points (float64) and colours (float64 in [0, 1] or None) of valid pixels."""
-    # the bounds at the depth map's own (float32) precision: a pixel exactly at depth_min
+    # the bounds at the depth map's own (float32) precision: a pixel exactly at depth_min_m
     # stays out
     pts, cols, _ = backproject(
         frame.depth, frame.intrinsics, frame.rgb, stride=stride,
-        depth_min=np.float32(depth_min), depth_max=np.float32(depth_max),
+        depth_min_m=np.float32(depth_min_m), depth_max_m=np.float32(depth_max_m),
     )
     return pts, None if cols is None else cols.astype(np.float64) / 255.0
 

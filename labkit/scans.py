@@ -343,7 +343,7 @@ def figure_frame_cloud(
     """One view of the figure scan: cloud with camera-oriented normals, world transform,
     crop to the object's box, statistical outlier removal (the study's per-frame steps)."""
     pcd = fusion.frame_cloud(
-        frame, stride=stride, normals_radius=normals_radius_m, normals_max_nn=normals_max_nn
+        frame, stride=stride, normals_radius_m=normals_radius_m, normals_max_nn=normals_max_nn
     )
     pcd = fusion.crop_box(pcd, crop_center, crop_size)
     return fusion.remove_outliers(pcd, sor_neighbors, sor_std_ratio)
@@ -362,7 +362,7 @@ def pan_clouds(
     merging): back-projection up to ``depth_max_m``, voxel down-sampling, outlier removal."""
     out = []
     for f in frames:
-        pcd = f.to_pointcloud(stride=stride, depth_max=depth_max_m)
+        pcd = f.to_pointcloud(stride=stride, depth_max_m=depth_max_m)
         if voxel_m:
             pcd = pcd.voxel_down_sample(voxel_m)
         out.append(fusion.remove_outliers(pcd, sor_neighbors, sor_std_ratio))

@@ -72,7 +72,7 @@ def test_tsdf_mesh_of_a_real_frame_lies_on_its_surface_within_one_voxel():
     require_dataset("tum_rgbd")
     frame = datasets.tum_frame("fr3_long_office")
     voxel = 0.01
-    vol = fusion.tsdf_fuse([frame], voxel_size=voxel, depth_max=4.0)
+    vol = fusion.tsdf_fuse([frame], voxel_size=voxel, depth_max_m=4.0)
     mesh = vol.mesh()
     assert len(mesh.vertices) > 20000
     verts = o3d.geometry.PointCloud(mesh.vertices)
