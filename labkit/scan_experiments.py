@@ -49,6 +49,7 @@ __all__ = [
     "render_clouds",
     "FRAMES_DIR",
     "scan_frames",
+    "finish_run",
     "run_figure_scan",
     "run_room_scan",
     "run_mobile_scan",
@@ -551,20 +552,47 @@ def run_figure_scan(
     with scan_frames(
         out_dir, "figure-scan", config, save_frames=save_frames, resume=resume
     ) as capture:
-        result, sim, scene = figure_scan_sim(config, **capture)
-    truth = figure_truth(
-        scene,
-        sim.camera.true_rig,
-        n=config["gt_samples"],
-        seed=config["seed"],
-        crop_center=config["crop_center"],
-        crop_size=config["crop_size"],
-    )
-    m = figure_metrics(result, truth, config)
-    _write_outputs(result, out_dir, "figure", "iso")
+        result, sim, _ = figure_scan_sim(config, **capture)
+    return finish_run("figure-scan", result, sim, config, out_dir)
+
+
+def finish_run(
+    experiment: str, result: scans.ScanResult, sim, config: dict[str, Any], out_dir: Path
+):
+    """The measuring half of a scan experiment (``experiment``: figure-scan, room-scan or
+    mobile-scan) on a finished scan of the simulated rig ``sim``: metrics against the truth,
+    figures, clouds and meshes, ``scan_log.json`` and ``results.csv`` in ``out_dir``.
+
+    Returns
+    -------
+    the metrics (what ``metrics.json`` holds, before the runner's own keys)
+    """
+    out_dir = Path(out_dir)
+    scene = sim.scene
+    if experiment == "figure-scan":
+        truth = figure_truth(
+            scene,
+            sim.camera.true_rig,
+            n=config["gt_samples"],
+            seed=config["seed"],
+            crop_center=config["crop_center"],
+            crop_size=config["crop_size"],
+        )
+        m = {"object": config["object"], **figure_metrics(result, truth, config)}
+        name, view, label = "figure", "iso", _scene_name(config)
+    elif experiment == "room-scan":
+        m = {"step_deg": config["step_deg"], **room_metrics(result, scene, config)}
+        name, view, label = "room", "top", _scene_name(config, "room")
+    elif experiment == "mobile-scan":
+        m = mobile_metrics(result, scene, config)
+        name, view, label = "mobile", "top", _scene_name(config, "room")
+    else:
+        raise ConfigError(f"finish_run: {experiment!r} is not a scan experiment")
+    _write_outputs(result, out_dir, name, view)
     (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
-    results.write_table(metrics_table(m, _scene_name(config)), out_dir)
-    return {"object": config["object"], **m}
+    measured = {k: v for k, v in m.items() if k not in ("step_deg",)}
+    results.write_table(metrics_table(measured, label), out_dir)
+    return m
 
 
 def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
@@ -584,11 +612,8 @@ def run_room_scan(
     """Experiment 2: the 360 deg room scan on the spot (``save_frames``, ``resume``: as
     :func:`run_figure_scan`)."""
     with scan_frames(out_dir, "room-scan", config, save_frames=save_frames, resume=resume) as c:
-        result, _, scene = room_scan_sim(config, **c)
-    m = room_metrics(result, scene, config)
-    _write_outputs(result, out_dir, "room", "top")
-    results.write_table(metrics_table(m, _scene_name(config, "room")), out_dir)
-    return {"step_deg": config["step_deg"], **m}
+        result, sim, _ = room_scan_sim(config, **c)
+    return finish_run("room-scan", result, sim, config, out_dir)
 
 
 def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
@@ -610,12 +635,8 @@ def run_mobile_scan(
     with scan_frames(
         out_dir, "mobile-scan", config, save_frames=save_frames, resume=resume
     ) as capture:
-        result, _, scene = mobile_scan_sim(config, **capture)
-    m = mobile_metrics(result, scene, config)
-    _write_outputs(result, out_dir, "mobile", "top")
-    (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
-    results.write_table(metrics_table(m, _scene_name(config, "room")), out_dir)
-    return m
+        result, sim, _ = mobile_scan_sim(config, **capture)
+    return finish_run("mobile-scan", result, sim, config, out_dir)
 
 
 # --------------------------------------------------------------------------------------------

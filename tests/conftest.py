@@ -41,3 +41,34 @@ def rng():
     import numpy as np
 
     return np.random.default_rng(12345)
+
+
+@pytest.fixture(scope="session")
+def quick_scans(tmp_path_factory):
+    """One QUICK scan per experiment (seed 0), measured and written as ``labkit run`` writes
+    it (metrics.json, results.csv, targets.csv, figures): the scans' one end-to-end path,
+    shared by every test that needs one. ``quick_scans(name)`` -> namespace of ``result``,
+    ``sim``, ``config``, ``metrics``, ``out``."""
+    from types import SimpleNamespace
+
+    from labkit import experiment, scan_experiments
+
+    simulate = {
+        "figure-scan": scan_experiments.figure_scan_sim,
+        "room-scan": scan_experiments.room_scan_sim,
+        "mobile-scan": scan_experiments.mobile_scan_sim,
+    }
+    cache = {}
+
+    def get(name: str):
+        if name not in cache:
+            cfg = experiment.load_config(name, quick=True, seed=0)
+            out = tmp_path_factory.mktemp(name)
+            result, sim, _ = simulate[name](cfg)
+            m = scan_experiments.finish_run(name, result, sim, cfg, out)
+            experiment.write_metrics(out, {**m, "experiment": name, "quick": True, "seed": 0})
+            experiment.write_targets(out, name, m)
+            cache[name] = SimpleNamespace(result=result, sim=sim, config=cfg, metrics=m, out=out)
+        return cache[name]
+
+    return get

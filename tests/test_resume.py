@@ -67,11 +67,10 @@ def _not_time(metrics: dict) -> dict:
     return {k: v for k, v in metrics.items() if not k.startswith("time_")}
 
 
-def test_a_killed_room_scan_resumes_to_the_metrics_of_an_uninterrupted_run(tmp_path, monkeypatch):
-    whole, cut = tmp_path / "whole", tmp_path / "cut"
-    done = _labkit_run("room-scan", "--quick", "--out", str(whole))
-    assert done.returncode == 0, done.stderr
-    assert io.capture_length(whole / "frames") == 6  # --quick: 60 deg steps
+def test_a_killed_room_scan_resumes_to_the_metrics_of_an_uninterrupted_run(
+    tmp_path, monkeypatch, quick_scans
+):
+    whole, cut = quick_scans("room-scan").out, tmp_path / "cut"  # the uninterrupted run
 
     calls = _cut_after(monkeypatch, 2)
     with pytest.raises(CableCut):
@@ -95,6 +94,7 @@ def test_a_killed_room_scan_resumes_to_the_metrics_of_an_uninterrupted_run(tmp_p
     assert (cut / "frames" / "depth/000000.png").read_bytes() == first["depth/000000.png"]
     manifest = (cut / "frames" / "manifest.jsonl").read_bytes()
     assert manifest.startswith(first["manifest.jsonl"])
+    # --quick: 60 deg steps
     assert [f.meta["view"] for f in io.read_capture(cut / "frames")] == list(range(6))
     record = json.loads((cut / "run.json").read_text())
     assert record["status"] == "ok" and record["resumed"] is True

@@ -14,6 +14,15 @@ from labkit.sim.actuators import SimServoModel
 PERFECT_SERVO = dict(angle_noise_std_deg=0.0, backlash_deg=0.0, speed_error_std=0.0)
 
 
+def test_labkit_run_writes_the_run_folder_of_a_scan(tmp_path):
+    # the whole runner once (the other tests share quick_scans): run.json lists every output
+    m = run_experiment("figure-scan", tmp_path, quick=True, seed=0, save_frames=False)
+    record = json.loads((tmp_path / "run.json").read_text())
+    assert record["status"] == "ok" and m["experiment"] == "figure-scan"
+    listed = {o["path"] for o in record["outputs"]}
+    assert {"metrics.json", "results.csv", "targets.csv", "figure.stl", "scan_log.json"} <= listed
+
+
 def _yaw_err_deg(A, B):
     ya = np.degrees(np.arctan2(A[:, 1, 2], A[:, 0, 2]))
     yb = np.degrees(np.arctan2(B[:, 1, 2], B[:, 0, 2]))
@@ -125,8 +134,9 @@ def test_servo_error_shows_in_believed_poses_and_yaw_icp_reduces_it():
         ),
     ],
 )
-def test_experiment_quick_end_to_end(name, keys, tmp_path):
-    m = run_experiment(name, tmp_path, quick=True, seed=0)
+def test_experiment_quick_end_to_end(name, keys, quick_scans):
+    run = quick_scans(name)
+    m, tmp_path = run.metrics, run.out
     saved = json.loads((tmp_path / "metrics.json").read_text())
     missing = [k for k in keys if k not in saved]
     assert not missing, f"{name} metrics.json lacks {missing}"
@@ -171,28 +181,33 @@ def test_open_devices_names_what_is_missing():
         scan_experiments.open_devices("bag", "room", cfg, servo_port="/dev/null")
 
 
-def test_tsdf_mesh_of_a_quick_room_scan_lies_on_the_room_and_sits_beside_poisson():
-    cfg = load_config("room-scan", quick=True, overrides={"mesh_method": "tsdf"})
-    res, _, scene = scan_experiments.room_scan_sim(cfg)
+def test_tsdf_mesh_of_a_quick_room_scan_lies_on_the_room_and_sits_beside_poisson(quick_scans):
+    run = quick_scans("room-scan")  # the study's Poisson scan, meshed again, not re-scanned
+    cfg, scene = run.config, run.sim.scene
+    both = scan_experiments.mesh_methods(run.result, cfg)
+    assert both["poisson"] is run.result and both["tsdf"].frames is run.result.frames
+    res = both["tsdf"]
     assert res.mesh_method == "tsdf" and len(res.mesh.triangles) > 10_000
     m = scan_experiments.room_metrics(res, scene, cfg)
     assert m["mesh_method"] == "tsdf"
     # measured 29.3 mm mean, 22.0 mm median, F 0.153 at 10 mm (320 x 240, 6 views, seed 0)
     assert m["mesh_accuracy_mm"] < 40.0 and m["mesh_accuracy_median_mm"] < 30.0
     assert m["mesh_fscore"] > 0.10
-    # the study's Poisson mesh of the same scan, re-meshed from its cloud, not re-scanned
-    both = scan_experiments.mesh_methods(res, cfg)
-    assert both["tsdf"] is res and both["poisson"].frames is res.frames
-    assert both["poisson"].mesh_method == "poisson" and len(both["poisson"].mesh.triangles)
+    # the same as a scan made with mesh_method = "tsdf": the meshing does not touch the frames
+    assert both["tsdf"].params == run.result.params.replace(mesh_method="tsdf")
     table = scan_experiments.mesh_method_table(both, scene, cfg)
     assert list(table.columns) == ["poisson (the study's)", "tsdf"]
     assert table.loc["mesh_accuracy_mm", "tsdf"] == pytest.approx(m["mesh_accuracy_mm"])
+    assert table.loc["mesh_accuracy_mm", "poisson (the study's)"] == pytest.approx(
+        run.metrics["mesh_accuracy_mm"]
+    )
     assert table.loc["time_processing_mesh_s"].gt(0).all()
 
 
-def test_tsdf_mesh_of_a_quick_mobile_scan_uses_the_registered_poses():
-    cfg = load_config("mobile-scan", quick=True, overrides={"mesh_method": "tsdf"})
-    res, _, scene = scan_experiments.mobile_scan_sim(cfg)
+def test_tsdf_mesh_of_a_quick_mobile_scan_uses_the_registered_poses(quick_scans):
+    run = quick_scans("mobile-scan")
+    cfg, scene = run.config, run.sim.scene
+    res = scans.remesh(run.result, "tsdf")
     m = scan_experiments.mobile_metrics(res, scene, cfg)
     assert m["mesh_method"] == "tsdf" and m["mesh_triangles"] > 10_000
     # measured 23.4 mm mean, 18.7 mm median, F 0.20 (2 stops x 6 views at 320 x 240, seed 0)
