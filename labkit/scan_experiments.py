@@ -33,6 +33,8 @@ __all__ = [
     "depth_config",
     "HardwareRig",
     "open_devices",
+    "run_scan",
+    "scan_setup",
     "scan_kwargs",
     "make_figure_rig",
     "make_room_rig",
@@ -105,24 +107,28 @@ def make_figure_rig(config: dict[str, Any], scene=None):
         tilt_deg=config["tilt_deg"],
     )
     scene = scene if scene is not None else _scene(config)
-    return SimRig.turntable(
+    sim = SimRig.turntable(
         scene,
         seed=config["seed"],
         rig=rig,
         true_rig=true_rig,
         depth_config=depth_config(config["width"], config["height"]),
     )
+    sim.setup = scan_setup(config)
+    return sim
 
 
 def make_room_rig(config: dict[str, Any], scene=None):
     scene = scene if scene is not None else _scene({**config, "scene": "room"})
     rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
-    return SimRig.pan(
+    sim = SimRig.pan(
         scene,
         seed=config["seed"],
         rig=rig,
         depth_config=depth_config(config["width"], config["height"]),
     )
+    sim.setup = scan_setup(config)
+    return sim
 
 
 def make_mobile_rig(config: dict[str, Any], scene=None):
@@ -131,13 +137,15 @@ def make_mobile_rig(config: dict[str, Any], scene=None):
         bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
     )
     start = tuple(config["start"])
-    return SimRig.mobile(
+    sim = SimRig.mobile(
         scene,
         seed=config["seed"],
         rig=rig,
         start=start,
         depth_config=depth_config(config["width"], config["height"]),
     )
+    sim.setup = scan_setup(config)
+    return sim
 
 
 @dataclasses.dataclass
@@ -540,7 +548,7 @@ def figure_scan_sim(
         result = scans.figure_scan(
             sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "figure"), **capture
         )
-    return result, sim, sim.scene
+    return _stamp(result, sim), sim, sim.scene
 
 
 def run_figure_scan(
@@ -603,7 +611,7 @@ def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
         result = scans.room_scan(
             sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "room"), **capture
         )
-    return result, sim, sim.scene
+    return _stamp(result, sim), sim, sim.scene
 
 
 def run_room_scan(
@@ -624,7 +632,7 @@ def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
         result = scans.mobile_scan(
             sim.camera, sim.servo, sim.rover, sim.rig, **scan_kwargs(config, "mobile"), **capture
         )
-    return result, sim, sim.scene
+    return _stamp(result, sim), sim, sim.scene
 
 
 def run_mobile_scan(
@@ -688,12 +696,50 @@ def _scene_name(config: dict[str, Any], kind: str | None = None) -> str:
     )
 
 
-def _reusable(result: scans.ScanResult | None, params) -> bool:
-    """Whether ``result`` is a scan with exactly ``params`` except its meshing (a study that
-    only measures the cloud can take it instead of scanning again)."""
+#: config keys that only the measuring reads (not the scan)
+_METRIC_KEYS = frozenset({"tau_mm", "gt_samples", "voxel_gap_m", "drift_stops", "drift_start"})
+
+
+def scan_setup(config: dict[str, Any]) -> dict[str, Any]:
+    """What determines a simulated scan besides its procedure's parameters: the seed, the
+    scene, the rig and the sensor (the config's other keys, the metrics' own aside)."""
+    keys = set(config) - _METRIC_KEYS - set().union(*(cls.names() for cls in SCAN_PARAMS.values()))
+    return {k: config[k] for k in sorted(keys - {"quick"})}
+
+
+def _stamp(result: scans.ScanResult, rig: Any) -> scans.ScanResult:
+    """Record on a scan the set-up of the simulated rig it ran on (``result.extra["setup"]``;
+    nothing on real hardware, whose scans no study can stand in for)."""
+    setup = getattr(rig, "setup", None)
+    if setup is not None:
+        result.extra["setup"] = setup
+    return result
+
+
+def run_scan(rig: Any, experiment: str, config: dict[str, Any], **overrides: Any):
+    """The scan procedure of ``experiment`` ("figure", "room" or "mobile") on ``rig``'s
+    devices (:func:`open_devices`) with ``config``'s parameters (``overrides`` change single
+    ones, type-checked): ``labkit.scans.<experiment>_scan(rig.camera, rig.servo, [rig.rover,]
+    rig.rig, ...)``. A scan of the simulated rig carries the rig's set-up, so that the
+    notebooks' studies can measure it again instead of scanning again."""
+    kw = {**scan_kwargs(config, experiment), **overrides}
+    if experiment == "mobile":
+        result = scans.mobile_scan(rig.camera, rig.servo, rig.rover, rig.rig, **kw)
+    elif experiment == "room":
+        result = scans.room_scan(rig.camera, rig.servo, rig.rig, **kw)
+    else:
+        result = scans.figure_scan(rig.camera, rig.servo, rig.rig, **kw)
+    return _stamp(result, rig)
+
+
+def _reusable(result: scans.ScanResult | None, params, config: dict[str, Any]) -> bool:
+    """Whether ``result`` is a simulated scan of ``config``'s set-up (:func:`scan_setup`) with
+    exactly ``params`` except its meshing, so that a study that only measures the cloud can
+    take it instead of scanning again (the same seed gives the same frames)."""
     if result is None or result.params is None or type(result.params) is not type(params):
         return False
-    return result.params.replace(mesh=params.mesh) == params
+    same_setup = result.extra.get("setup") == scan_setup(config)
+    return same_setup and result.params.replace(mesh=params.mesh) == params
 
 
 #: the figure scan variants' columns
@@ -781,7 +827,7 @@ def _room_study(
     for value in values:
         cfg = {**config, key: value, "mesh": False}
         params = params_cls.from_config(cfg)
-        result = next((r for r in reuse if _reusable(r, params)), None)
+        result = next((r for r in reuse if _reusable(r, params, cfg)), None)
         if result is None:
             result, _, _ = sim(cfg, scene)
         m = (mobile_metrics if mobile else room_metrics)(result, scene, cfg, truth)
@@ -892,9 +938,13 @@ DRIFT_VARIANTS = {
 }
 
 
-def drift_study(config: dict[str, Any], stops: int, start=(-1.0, 0.0, 0.0), *, long: bool = False):
-    """Drift of a longer traverse (``stops`` stops from ``start``), placed by odometry alone
-    and with the sector ICP, gated panorama ICP and pose graph (:data:`DRIFT_VARIANTS`).
+def drift_study(
+    config: dict[str, Any], *, reuse: Sequence[scans.ScanResult] = (), long: bool = False
+):
+    """Drift of a longer traverse (``drift_stops`` stops from ``drift_start``, keys of the
+    mobile scan's TOML), placed by odometry alone and with the sector ICP, gated panorama ICP
+    and pose graph (:data:`DRIFT_VARIANTS`); a scan in ``reuse`` of a variant's set-up and
+    parameters is measured instead of scanning again.
 
     Returns
     -------
@@ -902,12 +952,23 @@ def drift_study(config: dict[str, Any], stops: int, start=(-1.0, 0.0, 0.0), *, l
     """
     import pandas as pd
 
-    base = {**config, "stops": stops, "mesh": False, "start": list(start)}
+    base = {
+        **config,
+        "stops": config["drift_stops"],
+        "mesh": False,
+        "start": list(config["drift_start"]),
+    }
+    scene = scenes.room(int(config.get("scene_seed", 0)))
+    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     tables = []
     for label, over in DRIFT_VARIANTS.items():
         cfg = {**base, **over}
-        result, _, scene = mobile_scan_sim(cfg)
-        m = {k: v for k, v in mobile_metrics(result, scene, cfg).items() if k in DRIFT_KEYS}
+        params = MobileScanParams.from_config(cfg)
+        result = next((r for r in reuse if _reusable(r, params, cfg)), None)
+        if result is None:
+            result, _, _ = mobile_scan_sim(cfg, scene)
+        m = mobile_metrics(result, scene, cfg, truth)
+        m = {k: v for k, v in m.items() if k in DRIFT_KEYS}
         tables.append(metrics_table(m, _scene_name(cfg, "room"), "registration", label))
     table = pd.concat(tables, ignore_index=True)
     return table if long else wide(table, DRIFT_KEYS)

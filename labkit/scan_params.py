@@ -290,6 +290,8 @@ class MobileScanParams(ScanParams, PanCloudParams, MeshParams):
         {
             "scene_seed",
             "start",
+            "drift_stops",
+            "drift_start",
             "bracket_offset_m",
             "camera_height_m",
             "width",

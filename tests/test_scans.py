@@ -265,25 +265,40 @@ def test_a_study_table_is_long_and_its_wide_form_keeps_order_counts_and_gaps():
     }
 
 
-def test_a_study_reuses_only_a_scan_of_the_same_parameters():
-    from labkit.scan_params import RoomScanParams
+def test_a_study_reuses_only_a_scan_of_the_same_set_up_and_parameters():
+    from labkit.scan_params import MobileScanParams
 
-    params = RoomScanParams.defaults(quick=True)
-    scan = scans.ScanResult(
-        frames=[],
-        clouds=[],
-        cloud=None,
-        mesh=None,
-        poses=np.zeros((0, 4, 4)),
-        believed_poses=np.zeros((0, 4, 4)),
-        true_poses=None,
-        icp=[],
-        log=[],
-        timer=scans.Timer(),
-        time_acquisition_sim_s=None,
-        params=params,
-    )
-    assert scan_experiments._reusable(scan, params.replace(mesh=False))  # meshing aside
-    assert not scan_experiments._reusable(scan, params.replace(step_deg=30.0))
-    assert not scan_experiments._reusable(scan, params.replace(icp=True))
-    assert not scan_experiments._reusable(None, params)
+    cfg = load_config("mobile-scan", quick=True)
+    params = MobileScanParams.from_config(cfg)
+    empty = np.zeros((0, 4, 4))
+
+    def scan(setup):
+        return scans.ScanResult(
+            frames=[],
+            clouds=[],
+            cloud=None,
+            mesh=None,
+            poses=empty,
+            believed_poses=empty,
+            true_poses=None,
+            icp=[],
+            log=[],
+            timer=scans.Timer(),
+            time_acquisition_sim_s=None,
+            params=params,
+            extra={} if setup is None else {"setup": setup},
+        )
+
+    same = scan(scan_experiments.scan_setup(cfg))
+    reusable = scan_experiments._reusable
+    assert reusable(same, params.replace(mesh=False), cfg)  # meshing aside
+    assert not reusable(same, params.replace(stops=3), cfg)  # another procedure
+    assert not reusable(same, params.replace(sector_icp=False), cfg)
+    moved = {**cfg, "start": [-1.0, 0.0, 0.0]}  # another rig set-up, same parameters
+    assert not reusable(same, MobileScanParams.from_config(moved), moved)
+    assert not reusable(same, params, {**cfg, "seed": 1})
+    # the metrics' own keys do not matter; a scan of unknown set-up (real hardware) never
+    assert reusable(same, params, {**cfg, "gt_samples": 5, "tau_mm": 3.0})
+    assert not reusable(scan(None), params, cfg) and not reusable(None, params, cfg)
+    # a simulated rig stamps its set-up on the scans made with it
+    assert scan_experiments.make_mobile_rig(cfg).setup == scan_experiments.scan_setup(cfg)

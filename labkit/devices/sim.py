@@ -587,6 +587,9 @@ class SimRig:
     camera: SimCamera
     servo: SimPanServo
     rover: SimRover | None = None
+    #: the experiment set-up it was built from (:func:`labkit.scan_experiments.scan_setup`),
+    #: stamped on its scans so that a study can tell a scan of the same set-up; None if unknown
+    setup: dict[str, Any] | None = None
 
     @classmethod
     def _build(
