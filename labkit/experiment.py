@@ -55,7 +55,7 @@ from pathlib import Path
 from typing import Any
 
 from labkit.errors import ConfigError
-from labkit.results import check_targets, load_targets
+from labkit.results import check_targets, load_targets, metrics_rows, write_table
 
 try:  # Python 3.11 has tomllib; tomli is the same parser for older ones
     import tomllib
@@ -706,6 +706,8 @@ def run_experiment(
         metrics.setdefault("time_total_s", time.perf_counter() - t0)
         write_metrics(out_dir, metrics)
         write_targets(out_dir, name, metrics)
+        if not (out_dir / "results.csv").is_file():  # an experiment without a study table
+            write_table(metrics_rows(metrics), out_dir, "results")
     return metrics
 
 

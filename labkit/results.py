@@ -39,6 +39,7 @@ except ModuleNotFoundError:  # pragma: no cover
 __all__ = [
     "COLUMNS",
     "tidy",
+    "metrics_rows",
     "flatten",
     "write_table",
     "read_table",
@@ -105,6 +106,20 @@ def tidy(rows: Iterable[Mapping[str, Any]], columns: Iterable[str] = COLUMNS):
     extra = sorted({k for r in out for k in r} - set(columns) - {"value"})
     out = [{**{k: "" for k in extra}, **r} for r in out]  # absent labels: "" as in the CSV
     return pd.DataFrame(out, columns=[*columns, "value", *extra])
+
+
+def metrics_rows(
+    metrics: Mapping[str, Any], scene: str = "", variant_kind: str = "run", variant: str = ""
+):
+    """A flat metrics dict (a run's, or a study variant's) as a long-form table
+    (:func:`tidy`): a row per numeric metric; strings and flags are labels, not
+    measurements, and are left out; missing values are absent."""
+    rows = [
+        {"scene": scene, "variant_kind": variant_kind, "variant": variant, "metric": k, "value": v}
+        for k, v in metrics.items()
+        if _is_number(v)
+    ]
+    return tidy(rows)
 
 
 def flatten(table, key: Callable[[Mapping[str, Any]], str | None]) -> dict[str, float]:

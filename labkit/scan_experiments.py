@@ -655,15 +655,9 @@ def run_mobile_scan(
 def metrics_table(
     metrics: dict[str, Any], scene: str, variant_kind: str = "run", variant: str = ""
 ):
-    """A run's (or a study variant's) metrics as long-form rows (:mod:`labkit.results`): one
-    row per numeric metric (strings and flags are labels, not measurements, and are left
-    out; missing values are absent)."""
-    rows = [
-        {"scene": scene, "variant_kind": variant_kind, "variant": variant, "metric": k, "value": v}
-        for k, v in metrics.items()
-        if isinstance(v, int | float | np.integer | np.floating) and not isinstance(v, bool)
-    ]
-    return results.tidy(rows)
+    """A run's (or a study variant's) metrics as long-form rows
+    (:func:`labkit.results.metrics_rows`)."""
+    return results.metrics_rows(metrics, scene, variant_kind, variant)
 
 
 def wide(table, keys: Sequence[str] | None = None):
