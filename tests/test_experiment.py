@@ -171,7 +171,8 @@ def test_a_run_writes_run_json_with_its_record_and_checksums(demo, tmp_path):
     assert record["packages"]["numpy"]
     assert record["started"].endswith("+00:00") and record["finished"] >= record["started"]
     listed = {o["path"]: o for o in record["outputs"]}
-    assert set(listed) == {"cloud.ply", "metrics.json"}
+    # results.csv: the metrics as a long table, written by the runner for every experiment
+    assert set(listed) == {"cloud.ply", "metrics.json", "results.csv"}
     for rel, entry in listed.items():
         data = (out / rel).read_bytes()
         assert entry["sha256"] == hashlib.sha256(data).hexdigest()
@@ -191,7 +192,7 @@ def test_a_rerun_is_refused_and_overwrite_removes_the_previous_outputs_only(demo
     assert not (out / "extra.txt").exists()  # stale output of the first run: gone
     assert (out / "notes.txt").is_file()  # not listed: left alone
     record = json.loads((out / "run.json").read_text())
-    assert {o["path"] for o in record["outputs"]} == {"cloud.ply", "metrics.json"}
+    assert {o["path"] for o in record["outputs"]} == {"cloud.ply", "metrics.json", "results.csv"}
 
 
 def test_a_folder_with_only_metrics_json_counts_as_used(demo, tmp_path, capsys):
