@@ -23,6 +23,7 @@ from labkit.devices import open_camera, open_rover, open_servo
 from labkit.devices.sim import SimRig
 from labkit.errors import ConfigError
 from labkit.meshing import mesh_points
+from labkit.parallel import map_jobs
 from labkit.rig import PanRig, RoverPanRig, TurntableRig
 from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
 from labkit.sim import scenes
@@ -750,11 +751,33 @@ FIGURE_VARIANT_KEYS = (
 )
 
 
+def _figure_variant(name: str, cfg: dict[str, Any]):
+    """One figure-scan variant, scanned and measured against its own rig's truth (a job of
+    :func:`figure_variants`; runs in a worker process)."""
+    scene = _scene(cfg)
+    result, sim, _ = figure_scan_sim(cfg, scene)
+    truth = figure_truth(
+        scene,
+        sim.camera.true_rig,
+        n=cfg["gt_samples"],
+        seed=cfg["seed"],
+        crop_center=cfg["crop_center"],
+        crop_size=cfg["crop_size"],
+    )
+    m = {k: v for k, v in figure_metrics(result, truth, cfg).items() if k in FIGURE_VARIANT_KEYS}
+    return metrics_table(m, _scene_name(cfg), "figure_variant", name)
+
+
 def figure_variants(
-    config: dict[str, Any], variants: dict[str, dict[str, Any]], *, long: bool = False
+    config: dict[str, Any],
+    variants: dict[str, dict[str, Any]],
+    *,
+    workers: int | None = None,
+    long: bool = False,
 ):
     """Run the figure scan once per variant (config overrides) and measure each against the
-    truth of its own rig.
+    truth of its own rig; the variants run on ``workers`` processes
+    (:func:`labkit.parallel.map_jobs`: the numbers of a serial run).
 
     Returns
     -------
@@ -763,24 +786,8 @@ def figure_variants(
     """
     import pandas as pd
 
-    tables = []
-    scene = _scene(config)
-    for name, over in variants.items():
-        cfg = {**config, **over}
-        result, sim, _ = figure_scan_sim(cfg, scene)
-        truth = figure_truth(
-            scene,
-            sim.camera.true_rig,
-            n=cfg["gt_samples"],
-            seed=cfg["seed"],
-            crop_center=cfg["crop_center"],
-            crop_size=cfg["crop_size"],
-        )
-        m = {
-            k: v for k, v in figure_metrics(result, truth, cfg).items() if k in FIGURE_VARIANT_KEYS
-        }
-        tables.append(metrics_table(m, _scene_name(cfg), "figure_variant", name))
-    table = pd.concat(tables, ignore_index=True)
+    jobs = [(name, {**config, **over}) for name, over in variants.items()]
+    table = pd.concat(map_jobs(_figure_variant, jobs, workers), ignore_index=True)
     return table if long else wide(table, FIGURE_VARIANT_KEYS)
 
 
@@ -795,6 +802,22 @@ ROOM_STEP_KEYS = (
 )
 
 
+def _room_variant(key: str, cfg: dict[str, Any], truth, columns, kind: str, label: str):
+    """One variant of a room-scene study, scanned (``key`` "step_deg": the room scan;
+    "stops": the mobile scan) and measured against ``truth`` (a job of :func:`_room_study`;
+    runs in a worker process unless a scan is reused)."""
+    mobile = key == "stops"
+    scene = scenes.room(int(cfg.get("scene_seed", 0)))
+    result, _, _ = (mobile_scan_sim if mobile else room_scan_sim)(cfg, scene)
+    return _measure_room_variant(result, key, cfg, scene, truth, columns, kind, label)
+
+
+def _measure_room_variant(result, key, cfg, scene, truth, columns, kind, label):
+    m = (mobile_metrics if key == "stops" else room_metrics)(result, scene, cfg, truth)
+    m = {k: v for k, v in m.items() if k in columns}
+    return metrics_table(m, _scene_name(cfg, "room"), kind, label)
+
+
 def _room_study(
     config: dict[str, Any],
     key: str,
@@ -804,30 +827,34 @@ def _room_study(
     columns: Sequence[str],
     kind: str,
     label: Callable[[Any], str],
+    workers: int | None = None,
 ):
     """One room-scene study: the scan (``key`` = ``"step_deg"``: the room scan; ``"stops"``:
     the mobile scan) once per value of ``key``, without meshing, measured against the room's
-    truth (built once); a scan in ``reuse`` with a value's parameters is measured instead of
-    scanning again. Returns the long table (variant_kind ``kind``, variant ``label(value)``)."""
+    truth (built once); a scan in ``reuse`` with a value's set-up and parameters is measured
+    instead of scanning again, the others run on ``workers`` processes
+    (:func:`labkit.parallel.map_jobs`). Returns the long table (variant_kind ``kind``, variant
+    ``label(value)``)."""
     import pandas as pd
 
-    mobile = key == "stops"
-    params_cls, sim = (
-        (MobileScanParams, mobile_scan_sim) if mobile else (RoomScanParams, room_scan_sim)
-    )
+    params_cls = MobileScanParams if key == "stops" else RoomScanParams
     scene = scenes.room(int(config.get("scene_seed", 0)))
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    tables = []
-    for value in values:
+    tables: dict[int, Any] = {}
+    jobs, slots = [], []
+    for i, value in enumerate(values):
         cfg = {**config, key: value, "mesh": False}
         params = params_cls.from_config(cfg)
         result = next((r for r in reuse if _reusable(r, params, cfg)), None)
+        row = (key, cfg, truth, tuple(columns), kind, label(value))
         if result is None:
-            result, _, _ = sim(cfg, scene)
-        m = (mobile_metrics if mobile else room_metrics)(result, scene, cfg, truth)
-        m = {k: v for k, v in m.items() if k in columns}
-        tables.append(metrics_table(m, _scene_name(cfg, "room"), kind, label(value)))
-    return pd.concat(tables, ignore_index=True)
+            jobs.append(row)
+            slots.append(i)
+        else:
+            tables[i] = _measure_room_variant(result, *row[:1], cfg, scene, *row[2:])
+    for i, table in zip(slots, map_jobs(_room_variant, jobs, workers), strict=True):
+        tables[i] = table
+    return pd.concat([tables[i] for i in range(len(values))], ignore_index=True)
 
 
 def room_step_study(
@@ -835,6 +862,7 @@ def room_step_study(
     steps: Sequence[float] = (10, 20, 30),
     *,
     reuse: Sequence[scans.ScanResult] = (),
+    workers: int | None = None,
     long: bool = False,
 ):
     """Completeness and voxel gap of the room scan against the pan step.
@@ -852,6 +880,7 @@ def room_step_study(
         "step_deg",
         steps,
         reuse=reuse,
+        workers=workers,
         columns=ROOM_STEP_KEYS,
         kind="pan_step",
         label=lambda step: f"{step:g} deg ({int(round(360 / step))} views)",
@@ -880,6 +909,7 @@ def static_vs_mobile(
     stops_list: Sequence[int] = (1, 2),
     *,
     reuse: Sequence[scans.ScanResult] = (),
+    workers: int | None = None,
     long: bool = False,
 ):
     """Voxel gap and point count of a static panorama (1 stop) against the mobile scan
@@ -894,6 +924,7 @@ def static_vs_mobile(
         "stops",
         stops_list,
         reuse=reuse,
+        workers=workers,
         columns=STATIC_MOBILE_KEYS,
         kind="stops",
         label=_stops_label,
@@ -932,13 +963,31 @@ DRIFT_VARIANTS = {
 }
 
 
+def _drift_variant(label: str, cfg: dict[str, Any], truth):
+    """One registration variant of the drift study, scanned and measured (a job of
+    :func:`drift_study`)."""
+    scene = scenes.room(int(cfg.get("scene_seed", 0)))
+    result, _, _ = mobile_scan_sim(cfg, scene)
+    return _measure_drift_variant(result, label, cfg, scene, truth)
+
+
+def _measure_drift_variant(result, label, cfg, scene, truth):
+    m = {k: v for k, v in mobile_metrics(result, scene, cfg, truth).items() if k in DRIFT_KEYS}
+    return metrics_table(m, _scene_name(cfg, "room"), "registration", label)
+
+
 def drift_study(
-    config: dict[str, Any], *, reuse: Sequence[scans.ScanResult] = (), long: bool = False
+    config: dict[str, Any],
+    *,
+    reuse: Sequence[scans.ScanResult] = (),
+    workers: int | None = None,
+    long: bool = False,
 ):
     """Drift of a longer traverse (``drift_stops`` stops from ``drift_start``, keys of the
     mobile scan's TOML), placed by odometry alone and with the sector ICP, gated panorama ICP
     and pose graph (:data:`DRIFT_VARIANTS`); a scan in ``reuse`` of a variant's set-up and
-    parameters is measured instead of scanning again.
+    parameters is measured instead of scanning again, the others run on ``workers``
+    processes (:func:`labkit.parallel.map_jobs`).
 
     Returns
     -------
@@ -954,17 +1003,19 @@ def drift_study(
     }
     scene = scenes.room(int(config.get("scene_seed", 0)))
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    tables = []
+    tables: dict[str, Any] = {}
+    jobs = []
     for label, over in DRIFT_VARIANTS.items():
         cfg = {**base, **over}
         params = MobileScanParams.from_config(cfg)
         result = next((r for r in reuse if _reusable(r, params, cfg)), None)
         if result is None:
-            result, _, _ = mobile_scan_sim(cfg, scene)
-        m = mobile_metrics(result, scene, cfg, truth)
-        m = {k: v for k, v in m.items() if k in DRIFT_KEYS}
-        tables.append(metrics_table(m, _scene_name(cfg, "room"), "registration", label))
-    table = pd.concat(tables, ignore_index=True)
+            jobs.append((label, cfg, truth))
+        else:
+            tables[label] = _measure_drift_variant(result, label, cfg, scene, truth)
+    for job, table in zip(jobs, map_jobs(_drift_variant, jobs, workers), strict=True):
+        tables[job[0]] = table
+    table = pd.concat([tables[label] for label in DRIFT_VARIANTS], ignore_index=True)
     return table if long else wide(table, DRIFT_KEYS)
 
 

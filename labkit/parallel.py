@@ -1,0 +1,120 @@
+"""Independent runs on all cores: an order-preserving process pool whose results equal the
+serial run's.
+
+The notebooks' studies run one scan per variant (stops, pan step, rig errors, registration);
+the variants share nothing, so :func:`map_jobs` hands them to a pool of worker processes
+(``spawn``: a fresh interpreter each, safe beside Open3D's and PyTorch's threads). Each worker
+runs its numerical libraries on one thread (BLAS / OpenMP through the environment it starts
+with, Open3D through :func:`labkit.determinism.set_deterministic`), so two workers do not
+oversubscribe two cores, and the numbers are those of the serial run: the seeds are in the
+jobs, and the order-dependent reductions are single-threaded in both (tested).
+
+The number of workers is ``workers=`` where given, else ``LABKIT_WORKERS``, else the cores
+this process may run on; one worker (or one job) runs in this process, without a pool.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import sys
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
+
+from labkit.errors import ConfigError
+
+__all__ = ["available_cores", "resolve_workers", "map_jobs"]
+
+log = logging.getLogger(__name__)
+
+#: thread-count variables of the numerical libraries, set to 1 in every worker
+THREAD_VARIABLES = (
+    "OMP_NUM_THREADS",
+    "OPENBLAS_NUM_THREADS",
+    "MKL_NUM_THREADS",
+    "NUMEXPR_NUM_THREADS",
+    "VECLIB_MAXIMUM_THREADS",
+)
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+def resolve_workers(workers: int | None = None, jobs: int | None = None) -> int:
+    """How many worker processes to use: ``workers``, else ``$LABKIT_WORKERS``, else
+    :func:`available_cores`; never more than ``jobs``.
+
+    Raises
+    ------
+    ConfigError
+        ``workers`` (or ``LABKIT_WORKERS``) that is not a positive integer.
+    """
+    source = "workers"
+    if workers is None and os.environ.get("LABKIT_WORKERS"):
+        source, workers = "LABKIT_WORKERS", os.environ["LABKIT_WORKERS"]
+        try:
+            workers = int(workers)
+        except ValueError:
+            raise ConfigError(
+                f"LABKIT_WORKERS={os.environ['LABKIT_WORKERS']!r}: give a positive integer "
+                "(e.g. LABKIT_WORKERS=1 for serial runs)"
+            ) from None
+    if workers is None:
+        workers = available_cores()
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"{source}={workers!r}: give a positive integer number of processes")
+    return min(workers, jobs) if jobs else workers
+
+
+def _spawnable() -> bool:
+    """Whether a spawned worker can prepare this process's ``__main__`` (a script file, a
+    Jupyter kernel or an interpreter without one; not code read from stdin)."""
+    main_file = getattr(sys.modules.get("__main__"), "__file__", None)
+    return main_file is None or os.path.isfile(main_file)
+
+
+def _worker_init() -> None:
+    from labkit.determinism import set_deterministic
+
+    set_deterministic()
+
+
+def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int | None = None) -> list:
+    """``[fn(*job) for job in jobs]``, on a pool of :func:`resolve_workers` processes.
+
+    ``fn`` must be importable (a module-level function) and the jobs and results picklable.
+    The results come back in the order of ``jobs``; an exception in a job is raised here
+    (the other jobs are cancelled).
+    """
+    jobs = list(jobs)
+    n = resolve_workers(workers, len(jobs))
+    if n > 1 and not _spawnable():
+        log.info("__main__ is not a file a worker can import (stdin?): running serially")
+        n = 1
+    if n <= 1:
+        return [fn(*job) for job in jobs]
+    saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
+    os.environ.update({k: "1" for k in THREAD_VARIABLES})  # inherited by the workers
+    try:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(n, mp_context=context, initializer=_worker_init) as pool:
+            futures = [pool.submit(fn, *job) for job in jobs]
+            try:
+                return [f.result() for f in futures]
+            except BaseException:
+                for f in futures:
+                    f.cancel()
+                raise
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
