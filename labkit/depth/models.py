@@ -223,8 +223,10 @@ class TorchDepthModel(_PreprocessAttrs):
     preprocess : Preprocess
     output_kind : {"relative_depth", "relative_disparity"}
     name : str
-    threads : int or None
-        ``torch.set_num_threads`` before each call when given.
+    threads : int >= 1 or None
+        Intra-op threads set (``torch.set_num_threads``, process-wide, only when the current
+        count differs) before each call when given; None leaves torch's setting as it is.
+        :func:`labkit.depth.ensemble.inference_threads` gives the default for inference.
     """
 
     def __init__(
@@ -240,6 +242,10 @@ class TorchDepthModel(_PreprocessAttrs):
         self.preprocess = preprocess
         self.output_kind = check_output_kind(output_kind)
         self.name = name
+        if threads is not None:
+            from labkit.depth.ensemble import inference_threads  # ensemble imports this module
+
+            threads = inference_threads(threads)
         self.threads = threads
         self.config = dict(config or {})
 
@@ -247,7 +253,7 @@ class TorchDepthModel(_PreprocessAttrs):
         """Run the net on a preprocessed ``(1, 3, h, w)`` input; returns ``(h', w')``."""
         import torch
 
-        if self.threads:
+        if self.threads and torch.get_num_threads() != self.threads:
             torch.set_num_threads(self.threads)
         with torch.inference_mode():
             y = self.net(torch.from_numpy(x))

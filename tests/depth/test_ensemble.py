@@ -1,11 +1,23 @@
-"""merged-depth normalisation and weighting, on synthetic member outputs."""
+"""merged-depth normalisation and weighting, on synthetic member outputs; the inference
+thread count (:func:`labkit.depth.ensemble.inference_threads`)."""
 
 from __future__ import annotations
+
+import os
 
 import numpy as np
 import pytest
 
-from labkit.depth.ensemble import NORMALISATIONS, Ensemble, combine, normalise_member
+from labkit.depth import ensemble as ensemble_mod
+from labkit.depth.ensemble import (
+    NORMALISATIONS,
+    Ensemble,
+    apply_inference_threads,
+    combine,
+    default_ensemble,
+    inference_threads,
+    normalise_member,
+)
 from labkit.depth.models import DepthModel, Preprocess
 from labkit.errors import ConfigError
 
@@ -96,3 +108,96 @@ def test_ensemble_object_and_errors():
         Ensemble([m1, m2], [1])
     with pytest.raises(ConfigError, match="uint8"):
         ens.predict(rgb.astype(np.float32))
+
+
+# --------------------------------------------------------------------------------------------
+# inference threads
+# --------------------------------------------------------------------------------------------
+
+
+@pytest.fixture
+def torch_threads():
+    """torch's intra-op thread count is process-wide: restore it after the test."""
+    torch = pytest.importorskip("torch")
+    saved = torch.get_num_threads()
+    yield torch
+    torch.set_num_threads(saved)
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:
+        return os.cpu_count() or 1
+
+
+def test_inference_threads_given_value_is_respected():
+    for n in (1, 2, 3, 64, np.int64(2)):
+        assert inference_threads(n) == int(n)
+        assert isinstance(inference_threads(n), int)
+
+
+@pytest.mark.parametrize("bad", [0, -1, 1.5, "2", True, [1]])
+def test_inference_threads_refuses_invalid_values(bad):
+    with pytest.raises(ConfigError, match=r"threads=.*integer >= 1"):
+        inference_threads(bad)
+
+
+def test_inference_threads_default_leaves_one_core_free(monkeypatch):
+    n = inference_threads()
+    assert 1 <= n <= _cores()
+    assert n == max(1, _cores() - 1)
+    for mask, want in [({0}, 1), ({0, 1}, 1), ({0, 1, 2}, 2), (set(range(16)), 15)]:
+        monkeypatch.setattr(os, "sched_getaffinity", lambda pid, m=mask: m, raising=False)
+        assert inference_threads() == want, mask
+    # no affinity call (macOS, Windows): the CPU count
+    monkeypatch.delattr(os, "sched_getaffinity", raising=False)
+    monkeypatch.setattr(os, "cpu_count", lambda: 4)
+    assert ensemble_mod._usable_cores() == 4 and inference_threads() == 3
+    monkeypatch.setattr(os, "cpu_count", lambda: None)
+    assert inference_threads() == 1
+
+
+def test_apply_inference_threads_sets_torch(torch_threads):
+    assert apply_inference_threads(1) == 1 and torch_threads.get_num_threads() == 1
+    n = apply_inference_threads()
+    assert n == inference_threads() and torch_threads.get_num_threads() == n
+    with pytest.raises(ConfigError, match="threads=0"):
+        apply_inference_threads(0)
+
+
+def test_models_and_default_ensemble_check_and_apply_threads(torch_threads):
+    from labkit.depth.models import TorchDepthModel
+
+    net = torch_threads.nn.Conv2d(3, 1, 1)
+    with pytest.raises(ConfigError, match="threads=0"):
+        TorchDepthModel(net, Preprocess((32, 24)), "relative_depth", threads=0)
+    assert TorchDepthModel(net, Preprocess((32, 24)), "relative_depth").threads is None
+    with pytest.raises(ConfigError, match="threads=-2"):
+        default_ensemble(threads=-2)
+    ens = default_ensemble()  # the default choice reaches every member
+    assert {m.threads for m in ens.members} == {inference_threads()}
+    torch_threads.set_num_threads(2)
+    ens1 = default_ensemble(threads=1)
+    ens1.predict(np.zeros((24, 32, 3), np.uint8))
+    assert torch_threads.get_num_threads() == 1
+
+
+def test_predictions_under_the_chosen_thread_count(torch_threads):
+    """Same thread count: bit-identical; 1 vs 2 (or the default): float32 reductions split
+    differently, measured within 3e-7 relative (2026-12-16), asserted within 1e-5."""
+    rgb = np.random.default_rng(0).integers(0, 256, (96, 128, 3), dtype=np.uint8)
+    outs = {}
+    for n in dict.fromkeys([1, inference_threads(), 2]):
+        ens = default_ensemble(threads=n)
+        first = ens.predict_members(rgb)
+        again = ens.predict_members(rgb)
+        for a, b in zip(first, again, strict=True):
+            np.testing.assert_array_equal(a, b)
+        outs[n] = (first, ens.merge(first))
+    ref_members, ref = outs[1]
+    for n, (members, merged) in outs.items():
+        for a, b in zip(members, ref_members, strict=True):
+            np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(np.abs(b).max()))
+        np.testing.assert_allclose(merged, ref, rtol=1e-5, atol=1e-5)
+        assert merged.dtype == np.float32, n
