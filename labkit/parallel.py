@@ -24,6 +24,7 @@ from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 from labkit.errors import ConfigError
+from labkit.progress import progress
 
 __all__ = ["available_cores", "resolve_workers", "map_jobs"]
 
@@ -107,7 +108,7 @@ def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int | None 
         with ProcessPoolExecutor(n, mp_context=context, initializer=_worker_init) as pool:
             futures = [pool.submit(fn, *job) for job in jobs]
             try:
-                return [f.result() for f in futures]
+                return [f.result() for f in progress(futures, desc="jobs", unit="job")]
             except BaseException:
                 for f in futures:
                     f.cancel()

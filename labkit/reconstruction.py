@@ -37,6 +37,7 @@ from labkit.camera import Frame, Intrinsics, backproject, invert
 from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
 from labkit.fusion import TsdfVolume
+from labkit.progress import progress
 from labkit.registration import IcpResult, correction_size, pose_graph, refine_schedule
 
 __all__ = [
@@ -576,13 +577,8 @@ class _Tracker:
         return T
 
 
-def _progress(iterable, total: int | None, desc: str, progress: bool | None):
-    import sys
-
-    from tqdm.auto import tqdm
-
-    disable = (not sys.stderr.isatty()) if progress is None else not progress
-    return tqdm(iterable, total=total, desc=desc, unit="frame", disable=disable, leave=False)
+def _progress(iterable, total: int | None, desc: str, enabled: bool | None):
+    return progress(iterable, total=total, desc=desc, unit="frame", enabled=enabled)
 
 
 def run_odometry(

@@ -47,6 +47,7 @@ from labkit import fusion, registration
 from labkit.camera import Frame, invert
 from labkit.errors import ConfigError
 from labkit.meshing import poisson_mesh
+from labkit.progress import progress
 from labkit.scan_params import (
     FigureScanParams,
     MobileScanParams,
@@ -265,7 +266,7 @@ def capture_pan(
     if stops < 1:
         raise ConfigError(f"stops={stops}: must be >= 1")
     frames, truths = [], []
-    for k in range(stops):
+    for k in progress(range(stops), desc="views", unit="view"):
         if k > 0:
             servo.rotate(step_deg)
             _settle(servo, settle_s)
@@ -1252,7 +1253,7 @@ def mobile_scan(
     timer = Timer()
     queue = _replay_queue(replay)
     panoramas: list[Panorama] = []
-    for s in range(p.stops):
+    for s in progress(range(p.stops), desc="stops", unit="stop"):
         offset = sum(len(pano.frames) for pano in panoramas)
         panoramas.append(
             acquire_stop(

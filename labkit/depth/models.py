@@ -37,6 +37,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from labkit.depth.threads import inference_threads
 from labkit.errors import ConfigError, DataFormatError, LabkitError, LabkitWarning
 
 __all__ = [
@@ -243,8 +244,6 @@ class TorchDepthModel(_PreprocessAttrs):
         self.output_kind = check_output_kind(output_kind)
         self.name = name
         if threads is not None:
-            from labkit.depth.ensemble import inference_threads  # ensemble imports this module
-
             threads = inference_threads(threads)
         self.threads = threads
         self.config = dict(config or {})

@@ -51,6 +51,7 @@ from labkit.depth.models import load_builtin
 from labkit.depth.study_results import column, findings, summary, weights_tag
 from labkit.errors import ConfigError
 from labkit.experiment import load_config as load_experiment_config
+from labkit.progress import progress
 from labkit.sim import (
     REGIONS,
     DepthSensorConfig,
@@ -391,7 +392,7 @@ def heldout_sequences(
     fg_idx = REGIONS.index("foreground")
     grid = int(config["grid_step_px"])
     rows, skipped = [], []
-    for i in range(5 * int(n_scenes)):
+    for i in progress(range(5 * int(n_scenes)), desc="held-out scenes", unit="scene"):
         if len(rows) == int(n_scenes):
             break
         scene = random_vignette(int(seed) + i, "test")
@@ -815,7 +816,7 @@ def evaluate(config: dict[str, Any], out_dir: Path | str) -> tuple[Any, dict[str
     clock = {"render": 0.0, "predict": 0.0}
     figs = _Figures(out_dir)
     rows = []
-    for scene in envs:
+    for scene in progress(envs, desc="environments", unit="env"):
         e = _observe(scene, ens, config, seed, clock)
         rows += _study_rows(e) + _comparison_rows(e, ens, config, weight_sets)
         _env_figures(e, config, figs)

@@ -52,6 +52,7 @@ from labkit.depth.metrics import depth_metrics
 from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config, weights_sha256
 from labkit.errors import ConfigError
 from labkit.experiment import load_config
+from labkit.progress import progress
 from labkit.sim import (
     REGIONS,
     DepthSensorConfig,
@@ -226,12 +227,12 @@ def render_dataset(
         regions.append(scene.region_map(r.object_id).astype(np.int8))
         rooms.append(room_id)
 
-    for i in range(n_rooms):
+    for i in progress(range(n_rooms), desc="rooms", unit="room"):
         scene = random_room(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 77])
         for _ in range(views_per_room):
             shoot(scene, _clear_pose(scene, rng, sample_pose, 0.6), rng, seed + i)
-    for i in range(n_vignettes):
+    for i in progress(range(n_vignettes), desc="vignettes", unit="scene"):
         scene = random_vignette(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 78])
         for _ in range(vignette_views):
@@ -663,7 +664,7 @@ def _fit(model, X, T, O, rng: np.random.Generator, opts: _Options, verbose: bool
     curve, running = [], []
     t0 = time.perf_counter()
     net.train()
-    for step in range(1, opts.steps + 1):
+    for step in progress(range(1, opts.steps + 1), desc="training", unit="step"):
         x, t, w, gw = _batch(X, T, O, rng, opts, offset)
         with torch.autocast(opts.device, dtype=torch.bfloat16, enabled=opts.precision == "bf16"):
             pred = net(x)[:, 0]

@@ -8,7 +8,6 @@ import os
 import numpy as np
 import pytest
 
-from labkit.depth import ensemble as ensemble_mod
 from labkit.depth.ensemble import (
     NORMALISATIONS,
     Ensemble,
@@ -20,6 +19,7 @@ from labkit.depth.ensemble import (
 )
 from labkit.depth.models import DepthModel, Preprocess
 from labkit.errors import ConfigError
+from labkit.parallel import available_cores
 
 
 @pytest.fixture
@@ -153,7 +153,7 @@ def test_inference_threads_default_leaves_one_core_free(monkeypatch):
     # no affinity call (macOS, Windows): the CPU count
     monkeypatch.delattr(os, "sched_getaffinity", raising=False)
     monkeypatch.setattr(os, "cpu_count", lambda: 4)
-    assert ensemble_mod._usable_cores() == 4 and inference_threads() == 3
+    assert available_cores() == 4 and inference_threads() == 3
     monkeypatch.setattr(os, "cpu_count", lambda: None)
     assert inference_threads() == 1
 
