@@ -26,7 +26,7 @@ log = logging.getLogger(__name__)
 def fuse_point_clouds(
     frames: Iterable[Frame],
     *,
-    voxel_size: float | None = 0.01,
+    voxel_m: float | None = 0.01,
     stride: int = 1,
     depth_max_m: float | None = None,
 ):
@@ -35,7 +35,7 @@ def fuse_point_clouds(
     Parameters
     ----------
     frames : iterable of Frame
-    voxel_size : float, metres, or None
+    voxel_m : float, metres, or None
         Voxel down-sampling of the merged cloud (None keeps every point).
     stride : int
         Pixel stride of the back-projection.
@@ -55,8 +55,8 @@ def fuse_point_clouds(
         n += 1
     if n == 0:
         raise ConfigError("fuse_point_clouds: no frames given")
-    if voxel_size:
-        merged = merged.voxel_down_sample(voxel_size)
+    if voxel_m:
+        merged = merged.voxel_down_sample(voxel_m)
     return merged
 
 
@@ -236,7 +236,7 @@ class TsdfVolume:
 def tsdf_fuse(
     frames: Iterable[Frame],
     *,
-    voxel_size: float = 0.01,
+    voxel_m: float = 0.01,
     trunc_voxels: float = 4.0,
     depth_max_m: float = 6.0,
     device: str | None = "auto",
@@ -246,7 +246,7 @@ def tsdf_fuse(
     Extract with ``volume.mesh()`` or ``volume.point_cloud()``.
     """
     volume = TsdfVolume(
-        voxel_size, trunc_voxels=trunc_voxels, depth_max_m=depth_max_m, device=device
+        voxel_m, trunc_voxels=trunc_voxels, depth_max_m=depth_max_m, device=device
     )
     for f in frames:
         volume.integrate(f)
