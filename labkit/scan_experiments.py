@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -539,17 +539,32 @@ def scan_frames(
         yield {"writer": writer, "replay": replay}
 
 
-def figure_scan_sim(
-    config: dict[str, Any], scene=None, **capture: Any
-) -> tuple[scans.ScanResult, Any, Any]:
-    """Run the figure scan of a config on the simulated rig; returns result, rig, scene.
-    ``capture``: ``writer`` / ``replay`` of :func:`labkit.scans.figure_scan`."""
-    sim = make_figure_rig(config, scene)
+#: the simulated rig of each scan experiment, by procedure name
+_RIG_MAKERS = {"figure": "make_figure_rig", "room": "make_room_rig", "mobile": "make_mobile_rig"}
+
+
+def scan_sim(experiment: str, config: dict[str, Any], scene=None, **capture: Any):
+    """Run the scan ``experiment`` ("figure", "room" or "mobile") of a config on its simulated
+    rig (:func:`run_scan`); returns result, rig, scene. ``capture``: ``writer`` / ``replay``
+    of the procedure."""
+    sim = globals()[_RIG_MAKERS[experiment]](config, scene)
     with sim:
-        result = scans.figure_scan(
-            sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "figure"), **capture
-        )
-    return _stamp(result, sim), sim, sim.scene
+        result = run_scan(sim, experiment, config, **capture)
+    return result, sim, sim.scene
+
+
+def figure_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
+    """:func:`scan_sim` of the figure scan."""
+    return scan_sim("figure", config, scene, **capture)
+
+
+def _run(experiment: str, config, out_dir: Path, save_frames: bool, resume: bool):
+    """A scan experiment on the simulated rig: its frames kept or replayed
+    (:func:`scan_frames`), then :func:`finish_run`."""
+    name = f"{experiment}-scan"
+    with scan_frames(out_dir, name, config, save_frames=save_frames, resume=resume) as capture:
+        result, sim, _ = scan_sim(experiment, config, **capture)
+    return finish_run(name, result, sim, config, out_dir)
 
 
 def run_figure_scan(
@@ -558,11 +573,7 @@ def run_figure_scan(
     """Experiment 1: the figure scan on the simulated rig, measured against ground truth.
     ``save_frames`` keeps the raw frames in ``out_dir/frames``; ``resume`` continues a killed
     run from them (:func:`scan_frames`)."""
-    with scan_frames(
-        out_dir, "figure-scan", config, save_frames=save_frames, resume=resume
-    ) as capture:
-        result, sim, _ = figure_scan_sim(config, **capture)
-    return finish_run("figure-scan", result, sim, config, out_dir)
+    return _run("figure", config, out_dir, save_frames, resume)
 
 
 def finish_run(
@@ -605,14 +616,8 @@ def finish_run(
 
 
 def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
-    """Run the room scan of a config on the simulated rig; returns result, rig, scene.
-    ``capture``: ``writer`` / ``replay`` of :func:`labkit.scans.room_scan`."""
-    sim = make_room_rig(config, scene)
-    with sim:
-        result = scans.room_scan(
-            sim.camera, sim.servo, sim.rig, **scan_kwargs(config, "room"), **capture
-        )
-    return _stamp(result, sim), sim, sim.scene
+    """:func:`scan_sim` of the room scan."""
+    return scan_sim("room", config, scene, **capture)
 
 
 def run_room_scan(
@@ -620,20 +625,12 @@ def run_room_scan(
 ) -> dict[str, Any]:
     """Experiment 2: the 360 deg room scan on the spot (``save_frames``, ``resume``: as
     :func:`run_figure_scan`)."""
-    with scan_frames(out_dir, "room-scan", config, save_frames=save_frames, resume=resume) as c:
-        result, sim, _ = room_scan_sim(config, **c)
-    return finish_run("room-scan", result, sim, config, out_dir)
+    return _run("room", config, out_dir, save_frames, resume)
 
 
 def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
-    """Run the mobile scan of a config on the simulated rig; returns result, rig, scene.
-    ``capture``: ``writer`` / ``replay`` of :func:`labkit.scans.mobile_scan`."""
-    sim = make_mobile_rig(config, scene)
-    with sim:
-        result = scans.mobile_scan(
-            sim.camera, sim.servo, sim.rover, sim.rig, **scan_kwargs(config, "mobile"), **capture
-        )
-    return _stamp(result, sim), sim, sim.scene
+    """:func:`scan_sim` of the mobile scan."""
+    return scan_sim("mobile", config, scene, **capture)
 
 
 def run_mobile_scan(
@@ -641,11 +638,7 @@ def run_mobile_scan(
 ) -> dict[str, Any]:
     """Experiment 3: hop and spin, measured against ground truth (``save_frames``,
     ``resume``: as :func:`run_figure_scan`)."""
-    with scan_frames(
-        out_dir, "mobile-scan", config, save_frames=save_frames, resume=resume
-    ) as capture:
-        result, sim, _ = mobile_scan_sim(config, **capture)
-    return finish_run("mobile-scan", result, sim, config, out_dir)
+    return _run("mobile", config, out_dir, save_frames, resume)
 
 
 # --------------------------------------------------------------------------------------------
@@ -653,12 +646,8 @@ def run_mobile_scan(
 # --------------------------------------------------------------------------------------------
 
 
-def metrics_table(
-    metrics: dict[str, Any], scene: str, variant_kind: str = "run", variant: str = ""
-):
-    """A run's (or a study variant's) metrics as long-form rows
-    (:func:`labkit.results.metrics_rows`)."""
-    return results.metrics_rows(metrics, scene, variant_kind, variant)
+#: a run's (or a study variant's) metrics as long-form rows
+metrics_table = results.metrics_rows
 
 
 def wide(table, keys: Sequence[str] | None = None):
@@ -802,59 +791,55 @@ ROOM_STEP_KEYS = (
 )
 
 
-def _room_variant(key: str, cfg: dict[str, Any], truth, columns, kind: str, label: str):
-    """One variant of a room-scene study, scanned (``key`` "step_deg": the room scan;
-    "stops": the mobile scan) and measured against ``truth`` (a job of :func:`_room_study`;
-    runs in a worker process unless a scan is reused)."""
-    mobile = key == "stops"
+def _room_variant(mobile: bool, cfg: dict[str, Any], truth, columns, kind: str, label: str):
+    """One variant of a room-scene study (the mobile scan when ``mobile``, else the room scan),
+    scanned and measured against ``truth`` (a job of :func:`_room_study`; runs in a worker
+    process unless a scan is reused)."""
     scene = scenes.room(int(cfg.get("scene_seed", 0)))
-    result, _, _ = (mobile_scan_sim if mobile else room_scan_sim)(cfg, scene)
-    return _measure_room_variant(result, key, cfg, scene, truth, columns, kind, label)
+    result, _, _ = scan_sim("mobile" if mobile else "room", cfg, scene)
+    return _measure_room_variant(result, mobile, cfg, scene, truth, columns, kind, label)
 
 
-def _measure_room_variant(result, key, cfg, scene, truth, columns, kind, label):
-    m = (mobile_metrics if key == "stops" else room_metrics)(result, scene, cfg, truth)
+def _measure_room_variant(result, mobile, cfg, scene, truth, columns, kind, label):
+    m = (mobile_metrics if mobile else room_metrics)(result, scene, cfg, truth)
     m = {k: v for k, v in m.items() if k in columns}
     return metrics_table(m, _scene_name(cfg, "room"), kind, label)
 
 
 def _room_study(
     config: dict[str, Any],
-    key: str,
-    values: Sequence[Any],
+    variants: Sequence[tuple[str, dict[str, Any]]],
     *,
+    mobile: bool,
     reuse: Sequence[scans.ScanResult],
     columns: Sequence[str],
     kind: str,
-    label: Callable[[Any], str],
     workers: int | None = None,
 ):
-    """One room-scene study: the scan (``key`` = ``"step_deg"``: the room scan; ``"stops"``:
-    the mobile scan) once per value of ``key``, without meshing, measured against the room's
-    truth (built once); a scan in ``reuse`` with a value's set-up and parameters is measured
-    instead of scanning again, the others run on ``workers`` processes
-    (:func:`labkit.parallel.map_jobs`). Returns the long table (variant_kind ``kind``, variant
-    ``label(value)``)."""
+    """One room-scene study: the scan (the mobile scan when ``mobile``, else the room scan)
+    once per ``(label, config)`` variant, measured against the room's truth (built once); a
+    scan in ``reuse`` with a variant's set-up and parameters is measured instead of scanning
+    again, the others run on ``workers`` processes (:func:`labkit.parallel.map_jobs`).
+    Returns the long table (variant_kind ``kind``, variant the label)."""
     import pandas as pd
 
-    params_cls = MobileScanParams if key == "stops" else RoomScanParams
+    params_cls = MobileScanParams if mobile else RoomScanParams
     scene = scenes.room(int(config.get("scene_seed", 0)))
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     tables: dict[int, Any] = {}
     jobs, slots = [], []
-    for i, value in enumerate(values):
-        cfg = {**config, key: value, "mesh": False}
+    for i, (label, cfg) in enumerate(variants):
         params = params_cls.from_config(cfg)
         result = next((r for r in reuse if _reusable(r, params, cfg)), None)
-        row = (key, cfg, truth, tuple(columns), kind, label(value))
+        job = (mobile, cfg, truth, tuple(columns), kind, label)
         if result is None:
-            jobs.append(row)
+            jobs.append(job)
             slots.append(i)
         else:
-            tables[i] = _measure_room_variant(result, *row[:1], cfg, scene, *row[2:])
+            tables[i] = _measure_room_variant(result, mobile, cfg, scene, *job[2:])
     for i, table in zip(slots, map_jobs(_room_variant, jobs, workers), strict=True):
         tables[i] = table
-    return pd.concat([tables[i] for i in range(len(values))], ignore_index=True)
+    return pd.concat([tables[i] for i in range(len(variants))], ignore_index=True)
 
 
 def room_step_study(
@@ -875,15 +860,21 @@ def room_step_study(
     -------
     the long table (``long=True``; variant_kind "pan_step") or its :func:`wide` form
     """
+    variants = [
+        (
+            f"{step:g} deg ({int(round(360 / step))} views)",
+            {**config, "step_deg": step, "mesh": False},
+        )
+        for step in steps
+    ]
     table = _room_study(
         config,
-        "step_deg",
-        steps,
+        variants,
+        mobile=False,
         reuse=reuse,
         workers=workers,
         columns=ROOM_STEP_KEYS,
         kind="pan_step",
-        label=lambda step: f"{step:g} deg ({int(round(360 / step))} views)",
     )
     return table if long else wide(table, ROOM_STEP_KEYS)
 
@@ -919,15 +910,17 @@ def static_vs_mobile(
     -------
     the long table (``long=True``; variant_kind "stops") or its :func:`wide` form
     """
+    variants = [
+        (_stops_label(stops), {**config, "stops": stops, "mesh": False}) for stops in stops_list
+    ]
     table = _room_study(
         config,
-        "stops",
-        stops_list,
+        variants,
+        mobile=True,
         reuse=reuse,
         workers=workers,
         columns=STATIC_MOBILE_KEYS,
         kind="stops",
-        label=_stops_label,
     )
     return table if long else wide(table, STATIC_MOBILE_KEYS)
 
@@ -963,19 +956,6 @@ DRIFT_VARIANTS = {
 }
 
 
-def _drift_variant(label: str, cfg: dict[str, Any], truth):
-    """One registration variant of the drift study, scanned and measured (a job of
-    :func:`drift_study`)."""
-    scene = scenes.room(int(cfg.get("scene_seed", 0)))
-    result, _, _ = mobile_scan_sim(cfg, scene)
-    return _measure_drift_variant(result, label, cfg, scene, truth)
-
-
-def _measure_drift_variant(result, label, cfg, scene, truth):
-    m = {k: v for k, v in mobile_metrics(result, scene, cfg, truth).items() if k in DRIFT_KEYS}
-    return metrics_table(m, _scene_name(cfg, "room"), "registration", label)
-
-
 def drift_study(
     config: dict[str, Any],
     *,
@@ -993,7 +973,6 @@ def drift_study(
     -------
     the long table (``long=True``; variant_kind "registration") or its :func:`wide` form
     """
-    import pandas as pd
 
     base = {
         **config,
@@ -1001,21 +980,16 @@ def drift_study(
         "mesh": False,
         "start": list(config["drift_start"]),
     }
-    scene = scenes.room(int(config.get("scene_seed", 0)))
-    truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    tables: dict[str, Any] = {}
-    jobs = []
-    for label, over in DRIFT_VARIANTS.items():
-        cfg = {**base, **over}
-        params = MobileScanParams.from_config(cfg)
-        result = next((r for r in reuse if _reusable(r, params, cfg)), None)
-        if result is None:
-            jobs.append((label, cfg, truth))
-        else:
-            tables[label] = _measure_drift_variant(result, label, cfg, scene, truth)
-    for job, table in zip(jobs, map_jobs(_drift_variant, jobs, workers), strict=True):
-        tables[job[0]] = table
-    table = pd.concat([tables[label] for label in DRIFT_VARIANTS], ignore_index=True)
+    variants = [(label, {**base, **over}) for label, over in DRIFT_VARIANTS.items()]
+    table = _room_study(
+        config,
+        variants,
+        mobile=True,
+        reuse=reuse,
+        workers=workers,
+        columns=DRIFT_KEYS,
+        kind="registration",
+    )
     return table if long else wide(table, DRIFT_KEYS)
 
 
