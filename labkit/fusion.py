@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from collections.abc import Iterable
@@ -9,11 +10,13 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, invert
+from labkit.camera import Frame, Intrinsics, invert, pixel_rays
 from labkit.errors import ConfigError
 
 __all__ = [
     "fuse_point_clouds",
+    "registration_cloud",
+    "downsample",
     "merge_clouds",
     "TsdfVolume",
     "tsdf_fuse",
@@ -71,6 +74,118 @@ def merge_clouds(clouds: Iterable[Any], voxel_m: float | None = None):
     return merged.voxel_down_sample(voxel_m) if voxel_m else merged
 
 
+#: grazing limit of :func:`registration_cloud`: a point whose surface normal is more than
+#: 80 deg from its viewing ray is left out (the noisiest depth, and what a depth jump at an
+#: occlusion edge, a "flying pixel", looks like)
+GRAZING_LIMIT_DEG = 80.0
+
+
+@functools.lru_cache(maxsize=16)
+def _block_rays(intrinsics: Intrinsics, k: int) -> np.ndarray:
+    """Mean normalised ray of each ``k x k`` pixel block, (H // k, W // k, 2), read-only."""
+    rays = pixel_rays(intrinsics, 1)
+    h, w = intrinsics.height // k * k, intrinsics.width // k * k
+    out = rays[:h, :w].reshape(h // k, k, w // k, k, 2).mean(axis=(1, 3))
+    out.setflags(write=False)
+    return out
+
+
+def registration_block(frame: Frame, voxel_m: float, depth_max_m: float | None) -> int:
+    """Pixel block edge ``k`` of :func:`registration_cloud`: the largest whose footprint at
+    the frame's median depth (``k * z / fx``) is at most ``voxel_m``, so that a voxel still
+    gets a sample at that depth, and at least 1."""
+    z = frame.depth[::8, ::8]
+    z = z[(z > 0) & (z <= (depth_max_m or np.inf))]
+    if len(z) == 0:
+        return 1
+    return max(1, int(voxel_m * frame.intrinsics.fx / float(np.median(z))))
+
+
+def registration_cloud(
+    frame: Frame,
+    *,
+    voxel_m: float,
+    depth_max_m: float | None = None,
+    block: int | None = None,
+    T_world_cam: np.ndarray | None = None,
+):
+    """A frame's cloud for registration, at the ICP's scale, in one pass over the image.
+
+    The depth map is averaged over ``block x block`` pixel blocks (only blocks whose pixels
+    are all valid and within ``depth_max_m``; ``block=None``: :func:`registration_block`),
+    which lowers the sensor noise by the block's width; each block's normal is the cross
+    product of its neighbours' differences (a vertex map's normal, as in KinectFusion),
+    oriented towards the camera; points seen at more than :data:`GRAZING_LIMIT_DEG` from
+    their normal are left out (grazing surfaces and flying pixels at depth edges, so no
+    statistical outlier removal is needed); then the cloud is moved to the world
+    (``T_world_cam``, default the frame's pose) and averaged on a ``voxel_m`` grid
+    (:func:`downsample`).
+
+    Returns
+    -------
+    open3d.geometry.PointCloud with unit normals (world frame, metres), no colours
+    """
+    if not voxel_m > 0:
+        raise ConfigError(f"registration_cloud voxel_m={voxel_m!r}: a positive length (m)")
+    k = registration_block(frame, voxel_m, depth_max_m) if block is None else int(block)
+    if k < 1:
+        raise ConfigError(f"registration_cloud block={block!r}: a pixel count >= 1")
+    intr = frame.intrinsics
+    h, w = intr.height // k * k, intr.width // k * k
+    blk = frame.depth[:h, :w].reshape(h // k, k, w // k, k)
+    valid = (blk > 0) & (blk <= (depth_max_m or np.inf))
+    full = valid.all(axis=(1, 3))
+    z = np.where(full, blk.mean(axis=(1, 3), dtype=np.float64), 0.0)
+    rays = _block_rays(intr, k)
+    V = np.concatenate([rays * z[..., None], z[..., None]], axis=-1)
+    n = np.cross(V[1:-1, 2:] - V[1:-1, :-2], V[2:, 1:-1] - V[:-2, 1:-1])
+    zc = z[1:-1, 1:-1]
+    ok = (zc > 0) & (z[1:-1, 2:] > 0) & (z[1:-1, :-2] > 0) & (z[2:, 1:-1] > 0) & (z[:-2, 1:-1] > 0)
+    P, N = V[1:-1, 1:-1][ok], n[ok]
+    N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
+    cos = np.einsum("ij,ij->i", N, P) / np.linalg.norm(P, axis=1)
+    N[cos > 0] *= -1  # towards the camera
+    keep = np.abs(cos) >= math.cos(math.radians(GRAZING_LIMIT_DEG))
+    P, N = P[keep], N[keep]
+    T = frame.T_world_cam if T_world_cam is None else np.asarray(T_world_cam, np.float64)
+    return downsample(P @ T[:3, :3].T + T[:3, 3], voxel_m, N @ T[:3, :3].T)
+
+
+def downsample(points, voxel_m: float, normals=None):
+    """Average points (and normals, re-normalised) per ``voxel_m`` voxel of a grid anchored
+    at the origin; ``points`` an (N, 3) array or an Open3D cloud (its normals used).
+
+    Returns
+    -------
+    open3d.geometry.PointCloud (with normals when there were any)
+    """
+    import open3d as o3d
+
+    if hasattr(points, "points"):
+        normals = np.asarray(points.normals) if points.has_normals() else None
+        points = np.asarray(points.points)
+    P = np.asarray(points, dtype=np.float64)
+    out = o3d.geometry.PointCloud()
+    if len(P) == 0:
+        return out
+    key = np.floor(P / voxel_m).astype(np.int64)
+    key -= key.min(axis=0)
+    span = key.max(axis=0) + 1
+    flat = (key[:, 0] * span[1] + key[:, 1]) * span[2] + key[:, 2]
+    _, inv, count = np.unique(flat, return_inverse=True, return_counts=True)
+    inv = inv.ravel()
+
+    def mean(a):
+        return np.stack([np.bincount(inv, a[:, j], len(count)) for j in range(3)], axis=1)
+
+    out.points = o3d.utility.Vector3dVector(mean(P) / count[:, None])
+    if normals is not None:
+        Nv = mean(np.asarray(normals, dtype=np.float64))
+        Nv /= np.maximum(np.linalg.norm(Nv, axis=1, keepdims=True), 1e-300)
+        out.normals = o3d.utility.Vector3dVector(Nv)
+    return out
+
+
 def _tensor_device(device: str | None):
     """Open3D device: ``None`` / ``"auto"`` picks ``CUDA:0`` when this Open3D build has CUDA
     and a GPU is visible, else ``CPU:0``."""
@@ -84,6 +199,23 @@ def _tensor_device(device: str | None):
             "'auto') or install a CUDA build of Open3D on a machine with a GPU"
         )
     return o3d.core.Device(str(device).upper().replace("CPU", "CPU:0").replace(":0:0", ":0"))
+
+
+#: surface a TSDF volume is sized for from the start (m^2): a 4 x 4 x 2.5 m room's walls,
+#: floor and ceiling (72 m^2) and its furniture
+TSDF_SURFACE_M2 = 80.0
+#: the most memory a TSDF volume allocates up front (MB)
+TSDF_PREALLOC_MB = 512
+
+
+def tsdf_block_count(voxel_m: float, block_resolution: int = 16) -> int:
+    """Initial block capacity of a :class:`TsdfVolume` for :data:`TSDF_SURFACE_M2` of
+    surface: twice the blocks that tile it (a surface crosses block faces, and the
+    truncation band is thick), at least 1000 and at most what :data:`TSDF_PREALLOC_MB`
+    holds (voxels of 20 bytes: TSDF, weight, colour), beyond which the map grows."""
+    edge = voxel_m * block_resolution
+    cap = TSDF_PREALLOC_MB * 1e6 / (20 * block_resolution**3)
+    return int(max(1000, min(cap, math.ceil(2 * TSDF_SURFACE_M2 / edge**2))))
 
 
 class TsdfVolume:
@@ -102,10 +234,13 @@ class TsdfVolume:
         Depth beyond this is not integrated.
     block_resolution : int
         Voxels per block edge (16: blocks of 16^3 voxels).
-    block_count : int
-        Initial capacity of the block hash map; it grows when exceeded. Each block holds
-        ``block_resolution^3`` voxels allocated up front (1000 blocks of 16^3 voxels with
-        colour: 82 MB), so a large initial count costs memory and seconds for nothing.
+    block_count : int or None
+        Initial capacity of the block hash map; it grows when exceeded, but a grown map
+        integrates about 2.5x slower on Open3D 0.20's CPU (measured: 31 against 12 ms per
+        640x480 frame), so the capacity should hold the scene from the start. Each block
+        holds ``block_resolution^3`` voxels allocated up front (1000 blocks of 16^3 voxels
+        with colour: 82 MB). None: room for :data:`TSDF_SURFACE_M2` of surface
+        (:func:`tsdf_block_count`).
     device : "auto", "cpu" or "cuda:0"
         Where the volume lives; "auto" takes the GPU when Open3D has CUDA and one is visible.
     color : bool
@@ -124,7 +259,7 @@ class TsdfVolume:
         trunc_voxels: float = 4.0,
         depth_max_m: float = 6.0,
         block_resolution: int = 16,
-        block_count: int = 1000,
+        block_count: int | None = None,
         device: str | None = "auto",
         color: bool = True,
     ):
@@ -152,7 +287,11 @@ class TsdfVolume:
             attr_channels=channels,
             voxel_size=self.voxel_m,
             block_resolution=int(block_resolution),
-            block_count=int(block_count),
+            block_count=int(
+                tsdf_block_count(self.voxel_m, int(block_resolution))
+                if block_count is None
+                else block_count
+            ),
             device=self.device,
         )
         self.frames_integrated = 0
@@ -212,6 +351,7 @@ class TsdfVolume:
                 f"{min_observations}): check the poses, depth_max_m={self.depth_max_m} and "
                 "that depth is in metres"
             )
+        mesh = canonical_mesh(mesh)
         mesh.compute_vertex_normals()
         return mesh
 
@@ -231,6 +371,47 @@ class TsdfVolume:
     def n_blocks(self) -> int:
         """Allocated voxel blocks (memory grows with these)."""
         return int(self._grid.hashmap().size())
+
+
+def canonical_mesh(mesh):
+    """The same triangle mesh in an order that depends only on its geometry: vertices sorted
+    by (x, y, z) with coincident ones merged (their colours averaged), each triangle started
+    at its smallest index (its orientation kept) and the triangles sorted.
+
+    Open3D's TSDF extraction is multi-threaded: its blocks, and so its vertices and
+    triangles, come out in a different order from run to run, which changes the points
+    sampled on the mesh and the last digits of every sum over it. After this, the same
+    volume gives the same arrays. Normals are dropped (recompute them).
+    """
+    import open3d as o3d
+
+    V = np.asarray(mesh.vertices)
+    F = np.asarray(mesh.triangles)
+    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+    Vs = V[order]
+    new = np.r_[True, np.any(Vs[1:] != Vs[:-1], axis=1)]
+    group = np.cumsum(new) - 1
+    index = np.empty(len(V), dtype=np.int64)
+    index[order] = group
+    F = index[F]
+    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
+    first = np.argmin(F, axis=1)
+    F = np.take_along_axis(F, (first[:, None] + np.arange(3)) % 3, axis=1)
+    n = np.int64(max(len(Vs), 1))
+    if n < 2_000_000:  # one int64 key per triangle: n^3 < 2^63
+        F = F[np.argsort((F[:, 0] * n + F[:, 1]) * n + F[:, 2])]
+    else:
+        F = F[np.lexsort((F[:, 2], F[:, 1], F[:, 0]))]
+    out = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(Vs[new]), o3d.utility.Vector3iVector(F.astype(np.int32))
+    )
+    if mesh.has_vertex_colors():
+        C = np.asarray(mesh.vertex_colors)[order]
+        count = np.bincount(group)
+        out.vertex_colors = o3d.utility.Vector3dVector(
+            np.stack([np.bincount(group, C[:, j]) for j in range(3)], axis=1) / count[:, None]
+        )
+    return out
 
 
 def tsdf_fuse(

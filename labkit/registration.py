@@ -347,6 +347,7 @@ def refine_schedule(
     max_correction_deg: float | None = None,
     max_rmse_m: float | None = None,
     information: bool = False,
+    fitness_level: int = -1,
     label: str = "",
 ) -> IcpResult:
     """Gated point-to-plane ICP at one resolution with shrinking correspondence distances.
@@ -356,11 +357,13 @@ def refine_schedule(
     list of ``(threshold_m, iterations)`` run coarse to fine, each level starting from the
     previous one's pose and stopping early when Open3D's convergence criteria are met.
 
-    The gates apply to the finest level: ``fitness >= min_fitness``, ``inlier_rmse <=
-    max_rmse_m`` and the correction against ``init`` within ``max_correction_m`` /
-    ``max_correction_deg``. A rejected refinement is logged and ``init`` kept. With
-    ``information=True`` the 6x6 information matrix of the final pose is computed (at the
-    finest threshold), for pose-graph edges.
+    The gates apply to the finest level: ``fitness >= min_fitness`` (at the level
+    ``fitness_level`` instead when given, e.g. 0: the coarsest threshold's, where the
+    fitness says whether the clouds overlap rather than how fine the sampling is),
+    ``inlier_rmse <= max_rmse_m`` and the correction against ``init`` within
+    ``max_correction_m`` / ``max_correction_deg``. A rejected refinement is logged and
+    ``init`` kept. With ``information=True`` the 6x6 information matrix of the final pose
+    is computed (at the finest threshold), for pose-graph edges.
     """
     import open3d as o3d
 
@@ -372,7 +375,7 @@ def refine_schedule(
         return IcpResult(init, init, 0.0, float("inf"), False, "empty cloud")
     if not target.has_normals():
         raise ConfigError("refine_schedule: the target cloud needs normals (estimate them once)")
-    current, res = init, None
+    current, res, fitness = init, None, []
     for thr, iters in schedule:
         if thr <= 0 or iters < 1:
             raise ConfigError(f"schedule level ({thr}, {iters}): threshold > 0, iterations >= 1")
@@ -385,9 +388,10 @@ def refine_schedule(
             reg.ICPConvergenceCriteria(1e-6, 1e-6, int(iters)),
         )
         current = np.array(res.transformation, dtype=np.float64)  # a copy, not a view
+        fitness.append(float(res.fitness))
     dt, dr = correction_size(init, current)
     reason = _gate(
-        res.fitness,
+        fitness[fitness_level],
         dt,
         dr,
         min_fitness=min_fitness,

@@ -45,8 +45,8 @@ __all__ = [
     "room_metrics",
     "mobile_metrics",
     "room_mesh_metrics",
-    "mesh_methods",
-    "mesh_method_table",
+    "both_paths",
+    "path_table",
     "fragments",
     "plot_views",
     "render_clouds",
@@ -1002,54 +1002,79 @@ def variant_metrics(table, variant: str, prefix: str, keys: Sequence[str]) -> di
     return {f"{prefix}.{k}": float(table.loc[variant, k]) for k in keys}
 
 
-#: The study's meshing (Poisson) first, then the alternative; column labels of the table.
-MESH_METHOD_LABELS = {"poisson": "poisson (the study's)", "tsdf": "tsdf"}
+#: the two processing paths of a room or mobile scan (``mesh_method``), the study's first;
+#: the column labels of :func:`path_table`
+PATH_LABELS = {"poisson": "the study's path (Poisson)", "tsdf": "labkit (TSDF)"}
 
 
-def mesh_methods(result: scans.ScanResult, config: dict[str, Any]) -> dict[str, scans.ScanResult]:
-    """One scan meshed by every method of :data:`labkit.scans.MESH_METHODS`, by re-meshing
-    its captured frames at their final poses (:func:`labkit.scans.remesh`) rather than
-    scanning again; the method that made ``result.mesh`` keeps ``result`` itself. Meshing
-    settings (Poisson depth, TSDF voxel and truncation, depth_max_m) come from ``config``."""
-    keys = (
-        "poisson_depth",
-        "density_quantile",
-        "smooth_iterations",
-        "tsdf_voxel_m",
-        "tsdf_trunc_voxels",
-        "depth_max_m",
-    )
-    kw = {k: config[k] for k in keys if k in config}
-    return {
-        method: result if result.mesh_method == method else scans.remesh(result, method, **kw)
-        for method in scans.MESH_METHODS
-    }
+def both_paths(
+    result: scans.ScanResult, experiment: str, config: dict[str, Any], scene=None
+) -> dict[str, scans.ScanResult]:
+    """One simulated room or mobile scan processed by both paths (:data:`PATH_LABELS`):
+    labkit's (``mesh_method="tsdf"``: registration clouds, TSDF) and the study's
+    (``"poisson"``: full clouds, outlier removal, fused normals, screened Poisson). The path
+    that made ``result`` keeps it; the other replays ``result.frames`` on a fresh simulated
+    rig of ``config`` (the scene ``scene`` when given) with ``result``'s own parameters but
+    the other ``mesh_method``, so both process the same frames and nothing is rendered
+    again."""
+    if experiment not in ("room", "mobile") or result.params is None:
+        raise ConfigError(f"both_paths: a room or mobile scan, not {experiment!r}")
+    out = {}
+    for method in PATH_LABELS:
+        if method == result.params.mesh_method:
+            out[method] = result
+            continue
+        sim = globals()[_RIG_MAKERS[experiment]](config, scene)
+        with sim:
+            out[method] = run_scan(
+                sim,
+                experiment,
+                config,
+                params=result.params.replace(mesh_method=method),
+                replay=list(result.frames),
+            )
+    return out
 
 
-def mesh_method_table(
-    results: dict[str, scans.ScanResult], scene, config: dict[str, Any], truth=None
+#: the rows of :func:`path_table`
+PATH_ROWS = (
+    "accuracy_mm",
+    "completeness_pct",
+    "voxel_gap_pct",
+    "mesh_accuracy_mm",
+    "mesh_accuracy_median_mm",
+    "mesh_completeness_pct",
+    "mesh_fscore",
+    "mesh_triangles",
+    "wall_rms_mm",
+    "wall_rms_fit_mm",
+    "seam_mm",
+    "drift_registered_mm_per_2m",
+    "pose_err_final_mm",
+    "time_processing_clouds_s",
+    "time_processing_sector_icp_s",
+    "time_processing_icp_s",
+    "time_processing_fusion_s",
+    "time_processing_mesh_s",
+    "time_processing_s",
+)
+
+
+def path_table(
+    results: dict[str, scans.ScanResult], experiment: str, scene, config: dict[str, Any], truth=None
 ):
-    """The mesh metrics of each method side by side (columns: "poisson (the study's)",
-    "tsdf"; rows: mesh accuracy, completeness, F-score at ``tau_mm``, triangles, wall RMS to
-    the true and to a fitted plane, meshing time), measured as :func:`room_metrics` (or
-    :func:`mobile_metrics`) measures the scan's own mesh (:func:`room_mesh_metrics`)."""
+    """The metrics of each path of :func:`both_paths` side by side (columns
+    :data:`PATH_LABELS`, rows :data:`PATH_ROWS` that either path has), each measured as
+    :func:`room_metrics` (:func:`mobile_metrics` for the mobile scan) measures a scan."""
     import pandas as pd
 
     if truth is None:
         truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    rows = (
-        "mesh_accuracy_mm",
-        "mesh_accuracy_median_mm",
-        "mesh_completeness_pct",
-        "mesh_fscore",
-        "mesh_triangles",
-        "wall_rms_mm",
-        "wall_rms_fit_mm",
-        "time_processing_mesh_s",
+    measure = mobile_metrics if experiment == "mobile" else room_metrics
+    cols = {
+        PATH_LABELS[method]: measure(res, scene, config, truth) for method, res in results.items()
+    }
+    rows = [k for k in PATH_ROWS if any(k in c for c in cols.values())]
+    return pd.DataFrame(
+        {label: {k: c.get(k, float("nan")) for k in rows} for label, c in cols.items()}
     )
-    gt_mesh = scene.mesh()
-    cols = {}
-    for method, res in results.items():
-        m = room_mesh_metrics(res, scene, config, truth, gt_mesh) | _times(res)
-        cols[MESH_METHOD_LABELS.get(method, method)] = {k: m.get(k, float("nan")) for k in rows}
-    return pd.DataFrame(cols)

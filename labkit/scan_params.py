@@ -173,11 +173,13 @@ class FigureScanParams(ScanParams):
 @dataclasses.dataclass(frozen=True)
 class PanCloudParams:
     """Per-view clouds of a room-scale pan and the normals of their fusion (the room and
-    mobile scans): depth cut ``depth_max_m``, pixel ``stride``, voxel ``voxel_m``, outlier
-    removal ``sor_neighbors`` / ``sor_std_ratio``, normals ``normals_radius_m`` /
-    ``normals_max_nn``."""
+    mobile scans): depth cut ``depth_max_m``; the study's clouds (``mesh_method="poisson"``):
+    pixel ``stride``, voxel ``voxel_m``, outlier removal ``sor_neighbors`` /
+    ``sor_std_ratio``, normals of the fused cloud ``normals_radius_m`` / ``normals_max_nn``;
+    labkit's registration clouds (``"tsdf"``): voxel ``registration_voxel_m``."""
 
     depth_max_m: float
+    registration_voxel_m: float
     stride: int
     voxel_m: float
     sor_neighbors: int

@@ -24,7 +24,7 @@ Parameters come from one frozen dataclass per procedure (:mod:`labkit.scan_param
 from the experiment's TOML, which is their one source of defaults; keywords override single
 values with ``--set``'s type checks. The room and mobile scans mesh by the study's screened
 Poisson of the fused cloud (``mesh_method="poisson"``) or by a TSDF volume of the frames at
-their final poses (``"tsdf"``, :func:`tsdf_mesh`); :func:`remesh` meshes a finished scan the
+their final poses (``"tsdf"``, :func:`tsdf_volume`); :func:`remesh` meshes a finished scan the
 other way without scanning again. The same calls drive the simulator
 (:class:`labkit.devices.sim.SimRig`), a playback camera with emulated serial devices, or the
 real rig: the procedures only use the :mod:`labkit.devices.base` protocols.
@@ -33,6 +33,7 @@ real rig: the procedures only use the :mod:`labkit.devices.base` protocols.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 import math
 import time
@@ -79,7 +80,9 @@ __all__ = [
     "mesh_cloud",
     "MESH_METHODS",
     "check_mesh_options",
-    "tsdf_mesh",
+    "tsdf_volume",
+    "fuse_and_mesh",
+    "view_clouds",
     "scan_mesh",
     "remesh",
     "room_scan",
@@ -220,8 +223,18 @@ def _settle(servo: Any, settle_s: float) -> None:
         time.sleep(settle_s)
 
 
-def _ground_truth(camera: Any):
-    return camera.ground_truth() if hasattr(camera, "ground_truth") else None
+@dataclasses.dataclass(frozen=True)
+class PoseTruth:
+    """What a scan keeps of a simulated frame's ground truth: its true camera pose (the
+    renderer's arrays, several MB a frame, are not kept)."""
+
+    T_world_cam: np.ndarray
+
+
+def _ground_truth(camera: Any) -> PoseTruth | None:
+    if not hasattr(camera, "ground_truth"):
+        return None
+    return PoseTruth(np.array(camera.ground_truth().T_world_cam, dtype=np.float64))
 
 
 # --------------------------------------------------------------------------------------------
@@ -370,6 +383,29 @@ def pan_clouds(
     return out
 
 
+def view_clouds(frames: list[Frame], p: RoomScanParams | MobileScanParams) -> list[Any]:
+    """The per-view clouds of a room or mobile scan's pan: labkit's registration clouds at
+    ``registration_voxel_m`` (:func:`labkit.fusion.registration_cloud`: one pass over the
+    image, normals from the pixel grid, no outlier removal) when the mesh is a TSDF
+    (``mesh_method="tsdf"``: the surface comes from the frames, the clouds only register
+    them), else the study's full clouds (:func:`pan_clouds`)."""
+    if p.mesh_method == "tsdf":
+        return [
+            fusion.registration_cloud(f, voxel_m=p.registration_voxel_m, depth_max_m=p.depth_max_m)
+            for f in frames
+        ]
+    return pan_clouds(frames, **_pan_cloud_kw(p))
+
+
+def _sector_voxels(p: RoomScanParams | MobileScanParams) -> dict[str, Any]:
+    """The sector ICP's resolution: the study's clouds are both down-sampled to
+    ``icp_voxel_m``; labkit's registration clouds are the target as they are (with their
+    normals) and only the source is down-sampled to ``icp_voxel_m``."""
+    if p.mesh_method == "tsdf":
+        return {"voxel_m": None, "source_voxel_m": p.icp_voxel_m}
+    return {"voxel_m": p.icp_voxel_m}
+
+
 def _pan_cloud_kw(p: PanCloudParams) -> dict[str, Any]:
     """:func:`pan_clouds`' keywords from a scan's parameters."""
     return dict(
@@ -386,12 +422,17 @@ def _pan_cloud_kw(p: PanCloudParams) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------------
 
 
-def _icp_pair(source, target, voxel_m: float | None, **refine_kw) -> registration.IcpResult:
+def _icp_pair(
+    source, target, voxel_m: float | None, source_voxel_m: float | None = None, **refine_kw
+) -> registration.IcpResult:
     """Gated :func:`labkit.registration.refine` of ``source`` to ``target`` from the
-    identity, both voxel down-sampled to ``voxel_m`` when given (normals on the target)."""
+    identity, both voxel down-sampled to ``voxel_m`` when given (normals on the target, where
+    it has none), or only the source to ``source_voxel_m``."""
     if voxel_m:
         target = target.voxel_down_sample(voxel_m)
         source = source.voxel_down_sample(voxel_m)
+    elif source_voxel_m:
+        source = fusion.downsample(source, source_voxel_m)
     if not target.has_normals() and len(target.points):
         target.estimate_normals()
     return registration.refine(source, target, np.eye(4), **refine_kw)
@@ -421,6 +462,7 @@ def register_sequential(
     method: str = "point_to_plane",
     against: str = "accumulated",
     voxel_m: float | None = None,
+    source_voxel_m: float | None = None,
     yaw_pivot: Sequence[float] | None = None,
     close_loop: bool = False,
 ) -> tuple[list[np.ndarray], list[registration.IcpResult]]:
@@ -446,6 +488,7 @@ def register_sequential(
     if against not in ("accumulated", "previous"):
         raise ConfigError(f"against={against!r}: use 'accumulated' or 'previous'")
     gate = dict(
+        source_voxel_m=source_voxel_m,
         threshold_m=threshold_m,
         max_iterations=max_iterations,
         method=method,
@@ -641,40 +684,6 @@ def check_mesh_options(mesh_method: str, tsdf_voxel_m: float, tsdf_trunc_voxels:
     return mesh_method
 
 
-def tsdf_mesh(
-    frames: Sequence[Frame],
-    poses: np.ndarray,
-    *,
-    voxel_m: float,
-    trunc_voxels: float,
-    depth_max_m: float,
-    min_observations: int = 1,
-    device: str | None = "auto",
-):
-    """Integrate every frame at its final world pose into a :class:`labkit.fusion.TsdfVolume`
-    (depth beyond ``depth_max_m`` left out) and extract the mesh once.
-
-    Parameters
-    ----------
-    frames : the captured frames (their own ``T_world_cam`` is ignored)
-    poses : (N, 4, 4) float, ``T_world_cam`` per frame after every refinement
-    voxel_m : float, metres; trunc_voxels : truncation distance in voxels
-
-    Returns
-    -------
-    open3d.geometry.TriangleMesh (metres, world frame) with vertex colours and normals
-    """
-    poses = np.asarray(poses, dtype=np.float64)
-    if poses.shape != (len(frames), 4, 4):
-        raise ConfigError(f"tsdf_mesh: poses {poses.shape} for {len(frames)} frames")
-    volume = fusion.TsdfVolume(
-        voxel_m, trunc_voxels=trunc_voxels, depth_max_m=depth_max_m, device=device
-    )
-    for frame, T in zip(frames, poses, strict=True):
-        volume.integrate(frame, T)
-    return volume.mesh(min_observations=min_observations)
-
-
 def scan_mesh(
     params: RoomScanParams | MobileScanParams, fused, frames, poses, method: str | None = None
 ):
@@ -682,13 +691,7 @@ def scan_mesh(
     Poisson of the fused cloud, or the TSDF of the frames at ``poses``."""
     method = method or params.mesh_method
     if method == "tsdf":
-        return tsdf_mesh(
-            frames,
-            poses,
-            voxel_m=params.tsdf_voxel_m,
-            trunc_voxels=params.tsdf_trunc_voxels,
-            depth_max_m=params.depth_max_m,
-        )
+        return tsdf_volume(frames, poses, params).mesh()
     return poisson_mesh(
         fused,
         depth=params.poisson_depth,
@@ -697,22 +700,72 @@ def scan_mesh(
     )
 
 
-def _timed_mesh(params, timer: Timer, fused, frames, poses):
-    """:func:`scan_mesh`, timed as "mesh"; None when ``params.mesh`` is off."""
-    if not params.mesh:
-        return None
+def fuse_and_mesh(
+    p: RoomScanParams | MobileScanParams, timer: Timer, clouds, frames, poses, viewpoints
+):
+    """The surface of a room or mobile scan from its placed clouds and frames.
+
+    ``mesh_method="poisson"`` (the study's path): the clouds merged, down-sampled to
+    ``voxel_m`` and given normals towards the nearest of ``viewpoints`` (:func:`fuse`, timed
+    as "fusion"), then screened Poisson (timed as "mesh"). ``"tsdf"`` (labkit's): every frame
+    integrated at its final pose into one TSDF volume (timed as "fusion"), its zero level set
+    extracted once (timed as "mesh"); the fused cloud is the mesh's vertices.
+
+    Returns
+    -------
+    fused cloud, mesh (None when ``p.mesh`` is off)
+    """
+    if p.mesh_method == "tsdf":
+        with timer.stage("fusion"):
+            volume = tsdf_volume(frames, poses, p)
+        with timer.stage("mesh"):
+            mesh = volume.mesh()
+        fused = _vertex_cloud(mesh)
+        return fused, (mesh if p.mesh else None)
+    with timer.stage("fusion"):
+        fused = fuse(clouds, p.voxel_m, p.normals_radius_m, p.normals_max_nn, viewpoints)
+    if not p.mesh:
+        return fused, None
     with timer.stage("mesh"):
-        return scan_mesh(params, fused, frames, poses)
+        return fused, scan_mesh(p, fused, frames, poses)
+
+
+def _vertex_cloud(mesh):
+    """A mesh's vertices (with their colours and normals) as a point cloud."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(mesh.vertices)
+    pcd.colors = mesh.vertex_colors
+    pcd.normals = mesh.vertex_normals
+    return pcd
+
+
+def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | MobileScanParams):
+    """Every frame integrated at its final pose (``poses``) into a
+    :class:`labkit.fusion.TsdfVolume` of the scan's ``tsdf_voxel_m`` / ``tsdf_trunc_voxels``
+    / ``depth_max_m``."""
+    poses = np.asarray(poses, dtype=np.float64)
+    if poses.shape != (len(frames), 4, 4):
+        raise ConfigError(f"tsdf_volume: poses {poses.shape} for {len(frames)} frames")
+    volume = fusion.TsdfVolume(
+        p.tsdf_voxel_m, trunc_voxels=p.tsdf_trunc_voxels, depth_max_m=p.depth_max_m
+    )
+    for frame, T in zip(frames, poses, strict=True):
+        volume.integrate(frame, T)
+    return volume
 
 
 def remesh(result: ScanResult, mesh_method: str, **overrides: Any) -> ScanResult:
     """The same room or mobile scan meshed by ``mesh_method``, without scanning again.
 
-    Poisson meshes the fused cloud (``result.cloud``, as the scan does); the TSDF integrates
-    ``result.frames`` at ``result.poses`` (the final poses). Meshing settings are the scan's
-    own parameters (``result.params``) with ``overrides`` (e.g. ``tsdf_voxel_m=0.01``).
-    Returns a copy of ``result`` with the new mesh, ``mesh_method`` and "mesh" time;
-    everything else is shared.
+    The registration is the scan's own: every frame stays at its final pose
+    (``result.poses``). Poisson meshes the study's fused cloud: ``result.cloud`` when the scan
+    made one (``mesh_method="poisson"``), else the study's per-view clouds of the frames at
+    their final poses, fused (:func:`pan_clouds`, :func:`fuse`; timed as "fusion", and the
+    copy's ``cloud`` is that fused cloud); the TSDF integrates ``result.frames`` at
+    ``result.poses``. Meshing settings are the scan's own parameters (``result.params``) with
+    ``overrides`` (e.g. ``tsdf_voxel_m=0.01``). Returns a copy of ``result`` with the new
+    mesh, ``mesh_method`` and "mesh" time; everything else is shared.
     """
     if not isinstance(result.params, RoomScanParams | MobileScanParams):
         raise ConfigError("remesh: only a room or mobile scan (a ScanResult with its params)")
@@ -720,10 +773,26 @@ def remesh(result: ScanResult, mesh_method: str, **overrides: Any) -> ScanResult
     check_mesh_options(params.mesh_method, params.tsdf_voxel_m, params.tsdf_trunc_voxels)
     timer = Timer()
     timer.times = {k: v for k, v in result.timer.times.items() if k != "mesh"}
+    fused = result.cloud
+    if mesh_method == "poisson" and result.params.mesh_method != "poisson":
+        placed = [
+            dataclasses.replace(f, T_world_cam=T)
+            for f, T in zip(result.frames, result.poses, strict=True)
+        ]
+        timer.times.pop("fusion", None)
+        with timer.stage("fusion"):
+            clouds = pan_clouds(placed, **_pan_cloud_kw(params))
+            fused = fuse(
+                clouds,
+                params.voxel_m,
+                params.normals_radius_m,
+                params.normals_max_nn,
+                result.poses[:, :3, 3],
+            )
     with timer.stage("mesh"):
-        mesh = scan_mesh(params, result.cloud, result.frames, result.poses)
+        mesh = scan_mesh(params, fused, result.frames, result.poses)
     return dataclasses.replace(
-        result, mesh=mesh, mesh_method=mesh_method, timer=timer, params=params
+        result, cloud=fused, mesh=mesh, mesh_method=mesh_method, timer=timer, params=params
     )
 
 
@@ -875,7 +944,7 @@ def room_scan(
         max_correction_m=p.icp_max_correction_m,
         max_correction_deg=p.icp_max_correction_deg,
         against=p.icp_against,
-        voxel_m=p.icp_voxel_m,
+        **_sector_voxels(p),
         yaw_pivot=base[:3, 3],
         close_loop=p.icp_close_loop,
     )
@@ -886,7 +955,7 @@ def room_scan(
         stops=stops,
         step_deg=p.step_deg,
         settle_s=p.settle_s,
-        view_cloud=lambda frames: pan_clouds(frames, **_pan_cloud_kw(p)),
+        view_cloud=lambda frames: view_clouds(frames, p),
         refine=refine if p.icp else None,
         timer=timer,
         T_world_base=T_world_base,
@@ -895,16 +964,15 @@ def room_scan(
     )
     _check_replayed(queue, len(pano.frames))
     centre = np.asarray(pano.frames[0].T_world_cam)[:3, 3]
-    with timer.stage("fusion"):
-        fused = fuse(pano.clouds, p.voxel_m, p.normals_radius_m, p.normals_max_nn, [centre])
     poses = place_frames([pano], [pano.T_world_base])[0]
+    fused, mesh = fuse_and_mesh(p, timer, pano.clouds, pano.frames, poses, [centre])
     return _result(
         frames=pano.frames,
         truths=pano.truths,
         poses=poses,
         clouds=pano.clouds,
         fused=fused,
-        mesh=_timed_mesh(p, timer, fused, pano.frames, poses),
+        mesh=mesh,
         icp=pano.view_icp,
         notes=pano.notes,
         timer=timer,
@@ -992,7 +1060,7 @@ def acquire_stop(
         min_fitness=p.sector_icp_min_fitness,
         max_correction_deg=p.sector_icp_max_correction_deg,
         against="previous",
-        voxel_m=p.icp_voxel_m,
+        **_sector_voxels(p),
         yaw_pivot=(T_odo @ mount)[:3],
         close_loop=p.pan_stops * p.pan_step_deg >= 360.0 - 1e-6,
     )
@@ -1003,7 +1071,7 @@ def acquire_stop(
         stops=p.pan_stops,
         step_deg=p.pan_step_deg,
         settle_s=p.settle_s,
-        view_cloud=lambda frames: pan_clouds(frames, **_pan_cloud_kw(p)),
+        view_cloud=lambda frames: view_clouds(frames, p),
         refine=refine if p.sector_icp else None,
         timer=timer,
         T_world_base=T_odo,
@@ -1024,7 +1092,10 @@ def acquire_stop(
         for T, f in zip(pano.view_corrections, pano.frames, strict=True):
             f.meta["sector_correction"] = T.tolist()
     with timer.stage("clouds"):
-        pano.cloud = fusion.merge_clouds(pano.clouds, p.voxel_m)
+        if p.mesh_method == "tsdf":
+            pano.cloud = fusion.downsample(fusion.merge_clouds(pano.clouds), p.registration_voxel_m)
+        else:
+            pano.cloud = fusion.merge_clouds(pano.clouds, p.voxel_m)
     return pano
 
 
@@ -1081,9 +1152,7 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
     for s in range(n):
         distance += p.hop_m if s > 0 else 0.0
         uncertainty.append(_uncertainty(p, distance))
-    levels = icp_levels(
-        p.icp_voxel_m, p.icp_threshold_m, p.icp_iterations, p.icp_fine_levels, p.icp_fine_iterations
-    )
+    align = panorama_aligner(p)
     max_deg, pan_lever = _yaw_gate(p)
     corrections = [np.eye(4) for _ in range(n)]
     results: list[registration.IcpResult] = []
@@ -1101,12 +1170,10 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
         target = o3d.geometry.PointCloud()
         for j in range(s):
             target += o3d.geometry.PointCloud(panoramas[j].cloud).transform(corrections[j])
-        res = registration.refine_multiscale(
+        res = align(
             panoramas[s].cloud,
             target,
             corrections[s],
-            levels=levels,
-            min_fitness=p.icp_min_fitness,
             max_correction_m=3 * math.hypot(sigma, pan_lever),
             max_correction_deg=max_deg,
             label=f"stop {s}",
@@ -1124,8 +1191,8 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
             [pano.cloud for pano in panoramas],
             corrections,
             uncertainty,
-            levels,
-            min_fitness=p.icp_min_fitness,
+            align,
+            max_correspondence_m=p.icp_threshold_m,
             max_correction_m=p.pose_graph_max_correction_m,
             max_correction_deg=max_deg,
             notes=notes,
@@ -1133,22 +1200,59 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
     return PanoramaRegistration(corrections, final, results, invoked, uncertainty, notes)
 
 
+def panorama_aligner(p: MobileScanParams) -> Callable[..., registration.IcpResult]:
+    """The gated ICP that places one panorama's cloud on another's:
+    ``align(source, target, init, *, max_correction_m, max_correction_deg, label)``.
+
+    The study's path (``mesh_method="poisson"``): coarse-to-fine ICP (:func:`icp_levels`:
+    both clouds down-sampled again at each level, target normals estimated at each,
+    :func:`labkit.registration.refine_multiscale`). labkit's (``"tsdf"``): the clouds come
+    at ``registration_voxel_m`` with their normals; the source is down-sampled once to
+    ``icp_voxel_m`` and the same thresholds are run on these two clouds, coarse to fine,
+    each level stopping when converged (:func:`labkit.registration.refine_schedule`), none
+    finer than the target's point spacing; the fitness gate is the coarsest level's, as on
+    the study's path.
+    """
+    levels = icp_levels(
+        p.icp_voxel_m, p.icp_threshold_m, p.icp_iterations, p.icp_fine_levels, p.icp_fine_iterations
+    )
+    if p.mesh_method != "tsdf":
+        return functools.partial(
+            registration.refine_multiscale, levels=levels, min_fitness=p.icp_min_fitness
+        )
+    schedule = [(max(thr, p.registration_voxel_m), iters) for _, thr, iters in levels]
+
+    def align(source, target, init, **gate: Any) -> registration.IcpResult:
+        return registration.refine_schedule(
+            fusion.downsample(source, p.icp_voxel_m),
+            fusion.downsample(target, p.registration_voxel_m),
+            init,
+            schedule=schedule,
+            min_fitness=p.icp_min_fitness,
+            fitness_level=0,
+            information=True,
+            **gate,
+        )
+
+    return align
+
+
 def stop_pose_graph(
     odo_base: Sequence[np.ndarray],
     clouds: Sequence[Any],
     corrections: Sequence[np.ndarray],
     uncertainty: Sequence[float],
-    levels,
+    align: Callable[..., registration.IcpResult],
     *,
-    min_fitness: float,
+    max_correspondence_m: float,
     max_correction_m: float,
     max_correction_deg: float,
     notes: list[str],
 ) -> list[np.ndarray]:
     """Pose graph over the stops: odometry edges between neighbours (information from the
-    uncertainty of each hop and 1 deg of rotation), ICP edges between every pair of stops
-    that overlap (rejected ones noted in ``notes``); returns optimised ``T_world_base`` per
-    stop."""
+    uncertainty of each hop and 1 deg of rotation), ICP edges (``align``:
+    :func:`panorama_aligner`) between every pair of stops that overlap (rejected ones noted
+    in ``notes``); returns optimised ``T_world_base`` per stop."""
     import open3d as o3d
 
     n = len(odo_base)
@@ -1165,12 +1269,10 @@ def stop_pose_graph(
             # mapped by the current estimate
             src = o3d.geometry.PointCloud(clouds[j]).transform(init[j] @ invert(odo_base[j]))
             tgt = o3d.geometry.PointCloud(clouds[i]).transform(init[i] @ invert(odo_base[i]))
-            res = registration.refine_multiscale(
+            res = align(
                 src,
                 tgt,
                 np.eye(4),
-                levels=levels,
-                min_fitness=min_fitness,
                 max_correction_m=max_correction_m,
                 max_correction_deg=max_correction_deg,
                 label=f"edge {i}-{j}",
@@ -1181,7 +1283,7 @@ def stop_pose_graph(
             # T_world_base_j' = res.T @ init_j  ->  T_i_j = init_i^-1 @ res.T @ init_j
             T_ij = invert(init[i]) @ res.transformation @ init[j]
             edges.append((i, j, T_ij, res.information, True))
-    return registration.pose_graph(init, edges, max_correspondence_m=levels[0][1])
+    return registration.pose_graph(init, edges, max_correspondence_m=max_correspondence_m)
 
 
 def place_frames(
@@ -1276,8 +1378,7 @@ def mobile_scan(
         reg = register_panoramas(panoramas, p)
     poses, clouds = place_frames(panoramas, reg.final_base)
     frames = [f for pano in panoramas for f in pano.frames]
-    with timer.stage("fusion"):
-        fused = fuse(clouds, p.voxel_m, p.normals_radius_m, p.normals_max_nn, poses[:, :3, 3])
+    fused, mesh = fuse_and_mesh(p, timer, clouds, frames, poses, poses[:, :3, 3])
     true_base = [pano.T_true_base for pano in panoramas]
     extra = {
         "stop_of_frame": np.array([pano.stop for pano in panoramas for _ in pano.frames]),
@@ -1294,7 +1395,7 @@ def mobile_scan(
         poses=poses,
         clouds=clouds,
         fused=fused,
-        mesh=_timed_mesh(p, timer, fused, frames, poses),
+        mesh=mesh,
         icp=reg.icp,
         notes=[n for pano in panoramas for n in pano.notes] + reg.notes,
         timer=timer,

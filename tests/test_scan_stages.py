@@ -101,6 +101,10 @@ def panorama(stop, T_odo, T_true, rng, *, frames=None, corrections=None):
     cloud and ``T_world_base``)."""
     pts = moved(room_points(rng), T_odo @ invert(T_true))
     frames = frames or []
+    pcd = cloud(pts)
+    # normals, as labkit's registration clouds carry them (towards the believed base, 1 m up)
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(2 * SPACING_M, 30))
+    pcd.orient_normals_towards_camera_location(T_odo[:3, 3] + [0.0, 0.0, 1.0])
     return scans.Panorama(
         stop=stop,
         frames=frames,
@@ -110,15 +114,17 @@ def panorama(stop, T_odo, T_true, rng, *, frames=None, corrections=None):
         clouds=[],
         view_corrections=corrections or [],
         view_icp=[],
-        cloud=cloud(pts),
+        cloud=pcd,
     )
 
 
-@pytest.fixture(scope="module")
-def params():
+@pytest.fixture(scope="module", params=["tsdf", "poisson"])
+def params(request):
     """The mobile scan's own parameters (experiments/mobile_scan.toml): hop 0.4 m, gate 20 mm,
-    ICP 5 cm / 0.1 m then two finer levels."""
-    return MobileScanParams.defaults()
+    ICP 5 cm / 0.1 m then two finer levels; on labkit's path ("tsdf": registration clouds
+    with normals, the source at 5 cm, the thresholds on the prepared clouds) and the study's
+    ("poisson": both clouds down-sampled again at each level)."""
+    return MobileScanParams.defaults().replace(mesh_method=request.param)
 
 
 def hop_sigma(p, distance_m):
@@ -662,21 +668,14 @@ class TestStopPoseGraph:
     def test_stop_pose_graph_alone_fixes_raw_odometry(self, chain, params):
         # no sequential correction at all: the ICP edges between every pair of stops do it
         panos, truth, odo = chain
-        levels = scans.icp_levels(
-            params.icp_voxel_m,
-            params.icp_threshold_m,
-            params.icp_iterations,
-            params.icp_fine_levels,
-            params.icp_fine_iterations,
-        )
         notes: list[str] = []
         final = scans.stop_pose_graph(
             odo,
             [p.cloud for p in panos],
             [np.eye(4)] * self.N,
             [hop_sigma(params, s * params.hop_m) for s in range(self.N)],
-            levels,
-            min_fitness=params.icp_min_fitness,
+            scans.panorama_aligner(params),
+            max_correspondence_m=params.icp_threshold_m,
             max_correction_m=params.pose_graph_max_correction_m,
             max_correction_deg=scans._yaw_gate(params)[0],
             notes=notes,

@@ -147,7 +147,7 @@ def test_experiment_quick_end_to_end(name, keys, quick_scans):
     if "tau_mm" in keys:
         assert saved["tau_mm"] == (2.0 if name == "figure-scan" else 10.0)
     if "mesh_method" in keys:
-        assert saved["mesh_method"] == "poisson"  # the study's meshing is the default
+        assert saved["mesh_method"] == "tsdf"  # labkit's path is the default
     # the long-form table is the same numbers (results as data), and the targets are checked
     table = results.read_table(tmp_path / "results.csv")
     flat = results.flatten(table, lambda r: r["metric"])
@@ -181,37 +181,44 @@ def test_open_devices_names_what_is_missing():
         scan_experiments.open_devices("bag", "room", cfg, servo_port="/dev/null")
 
 
-def test_tsdf_mesh_of_a_quick_room_scan_lies_on_the_room_and_sits_beside_poisson(quick_scans):
-    run = quick_scans("room-scan")  # the study's Poisson scan, meshed again, not re-scanned
+def test_both_paths_of_a_quick_room_scan_process_the_same_frames_against_the_truth(quick_scans):
+    run = quick_scans("room-scan")  # labkit's path (TSDF), the default
     cfg, scene = run.config, run.sim.scene
-    both = scan_experiments.mesh_methods(run.result, cfg)
-    assert both["poisson"] is run.result and both["tsdf"].frames is run.result.frames
-    res = both["tsdf"]
-    assert res.mesh_method == "tsdf" and len(res.mesh.triangles) > 10_000
-    m = scan_experiments.room_metrics(res, scene, cfg)
-    assert m["mesh_method"] == "tsdf"
-    # measured 29.3 mm mean, 22.0 mm median, F 0.153 at 10 mm (320 x 240, 6 views, seed 0)
-    assert m["mesh_accuracy_mm"] < 40.0 and m["mesh_accuracy_median_mm"] < 30.0
-    assert m["mesh_fscore"] > 0.10
-    # the same as a scan made with mesh_method = "tsdf": the meshing does not touch the frames
-    assert both["tsdf"].params == run.result.params.replace(mesh_method="tsdf")
-    table = scan_experiments.mesh_method_table(both, scene, cfg)
-    assert list(table.columns) == ["poisson (the study's)", "tsdf"]
-    assert table.loc["mesh_accuracy_mm", "tsdf"] == pytest.approx(m["mesh_accuracy_mm"])
-    assert table.loc["mesh_accuracy_mm", "poisson (the study's)"] == pytest.approx(
-        run.metrics["mesh_accuracy_mm"]
-    )
+    both = scan_experiments.both_paths(run.result, "room", cfg, scene)
+    assert list(both) == ["poisson", "tsdf"] and both["tsdf"] is run.result
+    study = both["poisson"]
+    assert study.mesh_method == "poisson" and study.params.mesh_method == "poisson"
+    assert study.params == run.result.params.replace(mesh_method="poisson")
+    # the same frames, replayed (not rendered again): same believed and true poses
+    np.testing.assert_array_equal(study.believed_poses, run.result.believed_poses)
+    np.testing.assert_array_equal(study.true_poses, run.result.true_poses)
+    for a, b in zip(study.frames, run.result.frames, strict=True):
+        np.testing.assert_array_equal(a.depth, b.depth)
+    table = scan_experiments.path_table(both, "room", scene, cfg)
+    assert list(table.columns) == ["the study's path (Poisson)", "labkit (TSDF)"]
+    labkit_col, study_col = table["labkit (TSDF)"], table["the study's path (Poisson)"]
+    assert labkit_col["mesh_accuracy_mm"] == pytest.approx(run.metrics["mesh_accuracy_mm"])
+    # 320 x 240, 6 views, seed 0 (measured): TSDF mesh 29.4 mm mean, F 0.154; the study's
+    # Poisson (octree depth 7 in QUICK) 53.7 mm, F 0.146
+    assert labkit_col["mesh_accuracy_mm"] < 40.0 and labkit_col["mesh_fscore"] > 0.10
+    assert study_col["mesh_accuracy_mm"] < 65.0 and study_col["mesh_fscore"] > 0.10
     assert table.loc["time_processing_mesh_s"].gt(0).all()
 
 
-def test_tsdf_mesh_of_a_quick_mobile_scan_uses_the_registered_poses(quick_scans):
-    run = quick_scans("mobile-scan")
+def test_remesh_by_poisson_fuses_the_study_clouds_at_the_scan_s_own_poses(quick_scans):
+    run = quick_scans("mobile-scan")  # labkit's path: its cloud is the TSDF mesh's vertices
     cfg, scene = run.config, run.sim.scene
-    res = scans.remesh(run.result, "tsdf")
+    res = scans.remesh(run.result, "poisson")
+    assert res.mesh_method == "poisson" and res.params.mesh_method == "poisson"
+    assert res.poses is run.result.poses and res.frames is run.result.frames
+    # the study's fused cloud (per-view clouds at voxel_m, outlier removal, normals)
+    assert res.cloud is not run.result.cloud and res.cloud.has_normals()
+    assert res.timer.times["fusion"] > 0 and res.timer.times["icp"] == run.result.timer.times["icp"]
     m = scan_experiments.mobile_metrics(res, scene, cfg)
-    assert m["mesh_method"] == "tsdf" and m["mesh_triangles"] > 10_000
-    # measured 23.4 mm mean, 18.7 mm median, F 0.20 (2 stops x 6 views at 320 x 240, seed 0)
-    assert m["mesh_accuracy_mm"] < 35.0 and m["mesh_accuracy_median_mm"] < 25.0
+    assert m["mesh_method"] == "poisson" and m["mesh_triangles"] > 10_000
+    # measured 39.0 mm mean, 18.0 mm median, F 0.25 (2 stops x 6 views at 320 x 240, seed 0)
+    assert m["mesh_accuracy_mm"] < 50.0 and m["mesh_accuracy_median_mm"] < 25.0
+    assert m["mesh_fscore"] > 0.15
 
 
 def test_a_mesh_method_other_than_poisson_or_tsdf_is_refused(tmp_path):
