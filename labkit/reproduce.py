@@ -5,6 +5,15 @@ project's virtual environment by the set-up) with the parameters ``QUICK``, ``OU
 ``SEED`` injected into its ``parameters`` cell. Executed copies go to
 ``reports/notebooks/``, figures to ``reports/figures/NN_name/``. A notebook that stops on a
 :class:`~labkit.errors.DatasetNotFoundError` is reported as skipped with that message.
+
+The simulated camera's render cache is on for these runs: :func:`reproduce` sets
+``LABKIT_RENDER_CACHE`` (inherited by the kernels) to ``~/.cache/labkit/renders``
+(``$XDG_CACHE_HOME/labkit/renders`` when that is set) unless it is set already, so frames
+rendered by an earlier run or another notebook are read back (bit-identical) instead of
+rendered again. ``LABKIT_RENDER_CACHE=off python -m labkit reproduce`` turns it off,
+``LABKIT_RENDER_CACHE=/some/folder`` moves it, ``LABKIT_RENDER_CACHE_MAX_GB`` bounds it
+(default 4 GB); see :func:`labkit.devices.sim.default_renderer`. Everywhere else (tests,
+``labkit run``, a notebook opened by hand) the cache is off unless the variable is set.
 """
 
 from __future__ import annotations
@@ -20,6 +29,7 @@ from labkit.experiment import REPO_ROOT
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 REPORTS_DIR = REPO_ROOT / "reports"
 KERNEL_NAME = "labkit"
+RENDER_CACHE_ENV = "LABKIT_RENDER_CACHE"
 
 
 @dataclasses.dataclass
@@ -89,6 +99,33 @@ def execute(
     return NotebookResult(path.stem, status, time.perf_counter() - t0, figures, message)
 
 
+def default_render_cache() -> Path:
+    """``$XDG_CACHE_HOME/labkit/renders``, or ``~/.cache/labkit/renders``."""
+    base = os.environ.get("XDG_CACHE_HOME", "").strip()
+    root = Path(base).expanduser() if base else Path.home() / ".cache"
+    return root / "labkit" / "renders"
+
+
+def _render_cache_env() -> str:
+    """Turn the render cache on for the kernels unless ``LABKIT_RENDER_CACHE`` is set
+    (to a folder or to off); returns the line to print about it."""
+    from labkit.devices.sim import RENDER_CACHE_OFF
+
+    value = os.environ.get(RENDER_CACHE_ENV)
+    if value is None:
+        folder = default_render_cache()
+        os.environ[RENDER_CACHE_ENV] = str(folder)
+    elif value.strip().lower() in RENDER_CACHE_OFF:
+        return f"render cache: off ({RENDER_CACHE_ENV}={value!r})"
+    else:  # the kernels run in the notebooks' folder: a relative path must not move
+        folder = Path(value.strip()).expanduser().resolve()
+        os.environ[RENDER_CACHE_ENV] = str(folder)
+    return (
+        f"render cache: {folder} (frames rendered before are read back; "
+        f"{RENDER_CACHE_ENV}=off turns it off)"
+    )
+
+
 def reproduce(
     *,
     quick: bool = False,
@@ -96,7 +133,25 @@ def reproduce(
     seed: int = 0,
     reports: Path = REPORTS_DIR,
 ) -> list[NotebookResult]:
-    """Execute every notebook (or those whose name contains one of ``only``)."""
+    """Execute every notebook (or those whose name contains one of ``only``).
+
+    The render cache is on unless ``LABKIT_RENDER_CACHE`` says otherwise (module docstring);
+    the variable is restored afterwards.
+    """
+    saved = os.environ.get(RENDER_CACHE_ENV)
+    try:
+        print(_render_cache_env(), flush=True)
+        return _reproduce(quick=quick, only=only, seed=seed, reports=reports)
+    finally:
+        if saved is None:
+            os.environ.pop(RENDER_CACHE_ENV, None)
+        else:
+            os.environ[RENDER_CACHE_ENV] = saved
+
+
+def _reproduce(
+    *, quick: bool, only: list[str] | None, seed: int, reports: Path
+) -> list[NotebookResult]:
     from tqdm import tqdm
 
     paths = [p for p in notebooks() if not only or any(o in p.stem for o in only)]

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -33,7 +34,15 @@ from labkit.rig import PanRig, RoverPanRig, TurntableRig
 from labkit.sim.actuators import SeedLike, SimRoverModel, SimServoModel, make_rng
 from labkit.sim.sensor import render_frame
 
-__all__ = ["SimPanServo", "SimRover", "SimCamera", "GroundTruth", "SimRig", "default_renderer"]
+__all__ = [
+    "SimPanServo",
+    "SimRover",
+    "SimCamera",
+    "GroundTruth",
+    "SimRig",
+    "default_renderer",
+    "RENDER_CACHE_OFF",
+]
 
 RigGeometry = TurntableRig | PanRig | RoverPanRig  # the labkit.devices.Rig the sim accepts
 Renderer = Callable[..., Any]
@@ -267,9 +276,30 @@ class GroundTruth:
         return dt, float(math.acos(min(1.0, max(-1.0, c))))
 
 
+RENDER_CACHE_OFF = ("", "0", "off", "false", "no")
+"""Values of ``LABKIT_RENDER_CACHE`` (any case) that leave the render cache off."""
+
+
 def default_renderer() -> Renderer:
-    """``labkit.sim.sensor.render_frame`` (the D4xx sensor model)."""
-    return render_frame
+    """``labkit.sim.sensor.render_frame`` (the D4xx sensor model), cached on disk when the
+    environment variable ``LABKIT_RENDER_CACHE`` names a folder.
+
+    With ``LABKIT_RENDER_CACHE=/path/to/folder`` every :class:`SimCamera` without its own
+    ``renderer=`` renders through :func:`labkit.sim.render_cache.shared_cache` of that folder
+    (one :class:`~labkit.sim.render_cache.RenderCache` per folder in a process): a frame
+    rendered before with the same scene, pose, generator state and configuration is read
+    back (bit-identical, and the camera's generator moves on exactly as after a render).
+    ``LABKIT_RENDER_CACHE_MAX_GB`` bounds the folder (default 4 GB, least recently used
+    entries go first). Unset, empty, ``0`` or ``off`` (``false``, ``no``): no cache, the
+    default everywhere except ``labkit reproduce``, which turns it on (see
+    :mod:`labkit.reproduce`).
+    """
+    folder = os.environ.get("LABKIT_RENDER_CACHE", "").strip()
+    if folder.lower() in RENDER_CACHE_OFF:
+        return render_frame
+    from labkit.sim.render_cache import shared_cache
+
+    return shared_cache(folder)
 
 
 class SimCamera(_Closable):
@@ -310,7 +340,8 @@ class SimCamera(_Closable):
     renderer : callable, optional
         ``renderer(scene, T_world_cam, rng, depth_config=..., color_config=..., aligned=...)``
         returning an object with ``rgb``, ``depth``, ``gt_depth``, ``normals``, ``object_id``,
-        ``material_id``, ``intrinsics``; default :func:`labkit.sim.sensor.render_frame`.
+        ``material_id``, ``intrinsics``; default :func:`default_renderer` (``render_frame``,
+        cached on disk when ``LABKIT_RENDER_CACHE`` is set).
     intrinsics : Intrinsics, optional
         Intrinsics advertised before the first frame (default: ``depth_config.intrinsics``
         when it has any, else the D435i 640x480 depth preset, the renderer's default grid);
