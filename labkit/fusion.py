@@ -114,8 +114,9 @@ def registration_cloud(
     The depth map is averaged over ``block x block`` pixel blocks (only blocks whose pixels
     are all valid and within ``depth_max_m``; ``block=None``: :func:`registration_block`),
     which lowers the sensor noise by the block's width; each block's normal is the cross
-    product of its neighbours' differences (a vertex map's normal, as in KinectFusion),
-    oriented towards the camera; points seen at more than :data:`GRAZING_LIMIT_DEG` from
+    product of its neighbours' differences (a vertex map's normal, as in KinectFusion, with
+    Sobel weights over the 3 x 3 blocks around it, all of which must be valid), oriented
+    towards the camera; points seen at more than :data:`GRAZING_LIMIT_DEG` from
     their normal are left out (grazing surfaces and flying pixels at depth edges, so no
     statistical outlier removal is needed); then the cloud is moved to the world
     (``T_world_cam``, default the frame's pose) and averaged on a ``voxel_m`` grid
@@ -132,15 +133,27 @@ def registration_cloud(
         raise ConfigError(f"registration_cloud block={block!r}: a pixel count >= 1")
     intr = frame.intrinsics
     h, w = intr.height // k * k, intr.width // k * k
-    blk = frame.depth[:h, :w].reshape(h // k, k, w // k, k)
-    valid = (blk > 0) & (blk <= (depth_max_m or np.inf))
-    full = valid.all(axis=(1, 3))
-    z = np.where(full, blk.mean(axis=(1, 3), dtype=np.float64), 0.0)
+    d = frame.depth[:h, :w]
+    # an invalid pixel (0, or beyond depth_max_m) is NaN, so that its block's mean is NaN:
+    # only blocks whose pixels are all valid survive (two contiguous sums, not a reduction
+    # over strided axes)
+    d = np.where((d > 0) & (d <= (depth_max_m or np.inf)), d.astype(np.float64), np.nan)
+    z = d.reshape(h, w // k, k).sum(axis=2).reshape(h // k, k, w // k).sum(axis=1) / k**2
+    z = np.nan_to_num(z, nan=0.0)
     rays = _block_rays(intr, k)
     V = np.concatenate([rays * z[..., None], z[..., None]], axis=-1)
-    n = np.cross(V[1:-1, 2:] - V[1:-1, :-2], V[2:, 1:-1] - V[:-2, 1:-1])
-    zc = z[1:-1, 1:-1]
-    ok = (zc > 0) & (z[1:-1, 2:] > 0) & (z[1:-1, :-2] > 0) & (z[2:, 1:-1] > 0) & (z[:-2, 1:-1] > 0)
+    # Sobel-weighted differences over the 3 x 3 neighbourhood (rows 1, 2, 1): the normal's
+    # noise is 0.6 of a single central difference's
+    du = V[:, 2:] - V[:, :-2]
+    dv = V[2:] - V[:-2]
+    du = du[:-2] + 2 * du[1:-1] + du[2:]
+    dv = dv[:, :-2] + 2 * dv[:, 1:-1] + dv[:, 2:]
+    n = np.cross(du, dv)
+    seen = z > 0
+    ok = seen[1:-1, 1:-1].copy()
+    for i in (0, 1, 2):
+        for j in (0, 1, 2):
+            ok &= seen[i : i + seen.shape[0] - 2, j : j + seen.shape[1] - 2]
     P, N = V[1:-1, 1:-1][ok], n[ok]
     N /= np.maximum(np.linalg.norm(N, axis=1, keepdims=True), 1e-300)
     cos = np.einsum("ij,ij->i", N, P) / np.linalg.norm(P, axis=1)

@@ -165,11 +165,14 @@ def refine(
     max_correction_m: float | None = None,
     max_correction_deg: float | None = None,
     yaw_pivot=None,
+    information: bool = True,
     label: str = "",
 ) -> IcpResult:
     """Gated ICP: refine ``init`` (the pose of ``source`` in ``target``'s frame) and accept
     the result only when ``fitness >= min_fitness`` and the correction stays within
-    ``max_correction_m`` / ``max_correction_deg`` (the odometric uncertainty)."""
+    ``max_correction_m`` / ``max_correction_deg`` (the odometric uncertainty). The 6x6
+    information matrix of the final pose (for pose graphs) is computed unless
+    ``information=False`` (then None)."""
     import open3d as o3d
 
     init = np.asarray(init, dtype=np.float64)
@@ -191,9 +194,11 @@ def refine(
     accepted = not reason
     if not accepted:
         log.warning("ICP refinement %s rejected: %s", label, reason)
-    info = o3d.pipelines.registration.get_information_matrix_from_point_clouds(
-        source, target, threshold_m, T if accepted else init
-    )
+    info = None
+    if information:
+        info = o3d.pipelines.registration.get_information_matrix_from_point_clouds(
+            source, target, threshold_m, T if accepted else init
+        )
     return IcpResult(
         T if accepted else init,
         T,
@@ -203,7 +208,7 @@ def refine(
         reason,
         dt,
         dr,
-        np.asarray(info),
+        None if info is None else np.asarray(info),
     )
 
 

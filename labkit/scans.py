@@ -433,6 +433,7 @@ def _icp_pair(
         source = source.voxel_down_sample(voxel_m)
     elif source_voxel_m:
         source = fusion.downsample(source, source_voxel_m)
+        refine_kw.setdefault("information", False)  # labkit's path: no pose graph of views
     if not target.has_normals() and len(target.points):
         target.estimate_normals()
     return registration.refine(source, target, np.eye(4), **refine_kw)

@@ -11,6 +11,10 @@ from pathlib import Path
 
 import pytest
 
+# the render cache (labkit.sim.render_cache) is for reproduce runs: a test renders afresh, so
+# that no entry left by an earlier version can stand in for the renderer under test
+os.environ.pop("LABKIT_RENDER_CACHE", None)
+
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")
 os.environ.setdefault("LABKIT_OFFLINE", "1")  # tests never download

@@ -14,14 +14,18 @@ its peak RSS (``ru_maxrss``) is its own:
   stops before it; normals once more on the merged cloud; screened Poisson at depth 9
   (``poisson_depth``), trimmed and smoothed by ``labkit.meshing.poisson_mesh`` as labkit's;
 - ``labkit poisson`` / ``labkit tsdf``: ``labkit.scans.mobile_scan`` replaying the frames
-  on a fresh simulated rig of the same config (no rendering), ``mesh_method`` poisson / tsdf.
+  on a fresh simulated rig of the same config (no rendering), ``mesh_method`` poisson (labkit's
+  implementation of the study's path: full clouds, outlier removal, coarse-to-fine ICP, fused
+  normals, Poisson) / tsdf (labkit's default: registration clouds at the ICP scale, prepared
+  ICP, TSDF fusion of the frames).
 
 Every result is measured in the parent against one set of truth samples, as
 ``labkit.scan_experiments.room_metrics`` measures a scan: cloud accuracy / completeness /
 F-score at ``tau_mm``, the same on 400 000 points of the mesh, and the mesh's RMS on the
 plain walls to the true plane (``wall_rms_mm``). Printed: one table (CPU and wall seconds of
-the processing, the ratio study / labkit of each, peak RSS, the metrics), then the stages'
-times; ``--out FILE.csv`` writes the table. Timings are side by side in this one run.
+the processing, the ratio study / labkit of each, peak RSS, frames fused per second of the
+fusion stage, the metrics), then the stages' times; ``--out FILE.csv`` writes the table.
+Timings are side by side in this one run.
 
 Usage::
 
@@ -298,6 +302,7 @@ COLUMNS = (
     ("ratio_cpu", 9, 2),
     ("ratio_wall", 10, 2),
     ("rss_peak_mb", 11, 0),
+    ("fusion_fps", 10, 1),
     ("points", 9, None),
     ("accuracy_mm", 11, 2),
     ("completeness_pct", 16, 1),
@@ -413,6 +418,8 @@ def run(args: argparse.Namespace, work: Path) -> list[dict]:
     for r in rows:
         r.pop("_out")
         r["frames"], r["width"], r["height"] = n, config["width"], config["height"]
+        if r["stages"].get("fusion"):  # frames fused per second of the fusion stage (wall)
+            r["fusion_fps"] = n / r["stages"]["fusion"]
     _ratios(rows)
     return rows
 

@@ -248,6 +248,17 @@ class TorchDepthModel(_PreprocessAttrs):
         self.threads = threads
         self.config = dict(config or {})
 
+    def __reduce__(self):
+        """Pickled as its member config and weights (its net's class is local to a function,
+        so the net itself does not pickle): a worker process rebuilds the same model."""
+        if "arch" not in self.config:
+            raise TypeError(
+                f"depth model {self.name!r} has no member config (built from a bare net): it "
+                "cannot be sent to another process; build it with model_from_config"
+            )
+        state = {k: v.detach().cpu() for k, v in self.net.state_dict().items()}
+        return (model_from_config, (self.config, state, self.threads))
+
     def forward_input(self, x: np.ndarray) -> np.ndarray:
         """Run the net on a preprocessed ``(1, 3, h, w)`` input; returns ``(h', w')``."""
         import torch

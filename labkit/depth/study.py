@@ -49,8 +49,10 @@ from labkit.depth import study_results as sr
 from labkit.depth.ensemble import NORMALISATIONS, Ensemble, combine
 from labkit.depth.models import load_builtin
 from labkit.depth.study_results import column, findings, summary, weights_tag
+from labkit.devices.sim import default_renderer
 from labkit.errors import ConfigError
 from labkit.experiment import load_config as load_experiment_config
+from labkit.parallel import map_jobs
 from labkit.progress import progress
 from labkit.sim import (
     REGIONS,
@@ -59,7 +61,6 @@ from labkit.sim import (
     depth_environments,
     look_at,
     random_vignette,
-    render_frame,
 )
 
 __all__ = [
@@ -141,7 +142,8 @@ def render_environment(scene, config: dict[str, Any], seed: int, T_start=None) -
         float(config["speed_mps"]),
     )
     rng = np.random.default_rng([int(seed), int(scene.meta.get("environment", 0)), 4])
-    return [render_frame(scene, T, rng, depth_config=dcfg, color_config=ccfg) for T in poses]
+    render = default_renderer()  # render_frame, through the render cache when it is on
+    return [render(scene, T, rng, depth_config=dcfg, color_config=ccfg) for T in poses]
 
 
 def far_wall_mask(frame, scene, tol_m: float = 0.05) -> np.ndarray:
@@ -320,6 +322,83 @@ def _pooled_stats(refs, corrected, step_px: int, masks=None) -> dict[str, Any]:
     return mt.error_stats(np.concatenate(e))
 
 
+def _picklable(obj: Any) -> bool:
+    """Whether ``obj`` can be sent to a worker process."""
+    import pickle
+
+    try:
+        pickle.dumps(obj)
+    except (TypeError, AttributeError, pickle.PicklingError):
+        return False
+    return True
+
+
+def _heldout_scene(
+    ensemble, config: dict[str, Any], scene_seed: int, variants: dict[str, Any]
+) -> dict[str, Any] | None:
+    """One held-out scene of :func:`heldout_sequences` (a job on the process pool): its row,
+    or None when its far wall is hidden in some frame. ``variants``: ``min_wall_m``,
+    ``min_fg_points``, ``normalisations``, ``temporal_k``, ``weight_sets``."""
+    min_wall_m, min_fg_points = variants["min_wall_m"], variants["min_fg_points"]
+    normalisations, temporal_k = variants["normalisations"], variants["temporal_k"]
+    weight_sets = variants["weight_sets"]
+    n_sf = int(config["n_scale_frames"])
+    step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
+    fg_idx = REGIONS.index("foreground")
+    grid = int(config["grid_step_px"])
+    scene = random_vignette(scene_seed, "test")
+    # the study's camera: level and square to the far wall, here from the scene's start
+    # position (its height)
+    c = np.asarray(scene.meta["T_world_cam_start"], dtype=np.float64)[:3, 3]
+    T_start = look_at(c, c + np.array([0.0, 1.0, 0.0]))
+    wall = float(scene.meta["far_wall_distance_m"])
+    fit = int((wall - min_wall_m) / step_m) + 1 if wall > min_wall_m else 0
+    n = max(n_sf, min(int(config["n_frames"]), fit))
+    frames = render_environment(scene, {**config, "n_frames": n}, scene_seed, T_start)
+    reals = [f.depth for f in frames]
+    walls = [far_wall_mask(f, scene, float(config["wall_plane_tol_m"])) for f in frames]
+    if min(int(((r > 0) & w).sum()) for r, w in zip(reals, walls, strict=True)) < 20:
+        return None
+    member_preds = [ensemble.predict_members(f.rgb) for f in frames]
+    preds = [ensemble.merge(p) for p in member_preds]
+    fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
+    row = {"scene": scene_seed, "wall_m": wall, "n_frames": n}
+
+    def score(corr, key_all, key_fg, row=row, reals=reals, fg=fg):
+        s_all = _pooled_stats(reals, corr, grid)
+        s_fg = _pooled_stats(reals, corr, grid, fg)
+        row[key_all] = s_all["abs_mean_pct"]
+        row[key_fg] = s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
+
+    def errors(preds, est, key_all, key_fg, reals=reals, walls=walls):
+        score(_study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1], key_all,
+              key_fg)
+
+    corrected = _study_correct(preds, reals, walls, n_sf)[1]
+    score(corrected, "avg_abs_err_pct", "foreground_abs_err_pct")
+    errors(preds, "rma", "avg_abs_err_rma_pct", "foreground_abs_err_rma_pct")
+    for norm in normalisations:
+        merged = [ensemble.merge(p, norm) for p in member_preds]
+        errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
+               f"norm_{norm}_foreground_abs_err_pct")
+    for w in weight_sets:
+        merged = [ensemble.merge(p, weights=w) for p in member_preds]
+        tag = weights_tag(w)
+        errors(merged, "polyfit", f"weights_{tag}_abs_err_pct",
+               f"weights_{tag}_foreground_abs_err_pct")
+    poses = [f.T_world_cam for f in frames]
+    for k in temporal_k:
+        avg = al.temporal_average(preds, int(k))
+        for est, tag in (("polyfit", ""), ("rma", "rma_")):
+            errors(avg, est, f"{tag}temporal_k{int(k)}_abs_err_pct",
+                   f"{tag}temporal_k{int(k)}_foreground_abs_err_pct")
+        mc = al.motion_compensated_average(corrected, poses, frames[0].intrinsics, int(k))
+        score(mc, f"mc_temporal_k{int(k)}_abs_err_pct",
+              f"mc_temporal_k{int(k)}_foreground_abs_err_pct")
+    row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
+    return row
+
+
 def heldout_sequences(
     ensemble,
     config: dict[str, Any],
@@ -387,66 +466,26 @@ def heldout_sequences(
         if int(k) < 1:
             raise ConfigError(f"heldout_sequences: temporal window k={k}; must be >= 1 frame")
     weight_sets = _check_weight_sets(weight_sets, len(ensemble.members), "heldout_sequences")
-    n_sf = int(config["n_scale_frames"])
-    step_m = float(config["speed_mps"]) * float(config["frame_dt_s"])
-    fg_idx = REGIONS.index("foreground")
-    grid = int(config["grid_step_px"])
-    rows, skipped = [], []
-    for i in progress(range(5 * int(n_scenes)), desc="held-out scenes", unit="scene"):
-        if len(rows) == int(n_scenes):
-            break
-        scene = random_vignette(int(seed) + i, "test")
-        # the study's camera: level and square to the far wall, here from the scene's start
-        # position (its height)
-        c = np.asarray(scene.meta["T_world_cam_start"], dtype=np.float64)[:3, 3]
-        T_start = look_at(c, c + np.array([0.0, 1.0, 0.0]))
-        wall = float(scene.meta["far_wall_distance_m"])
-        fit = int((wall - min_wall_m) / step_m) + 1 if wall > min_wall_m else 0
-        n = max(n_sf, min(int(config["n_frames"]), fit))
-        frames = render_environment(scene, {**config, "n_frames": n}, int(seed) + i, T_start)
-        reals = [f.depth for f in frames]
-        walls = [far_wall_mask(f, scene, float(config["wall_plane_tol_m"])) for f in frames]
-        if min(int(((r > 0) & w).sum()) for r, w in zip(reals, walls, strict=True)) < 20:
-            skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as in
-            continue  # the study, which needs the wall in view
-        member_preds = [ensemble.predict_members(f.rgb) for f in frames]
-        preds = [ensemble.merge(p) for p in member_preds]
-        fg = [scene.region_map(f.object_id) == fg_idx for f in frames]
-        row = {"scene": int(seed) + i, "wall_m": wall, "n_frames": n}
-
-        def score(corr, key_all, key_fg, row=row, reals=reals, fg=fg):
-            s_all = _pooled_stats(reals, corr, grid)
-            s_fg = _pooled_stats(reals, corr, grid, fg)
-            row[key_all] = s_all["abs_mean_pct"]
-            row[key_fg] = s_fg["abs_mean_pct"] if s_fg["n"] >= min_fg_points else float("nan")
-
-        def errors(preds, est, key_all, key_fg, reals=reals, walls=walls):
-            score(_study_correct(preds, reals, walls, n_sf, scale_estimator=est)[1], key_all,
-                  key_fg)
-
-        corrected = _study_correct(preds, reals, walls, n_sf)[1]
-        score(corrected, "avg_abs_err_pct", "foreground_abs_err_pct")
-        errors(preds, "rma", "avg_abs_err_rma_pct", "foreground_abs_err_rma_pct")
-        for norm in normalisations:
-            merged = [ensemble.merge(p, norm) for p in member_preds]
-            errors(merged, "polyfit", f"norm_{norm}_abs_err_pct",
-                   f"norm_{norm}_foreground_abs_err_pct")
-        for w in weight_sets:
-            merged = [ensemble.merge(p, weights=w) for p in member_preds]
-            tag = weights_tag(w)
-            errors(merged, "polyfit", f"weights_{tag}_abs_err_pct",
-                   f"weights_{tag}_foreground_abs_err_pct")
-        poses = [f.T_world_cam for f in frames]
-        for k in temporal_k:
-            avg = al.temporal_average(preds, int(k))
-            for est, tag in (("polyfit", ""), ("rma", "rma_")):
-                errors(avg, est, f"{tag}temporal_k{int(k)}_abs_err_pct",
-                       f"{tag}temporal_k{int(k)}_foreground_abs_err_pct")
-            mc = al.motion_compensated_average(corrected, poses, frames[0].intrinsics, int(k))
-            score(mc, f"mc_temporal_k{int(k)}_abs_err_pct",
-                  f"mc_temporal_k{int(k)}_foreground_abs_err_pct")
-        row["fg_fraction"] = float(np.mean([m.mean() for m in fg]))
-        rows.append(row)
+    variants = dict(
+        min_wall_m=min_wall_m,
+        min_fg_points=min_fg_points,
+        normalisations=tuple(normalisations),
+        temporal_k=tuple(int(k) for k in temporal_k),
+        weight_sets=tuple(tuple(w) for w in weight_sets),
+    )
+    rows, skipped, tried = [], [], 0
+    workers = None if _picklable(ensemble) else 1  # a bare-net member: serially
+    # the first n_scenes seeds whose far wall stays in view, in seed order: each batch is the
+    # rows still missing, so the scenes are the serial loop's, on every core
+    while len(rows) < int(n_scenes) and tried < 5 * int(n_scenes):
+        batch = range(tried, min(tried + int(n_scenes) - len(rows), 5 * int(n_scenes)))
+        jobs = [(ensemble, config, int(seed) + i, variants) for i in batch]
+        for i, row in zip(batch, map_jobs(_heldout_scene, jobs, workers), strict=True):
+            if row is None:
+                skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as
+            else:  # in the study, which needs the wall in view
+                rows.append(row)
+        tried = batch.stop
     df = pd.DataFrame(rows)
     df.attrs["skipped_scenes"] = skipped
     columns = [(f"avg_abs_err{t}_pct", f"foreground_abs_err{t}_pct") for t in ("", "_rma")]
