@@ -40,14 +40,19 @@ def as_points(cloud) -> np.ndarray:
     return pts
 
 
-def nearest_distances(source, target) -> np.ndarray:
-    """Distance (metres) from every source point to its nearest target point (KD-tree)."""
+def nearest_distances(source, target, max_m: float | None = None) -> np.ndarray:
+    """Distance (metres) from every source point to its nearest target point (KD-tree).
+
+    With ``max_m`` the search stops at that radius and a point with no target point within
+    it gets ``inf`` (the distances below ``max_m`` are exact): enough to count the points
+    within a threshold, and several times faster than the full search."""
     from scipy.spatial import cKDTree
 
     src, tgt = as_points(source), as_points(target)
     if len(tgt) == 0:
         return np.full(len(src), np.inf)
-    d, _ = cKDTree(tgt).query(src, k=1, workers=-1)
+    bound = np.inf if max_m is None else float(max_m)
+    d, _ = cKDTree(tgt).query(src, k=1, workers=-1, distance_upper_bound=bound)
     return d
 
 
@@ -87,7 +92,7 @@ def reconstruction_metrics(recon, gt_samples, tau_m: float, gt_mesh=None) -> dic
         d_acc = mesh_distances(rec, gt_mesh)
     else:
         d_acc = nearest_distances(rec, gt)
-    d_comp = nearest_distances(gt, rec)
+    d_comp = nearest_distances(gt, rec, max_m=tau_m)  # only whether within tau counts
     precision = float(np.mean(d_acc < tau_m))
     recall = float(np.mean(d_comp < tau_m))
     f = 0.0 if precision + recall == 0 else 2 * precision * recall / (precision + recall)
