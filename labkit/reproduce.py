@@ -12,7 +12,7 @@ The simulated camera's render cache is on for these runs: :func:`reproduce` sets
 rendered by an earlier run or another notebook are read back (bit-identical) instead of
 rendered again. ``LABKIT_RENDER_CACHE=off python -m labkit reproduce`` turns it off,
 ``LABKIT_RENDER_CACHE=/some/folder`` moves it, ``LABKIT_RENDER_CACHE_MAX_GB`` bounds it
-(default 4 GB); see :func:`labkit.devices.sim.default_renderer`. Everywhere else (tests,
+(default 12 GB); see :func:`labkit.devices.sim.default_renderer`. Everywhere else (tests,
 ``labkit run``, a notebook opened by hand) the cache is off unless the variable is set.
 """
 

@@ -53,7 +53,6 @@ from labkit.devices.sim import default_renderer
 from labkit.errors import ConfigError
 from labkit.experiment import load_config as load_experiment_config
 from labkit.parallel import map_jobs
-from labkit.progress import progress
 from labkit.sim import (
     REGIONS,
     DepthSensorConfig,
@@ -585,6 +584,14 @@ def _stats_rows(scene: str, region: str, s: dict[str, Any]) -> list[dict[str, An
     ]
 
 
+def _environment(scene, ens, config: dict[str, Any], seed: int, weight_sets):
+    """One study environment observed (:func:`_observe`) and measured (Table 3.1, regions,
+    comparisons): ``(env, rows, clock)``, a job of :func:`evaluate` on the process pool."""
+    clock = {"render": 0.0, "predict": 0.0}
+    e = _observe(scene, ens, config, seed, clock)
+    return e, _study_rows(e) + _comparison_rows(e, ens, config, weight_sets), clock
+
+
 def _study_rows(e: _Env) -> list[dict[str, Any]]:
     """Table 3.1 (the study's correction against the reference, region ``all``) and the
     regions (wall, floor, foreground and the environment's trap object)."""
@@ -855,9 +862,13 @@ def evaluate(config: dict[str, Any], out_dir: Path | str) -> tuple[Any, dict[str
     clock = {"render": 0.0, "predict": 0.0}
     figs = _Figures(out_dir)
     rows = []
-    for scene in progress(envs, desc="environments", unit="env"):
-        e = _observe(scene, ens, config, seed, clock)
-        rows += _study_rows(e) + _comparison_rows(e, ens, config, weight_sets)
+    # the environments on every core (each is filmed from its own seed: the serial numbers),
+    # their figures here, in order
+    jobs = [(scene, ens, config, seed, weight_sets) for scene in envs]
+    workers = None if _picklable(ens) else 1
+    for e, env_rows, env_clock in map_jobs(_environment, jobs, workers):
+        rows += env_rows
+        clock = {k: clock[k] + env_clock[k] for k in clock}
         _env_figures(e, config, figs)
     table = sr.with_means(results.tidy(rows))
     rows = _timing_rows(ens, figs.panels[0]["rgb"], config, clock)

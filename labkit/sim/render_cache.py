@@ -77,8 +77,9 @@ log = logging.getLogger(__name__)
 CACHE_FORMAT = 1
 """Version of the key and entry layout; bump it when either changes."""
 
-DEFAULT_MAX_BYTES = 4 * 10**9
-"""Default size limit of a cache folder (4 GB; env ``LABKIT_RENDER_CACHE_MAX_GB``)."""
+DEFAULT_MAX_BYTES = 12 * 10**9
+"""Default size limit of a cache folder (12 GB: a full ``make reproduce`` renders about 800
+frames of about 8 MB; env ``LABKIT_RENDER_CACHE_MAX_GB``)."""
 
 _HASHED_MODULES = ("labkit.sim.sensor", "labkit.sim.scene", "labkit.camera")
 _RESULT_FIELDS = tuple(f.name for f in dataclasses.fields(RenderResult))
@@ -319,7 +320,7 @@ def _max_bytes_from_env() -> int:
         gb = float("nan")
     if not gb >= 0:
         raise ConfigError(
-            f"LABKIT_RENDER_CACHE_MAX_GB={raw!r}: expected a size in GB >= 0 (default 4)"
+            f"LABKIT_RENDER_CACHE_MAX_GB={raw!r}: expected a size in GB >= 0 (default 12)"
         )
     return int(gb * 1e9)
 
@@ -336,7 +337,7 @@ class RenderCache:
         ``rng`` (a numpy Generator or an int seed).
     max_bytes : int, optional
         Size limit of the folder; past it the least recently used entries are deleted.
-        Default: env ``LABKIT_RENDER_CACHE_MAX_GB`` (GB = 1e9 bytes), else 4 GB.
+        Default: env ``LABKIT_RENDER_CACHE_MAX_GB`` (GB = 1e9 bytes), else 12 GB.
 
     Attributes
     ----------
