@@ -308,12 +308,23 @@ class TsdfVolume:
             device=self.device,
         )
         self.frames_integrated = 0
+        self.frames_skipped = 0
         self._warned_distortion = False
 
-    def integrate(self, frame: Frame, T_world_cam: np.ndarray | None = None) -> None:
-        """Integrate one frame at ``T_world_cam`` (default: the frame's own pose)."""
+    def integrate(self, frame: Frame, T_world_cam: np.ndarray | None = None) -> bool:
+        """Integrate one frame at ``T_world_cam`` (default: the frame's own pose).
+
+        A frame without a valid depth pixel within ``depth_max_m`` (a camera against a wall,
+        a covered lens) has nothing to integrate: it is skipped (counted in
+        ``frames_skipped``) rather than stopping the scan. Returns whether it was integrated.
+        """
         import open3d as o3d
 
+        d = frame.depth
+        if not np.any((d > 0) & (d <= self.depth_max_m)):
+            self.frames_skipped += 1
+            log.info("TSDF: a frame without valid depth within %.2f m skipped", self.depth_max_m)
+            return False
         o3c = o3d.core
         intr = frame.intrinsics
         if intr.has_distortion and not self._warned_distortion:
@@ -343,9 +354,16 @@ class TsdfVolume:
         else:
             self._grid.integrate(blocks, depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels)
         self.frames_integrated += 1
+        return True
 
     def _check(self) -> None:
         if self.frames_integrated == 0:
+            if self.frames_skipped:
+                raise ConfigError(
+                    f"TsdfVolume: none of the {self.frames_skipped} frames had valid depth "
+                    f"within depth_max_m={self.depth_max_m}: check that depth is in metres "
+                    "and the depth range"
+                )
             raise ConfigError("TsdfVolume: no frame integrated yet; call integrate(frame) first")
 
     def mesh(self, *, min_observations: int = 1):

@@ -753,6 +753,13 @@ def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | 
     )
     for frame, T in zip(frames, poses, strict=True):
         volume.integrate(frame, T)
+    if volume.frames_skipped:
+        log.warning(
+            "TSDF: %d of %d frames had no valid depth within depth_max_m=%g and were skipped",
+            volume.frames_skipped,
+            len(frames),
+            p.depth_max_m,
+        )
     return volume
 
 

@@ -186,3 +186,21 @@ def test_tsdf_volume_is_sized_for_a_room_from_the_start():
     assert fusion.tsdf_block_count(0.005) == int(512e6 / (20 * 16**3))
     vol = fusion.TsdfVolume(0.02, device="cpu")
     assert vol._grid.hashmap().capacity() >= 1563
+
+
+def test_a_frame_without_valid_depth_is_skipped_not_fatal():
+    n, d = tilted_plane(0.0, z0=1.5)
+    good = Frame(None, plane_depth(n, d), INTR)
+    blind = Frame(None, np.zeros((H, W), np.float32), INTR)  # a camera against a wall
+    far = Frame(None, np.full((H, W), 9.0, np.float32), INTR)  # all beyond depth_max_m
+    vol = fusion.TsdfVolume(0.02, depth_max_m=6.0, device="cpu")
+    assert vol.integrate(blind) is False and vol.integrate(far) is False
+    assert vol.integrate(good) is True
+    assert (vol.frames_integrated, vol.frames_skipped) == (1, 2)
+    assert len(vol.mesh().triangles) > 100
+    empty = fusion.TsdfVolume(0.02, depth_max_m=6.0, device="cpu")
+    empty.integrate(blind)
+    with pytest.raises(ConfigError, match="none of the 1 frames had valid depth.*depth_max_m"):
+        empty.mesh()
+    # its registration cloud is empty, not an error
+    assert len(fusion.registration_cloud(blind, voxel_m=0.025).points) == 0

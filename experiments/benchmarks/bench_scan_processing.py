@@ -31,7 +31,7 @@ Usage::
 
     python experiments/benchmarks/bench_scan_processing.py [--quick] [--out table.csv]
     python experiments/benchmarks/bench_scan_processing.py --stops 10 --rss-only \\
-        --width 320 --height 240      # labkit's peak RSS on a 10-stop mission
+        --mesh-method tsdf            # labkit's peak RSS on a 10-stop mission (640x480)
 """
 
 from __future__ import annotations
@@ -78,6 +78,9 @@ def mission_config(args: argparse.Namespace) -> dict[str, Any]:
     over: dict[str, Any] = {}
     if args.stops is not None:
         over["stops"] = args.stops
+        if args.stops > 2:  # a longer traverse, centred in the room (4 m along x)
+            hop = load_config("mobile-scan", quick=args.quick)["hop_m"]
+            over["start"] = [-0.5 * hop * (args.stops - 1), 0.0, 0.0]
     if args.width is not None:
         over["width"] = args.width
     if args.height is not None:
@@ -367,7 +370,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
         action="store_true",
         help="only labkit's pipeline (--mesh-method): its time and peak RSS",
     )
-    ap.add_argument("--mesh-method", default="poisson", help="labkit's mesh in --rss-only")
+    ap.add_argument("--mesh-method", default="tsdf", help="labkit's path in --rss-only")
     ap.add_argument("--out", type=Path, default=None, help="write the table as CSV here")
     ap.add_argument(
         "--keep",
