@@ -250,7 +250,7 @@ def test_eviction_tolerates_vanishing_files(tmp_path, monkeypatch):
 
 def test_max_bytes_from_the_environment(tmp_path, monkeypatch):
     monkeypatch.delenv("LABKIT_RENDER_CACHE_MAX_GB", raising=False)
-    assert RenderCache(tmp_path).max_bytes == rc.DEFAULT_MAX_BYTES == 4 * 10**9
+    assert RenderCache(tmp_path).max_bytes == rc.DEFAULT_MAX_BYTES == 12 * 10**9
     monkeypatch.setenv("LABKIT_RENDER_CACHE_MAX_GB", "0.5")
     assert RenderCache(tmp_path).max_bytes == 500_000_000
     assert RenderCache(tmp_path, max_bytes=10).max_bytes == 10
