@@ -751,7 +751,8 @@ def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | 
     volume = fusion.TsdfVolume(
         p.tsdf_voxel_m, trunc_voxels=p.tsdf_trunc_voxels, depth_max_m=p.depth_max_m
     )
-    for frame, T in zip(frames, poses, strict=True):
+    placed = zip(frames, poses, strict=True)
+    for frame, T in progress(placed, total=len(frames), desc="fusion", unit="frame"):
         volume.integrate(frame, T)
     if volume.frames_skipped:
         log.warning(
