@@ -193,7 +193,8 @@ class MeshParams:
     """The mesh of a room or mobile scan: ``mesh`` on/off, ``mesh_method`` ("poisson": the
     study's screened Poisson of the fused cloud, octree ``poisson_depth``, density trimming
     ``density_quantile``, ``smooth_iterations``; "tsdf": a TSDF volume of ``tsdf_voxel_m``
-    voxels truncated at ``tsdf_trunc_voxels`` voxels)."""
+    voxels truncated at ``tsdf_trunc_voxels`` voxels, with the frames' colour when
+    ``tsdf_color``)."""
 
     mesh: bool
     mesh_method: str
@@ -202,6 +203,7 @@ class MeshParams:
     smooth_iterations: int
     tsdf_voxel_m: float
     tsdf_trunc_voxels: float
+    tsdf_color: bool
 
 
 @dataclasses.dataclass(frozen=True)
@@ -216,7 +218,7 @@ class RoomScanParams(ScanParams, PanCloudParams, MeshParams):
     icp, icp_voxel_m, icp_iterations, icp_min_fitness, icp_max_correction_m,
     icp_max_correction_deg, icp_against, icp_close_loop : the yaw-only sector ICP
     mesh, mesh_method, poisson_depth, density_quantile, smooth_iterations, tsdf_voxel_m,
-    tsdf_trunc_voxels : the mesh
+    tsdf_trunc_voxels, tsdf_color : the mesh
     """
 
     step_deg: float
@@ -258,7 +260,7 @@ class MobileScanParams(ScanParams, PanCloudParams, MeshParams):
     pose_graph, pose_graph_max_correction_m : the pose graph over the stops
     return_to_start : drive back to the first stop after the last panorama
     mesh, mesh_method, poisson_depth, density_quantile, smooth_iterations, tsdf_voxel_m,
-    tsdf_trunc_voxels : the mesh
+    tsdf_trunc_voxels, tsdf_color : the mesh
     """
 
     stops: int

@@ -749,7 +749,10 @@ def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | 
     if poses.shape != (len(frames), 4, 4):
         raise ConfigError(f"tsdf_volume: poses {poses.shape} for {len(frames)} frames")
     volume = fusion.TsdfVolume(
-        p.tsdf_voxel_m, trunc_voxels=p.tsdf_trunc_voxels, depth_max_m=p.depth_max_m
+        p.tsdf_voxel_m,
+        trunc_voxels=p.tsdf_trunc_voxels,
+        depth_max_m=p.depth_max_m,
+        color=p.tsdf_color,
     )
     placed = zip(frames, poses, strict=True)
     for frame, T in progress(placed, total=len(frames), desc="fusion", unit="frame"):

@@ -309,3 +309,16 @@ def test_a_study_reuses_only_a_scan_of_the_same_set_up_and_parameters():
     assert not reusable(scan(None), params, cfg) and not reusable(None, params, cfg)
     # a simulated rig stamps its set-up on the scans made with it
     assert scan_experiments.make_mobile_rig(cfg).setup == scan_experiments.scan_setup(cfg)
+
+
+def test_a_grey_tsdf_has_the_same_surface_without_colour(quick_scans):
+    run = quick_scans("room-scan")  # labkit's path: a coloured TSDF mesh
+    grey = scans.remesh(run.result, "tsdf", tsdf_color=False)
+    assert run.result.mesh.has_vertex_colors() and not grey.mesh.has_vertex_colors()
+    # the signed distances do not depend on colour: the same vertices and triangles
+    np.testing.assert_array_equal(
+        np.asarray(grey.mesh.vertices), np.asarray(run.result.mesh.vertices)
+    )
+    np.testing.assert_array_equal(
+        np.asarray(grey.mesh.triangles), np.asarray(run.result.mesh.triangles)
+    )

@@ -52,11 +52,13 @@ from typing import Any
 
 import numpy as np
 
-#: the pipelines, in the table's order: (row label, kind, mesh method)
+#: the pipelines, in the table's order: (row label, kind, mesh method, config overrides);
+#: "labkit tsdf grey" is labkit's default path without the TSDF's colour
 PIPELINES = (
-    ("study", "study", "poisson"),
-    ("labkit poisson", "labkit", "poisson"),
-    ("labkit tsdf", "labkit", "tsdf"),
+    ("study", "study", "poisson", {}),
+    ("labkit poisson", "labkit", "poisson", {}),
+    ("labkit tsdf", "labkit", "tsdf", {}),
+    ("labkit tsdf grey", "labkit", "tsdf", {"tsdf_color": False}),
 )
 
 #: the study's per-frame normals and outlier removal (REFERENCE.md, Study A stage 1)
@@ -405,12 +407,14 @@ def run(args: argparse.Namespace, work: Path) -> list[dict]:
         flush=True,
     )
     todo = (
-        [("labkit " + args.mesh_method, "labkit", args.mesh_method)] if args.rss_only else PIPELINES
+        [("labkit " + args.mesh_method, "labkit", args.mesh_method, {})]
+        if args.rss_only
+        else PIPELINES
     )
     rows = []
-    for label, kind, method in todo:
+    for label, kind, method, over in todo:
         out = work / label.replace(" ", "_")
-        info = spawn_pipeline(kind, method, work / "capture", config, out)
+        info = spawn_pipeline(kind, method, work / "capture", {**config, **over}, out)
         print(f"  {label}: {info['wall_s']:.1f} s wall, {info['rss_peak_mb']:.0f} MB", flush=True)
         rows.append({"pipeline": label, "mesh_method": method, **info, "_out": out})
     if not args.rss_only:
