@@ -3,7 +3,9 @@
 Each ``notebooks/NN_name.ipynb`` runs in the ``labkit`` Jupyter kernel (registered for the
 project's virtual environment by the set-up) with the parameters ``QUICK``, ``OUT_DIR`` and
 ``SEED`` injected into its ``parameters`` cell. Executed copies go to
-``reports/notebooks/``, figures to ``reports/figures/NN_name/``. A notebook that stops on a
+``reports/notebooks/``, figures and tables to ``reports/figures/NN_name/`` (what an earlier
+run left there is removed first), and the run ends with ``reports/index.html``
+(:mod:`labkit.report`), which links them all. A notebook that stops on a
 :class:`~labkit.errors.DatasetNotFoundError` is reported as skipped with that message.
 
 The simulated camera's render cache is on for these runs: :func:`reproduce` sets
@@ -57,6 +59,21 @@ def kernel_name() -> str:
     return KERNEL_NAME if KERNEL_NAME in specs else "python3"
 
 
+#: what a notebook run writes into its figures folder (and what a new run removes first)
+OUTPUT_SUFFIXES = (".png", ".csv", ".json", ".ply", ".stl", ".npz", ".md")
+
+
+def clear_outputs(out_dir: Path) -> None:
+    """Remove the files an earlier run of a notebook left in ``out_dir`` (only files with
+    :data:`OUTPUT_SUFFIXES`, only at its top level), so that the report lists this run's
+    figures and tables and none that a changed notebook no longer makes."""
+    if not out_dir.is_dir():
+        return
+    for p in out_dir.iterdir():
+        if p.is_file() and p.suffix.lower() in OUTPUT_SUFFIXES:
+            p.unlink()
+
+
 def execute(
     path: Path,
     out_notebook: Path,
@@ -69,6 +86,7 @@ def execute(
     """Execute one notebook; failures are returned as results, skips recognised."""
     import papermill as pm
 
+    clear_outputs(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     out_notebook.parent.mkdir(parents=True, exist_ok=True)
     # the kernel runs in the notebook's folder: a relative LABKIT_DATA must not change meaning
@@ -171,4 +189,7 @@ def _reproduce(
     (reports / "summary.json").write_text(
         json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n"
     )
+    from labkit.report import write_report
+
+    print(f"report: {write_report(results, reports, quick=quick, seed=seed)}", flush=True)
     return results
