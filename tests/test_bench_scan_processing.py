@@ -34,7 +34,7 @@ def test_bench_scan_processing_tiny(tmp_path, capsys):
     with out.open() as fh:
         table = list(csv.DictReader(fh))
     names = [r["pipeline"] for r in table]
-    assert names == ["study", "labkit poisson", "labkit tsdf"]
+    assert names == ["study", "labkit poisson", "labkit tsdf", "labkit tsdf grey"]
     assert [r["pipeline"] for r in rows] == names
     for r in table:
         assert r["pipeline"] in printed
@@ -46,3 +46,8 @@ def test_bench_scan_processing_tiny(tmp_path, capsys):
         assert math.isfinite(float(r["accuracy_mm"]))
         assert int(r["frames"]) == 6
     assert float(table[0]["ratio_wall"]) == 1.0
+    # labkit's path fuses at a rate; the grey TSDF has the same surface (same measured mesh)
+    tsdf, grey = table[2], table[3]
+    assert float(tsdf["fusion_fps"]) > 0 and float(grey["fusion_fps"]) > 0
+    assert grey["mesh_accuracy_mm"] == tsdf["mesh_accuracy_mm"]
+    assert grey["mesh_triangles"] == tsdf["mesh_triangles"]
