@@ -390,18 +390,22 @@ class TsdfVolume:
         """Surface points (the mesh's vertices, with colours and normals) as a legacy
         ``open3d.geometry.PointCloud``; Open3D 0.20's own point extraction of a
         ``VoxelBlockGrid`` returns no points on CPU, so the mesh is the source."""
-        import open3d as o3d
-
-        mesh = self.mesh(min_observations=min_observations)
-        pcd = o3d.geometry.PointCloud(mesh.vertices)
-        pcd.colors = mesh.vertex_colors
-        pcd.normals = mesh.vertex_normals
-        return pcd
+        return mesh_vertex_cloud(self.mesh(min_observations=min_observations))
 
     @property
     def n_blocks(self) -> int:
         """Allocated voxel blocks (memory grows with these)."""
         return int(self._grid.hashmap().size())
+
+
+def mesh_vertex_cloud(mesh):
+    """A triangle mesh's vertices, with their colours and normals, as a point cloud."""
+    import open3d as o3d
+
+    pcd = o3d.geometry.PointCloud(mesh.vertices)
+    pcd.colors = mesh.vertex_colors
+    pcd.normals = mesh.vertex_normals
+    return pcd
 
 
 def canonical_mesh(mesh):

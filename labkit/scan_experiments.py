@@ -271,6 +271,19 @@ def _pose_errors(result: scans.ScanResult) -> dict[str, float]:
     }
 
 
+def _figure_truth(sim, config: dict[str, Any]):
+    """:func:`labkit.sim.truth.figure_truth` of a figure rig's scene and true turntable, with
+    the config's sample count, seed and crop box."""
+    return figure_truth(
+        sim.scene,
+        sim.camera.true_rig,
+        n=config["gt_samples"],
+        seed=config["seed"],
+        crop_center=config["crop_center"],
+        crop_size=config["crop_size"],
+    )
+
+
 def figure_metrics(result: scans.ScanResult, truth, config: dict[str, Any]) -> dict[str, Any]:
     """Accuracy/completeness/F-score of the cloud and mesh against the observable truth."""
     samples, mesh, all_samples = truth
@@ -590,14 +603,7 @@ def finish_run(
     out_dir = Path(out_dir)
     scene = sim.scene
     if experiment == "figure-scan":
-        truth = figure_truth(
-            scene,
-            sim.camera.true_rig,
-            n=config["gt_samples"],
-            seed=config["seed"],
-            crop_center=config["crop_center"],
-            crop_size=config["crop_size"],
-        )
+        truth = _figure_truth(sim, config)
         m = {"object": config["object"], **figure_metrics(result, truth, config)}
         name, view, label = "figure", "iso", _scene_name(config)
     elif experiment == "room-scan":
@@ -745,14 +751,7 @@ def _figure_variant(name: str, cfg: dict[str, Any]):
     :func:`figure_variants`; runs in a worker process)."""
     scene = _scene(cfg)
     result, sim, _ = figure_scan_sim(cfg, scene)
-    truth = figure_truth(
-        scene,
-        sim.camera.true_rig,
-        n=cfg["gt_samples"],
-        seed=cfg["seed"],
-        crop_center=cfg["crop_center"],
-        crop_size=cfg["crop_size"],
-    )
+    truth = _figure_truth(sim, cfg)
     m = {k: v for k, v in figure_metrics(result, truth, cfg).items() if k in FIGURE_VARIANT_KEYS}
     return metrics_table(m, _scene_name(cfg), "figure_variant", name)
 
@@ -1024,15 +1023,8 @@ def both_paths(
         if method == result.params.mesh_method:
             out[method] = result
             continue
-        sim = globals()[_RIG_MAKERS[experiment]](config, scene)
-        with sim:
-            out[method] = run_scan(
-                sim,
-                experiment,
-                config,
-                params=result.params.replace(mesh_method=method),
-                replay=list(result.frames),
-            )
+        params = result.params.replace(mesh_method=method)
+        out[method] = scan_sim(experiment, config, scene, params=params, replay=result.frames)[0]
     return out
 
 

@@ -721,7 +721,7 @@ def fuse_and_mesh(
             volume = tsdf_volume(frames, poses, p)
         with timer.stage("mesh"):
             mesh = volume.mesh()
-        fused = _vertex_cloud(mesh)
+        fused = fusion.mesh_vertex_cloud(mesh)
         return fused, (mesh if p.mesh else None)
     with timer.stage("fusion"):
         fused = fuse(clouds, p.voxel_m, p.normals_radius_m, p.normals_max_nn, viewpoints)
@@ -729,16 +729,6 @@ def fuse_and_mesh(
         return fused, None
     with timer.stage("mesh"):
         return fused, scan_mesh(p, fused, frames, poses)
-
-
-def _vertex_cloud(mesh):
-    """A mesh's vertices (with their colours and normals) as a point cloud."""
-    import open3d as o3d
-
-    pcd = o3d.geometry.PointCloud(mesh.vertices)
-    pcd.colors = mesh.vertex_colors
-    pcd.normals = mesh.vertex_normals
-    return pcd
 
 
 def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | MobileScanParams):
