@@ -125,9 +125,16 @@ def fit_line(
     """
     m = valid_mask(pred, real, mask)
     _need(m, 2, "fit_line")
-    slope, intercept = np.polyfit(
-        np.asarray(pred, np.float64)[m], np.asarray(real, np.float64)[m], 1
-    )
+    return _line(np.asarray(pred, np.float64)[m], np.asarray(real, np.float64)[m])
+
+
+def _line(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """Degree-1 least squares ``y ~ slope * x + intercept``; a constant ``x`` (a constant
+    prior) gives slope 0 and the mean of ``y``, its least-squares fit, without a rank
+    warning."""
+    if float(np.ptp(x)) <= 1e-12 * max(1.0, float(np.abs(x).max())):
+        return 0.0, float(np.mean(y))
+    slope, intercept = np.polyfit(x, y, 1)
     return float(slope), float(intercept)
 
 
@@ -230,8 +237,8 @@ def align_lsq_disparity(
     _need(m, 2, "align_lsq_disparity")
     inv = np.zeros(np.shape(real), np.float64)
     inv[m] = 1.0 / np.asarray(real, np.float64)[m]
-    s, t = np.polyfit(np.asarray(pred_disparity, np.float64)[m], inv[m], 1)
-    return Alignment(float(s), float(t), "disparity", min_depth_m, max_depth_m)
+    s, t = _line(np.asarray(pred_disparity, np.float64)[m], inv[m])
+    return Alignment(s, t, "disparity", min_depth_m, max_depth_m)
 
 
 def align_median(pred: np.ndarray, real: np.ndarray, mask: np.ndarray | None = None) -> Alignment:

@@ -9,6 +9,10 @@ Also the standard dense metrics (:func:`depth_metrics`): ``abs_rel``, ``sq_rel``
 (metres), ``rmse_log`` and the threshold accuracies ``delta1..3`` (share of pixels with
 ``max(pred / gt, gt / pred) < 1.25 ** i``), and splits of both by region (wall, floor,
 foreground) from masks (:func:`region_errors`).
+
+For evaluations on real frames (NYU-style): :func:`valid_depth_mask` keeps the reference pixels
+inside a depth range (e.g. 0.1-10 m), and :func:`paired_win_fraction` compares two methods
+image by image (the share of images where one has the lower error).
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ __all__ = [
     "error_stats",
     "depth_metrics",
     "region_errors",
+    "valid_depth_mask",
+    "paired_win_fraction",
     "STAT_KEYS",
     "DEPTH_METRIC_KEYS",
 ]
@@ -174,3 +180,50 @@ def region_errors(
         name: grid_errors(real, corrected, step_px, offset_px, mask)["err_pct"]
         for name, mask in regions.items()
     }
+
+
+def valid_depth_mask(
+    gt: np.ndarray, min_depth_m: float = 0.1, max_depth_m: float = 10.0
+) -> np.ndarray:
+    """Reference pixels an evaluation counts: finite, > 0 and in ``[min_depth_m, max_depth_m]``.
+
+    Parameters
+    ----------
+    gt : (H, W) float32, metres, 0 = invalid
+    min_depth_m, max_depth_m : float, metres (NYU-style evaluation: 0.1 and 10)
+
+    Returns
+    -------
+    (H, W) bool
+    """
+    if not 0 < min_depth_m < max_depth_m:
+        raise ConfigError(
+            f"depth range [{min_depth_m}, {max_depth_m}] m: need 0 < min_depth_m < max_depth_m"
+        )
+    g = np.asarray(gt, dtype=np.float64)
+    with np.errstate(invalid="ignore"):
+        return np.isfinite(g) & (g > 0) & (g >= min_depth_m) & (g <= max_depth_m)
+
+
+def paired_win_fraction(errors: np.ndarray, baseline: np.ndarray) -> tuple[float, int, int]:
+    """Share of paired images where ``errors`` is strictly below ``baseline``.
+
+    Parameters
+    ----------
+    errors, baseline : (N,) float, one error per image (e.g. abs_rel of a model and of a
+        prior on the same images, in the same order); pairs with a NaN are left out
+
+    Returns
+    -------
+    fraction : float in [0, 1] (NaN when no pair is left)
+    wins : int, images where ``errors < baseline``
+    n : int, pairs compared
+    """
+    a = np.asarray(errors, dtype=np.float64).ravel()
+    b = np.asarray(baseline, dtype=np.float64).ravel()
+    if a.shape != b.shape:
+        raise ConfigError(f"paired_win_fraction: {a.size} errors but {b.size} baseline values")
+    keep = np.isfinite(a) & np.isfinite(b)
+    n = int(keep.sum())
+    wins = int(np.sum(a[keep] < b[keep]))
+    return (wins / n if n else float("nan")), wins, n
