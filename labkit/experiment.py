@@ -72,6 +72,7 @@ EXPERIMENTS: dict[str, str] = {
     "room-scan": "labkit.scan_experiments:run_room_scan",
     "mobile-scan": "labkit.scan_experiments:run_mobile_scan",
     "depth-study": "labkit.depth.study:run_experiment",
+    "depth-eval": "labkit.depth.evaluation:run_experiment",
 }
 
 #: experiments that keep their raw frames in ``DIR/frames`` and can be resumed from them:

@@ -21,6 +21,8 @@ __all__ = [
     "error_grid",
     "timing_bars",
     "overlay_point_clouds",
+    "eval_bars",
+    "eval_grid",
 ]
 
 
@@ -233,3 +235,73 @@ def overlay_point_clouds(
         title=title,
         window_size=(800, 600),
     )
+
+
+#: the pooled rows of a depth-eval summary, drawn after the datasets
+_POOLED = ("all", "sensor")
+
+
+def eval_bars(summary, models: Sequence[str], alignments: Sequence[str], path=None,
+              metric: str = "abs_rel"):
+    """Per-dataset bars of ``metric`` (mean over images, std as error bars) of every model
+    and prior, one panel per alignment (a ``labkit.depth.evaluation.summarise`` table)."""
+    import matplotlib.pyplot as plt
+
+    s = summary[summary["metric"] == metric]
+    per_ds = [d for d in s["dataset"].unique() if d not in (*_POOLED, "datasets_mean")]
+    cols = per_ds + [d for d in _POOLED if d in set(s["dataset"])]
+    methods = [a for a in alignments if a in set(s["alignment"])]
+    fig, axes = plt.subplots(len(methods), 1, figsize=(max(7.0, 1.3 * len(cols)),
+                                                       2.8 * len(methods)), squeeze=False)
+    width = 0.8 / max(len(models), 1)
+    x = np.arange(len(cols))
+    for ax, method in zip(axes[:, 0], methods, strict=True):
+        sub = s[s["alignment"] == method].set_index(["dataset", "model"])
+        for i, m in enumerate(models):
+            vals = [sub["value"].get((d, m), np.nan) for d in cols]
+            err = [sub["std"].get((d, m), np.nan) for d in cols]
+            hatch = "//" if m in ("constant", "ramp") else None
+            ax.bar(x + (i - (len(models) - 1) / 2) * width, vals, width, yerr=err,
+                   label=m, hatch=hatch, capsize=2, error_kw={"lw": 0.6})
+        ax.set_xticks(x, cols, fontsize=8)
+        ax.set_ylabel(metric)
+        ax.set_title(f"{metric} per dataset, alignment {method} (mean over images)", fontsize=9)
+        ax.grid(axis="y", alpha=0.3)
+    axes[0, 0].legend(fontsize=7, ncol=min(len(models), 6), loc="upper left")
+    fig.tight_layout()
+    return save(fig, path)
+
+
+def eval_grid(rows: Sequence[dict], path=None, vmax: float | None = None):
+    """One row per image: RGB, reference depth, aligned prediction (metres) and its
+    relative error ``|pred - gt| / gt`` on the valid pixels.
+
+    ``rows``: dicts with ``title``, ``rgb``, ``gt``, ``valid`` (bool mask), ``aligned`` and
+    ``label`` (what was aligned how).
+    """
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(rows), 4, figsize=(13.2, 2.6 * len(rows)), squeeze=False)
+    for ax_row, r in zip(axes, rows, strict=True):
+        gt = np.where(r["valid"], r["gt"], np.nan)
+        err = np.abs(np.asarray(r["aligned"], np.float64) - gt) / gt
+        mean_err = float(np.nanmean(err))
+        top = float(np.nanpercentile(gt, 99.5)) * 1.2
+        top = min(top, vmax) if vmax is not None else top
+        # every second pixel is plenty on a 3 cm panel (and draws 4x faster)
+        gt, err, aligned, rgb = (a[::2, ::2] for a in (gt, err, r["aligned"], r["rgb"]))
+        ax_row[0].imshow(rgb)
+        ax_row[0].set_title(f"{r['title']}: RGB", fontsize=8)
+        im = ax_row[1].imshow(gt, cmap="turbo", vmin=0, vmax=top)
+        ax_row[1].set_title("reference depth (m)", fontsize=8)
+        fig.colorbar(im, ax=ax_row[1], fraction=0.046, pad=0.02)
+        im = ax_row[2].imshow(aligned, cmap="turbo", vmin=0, vmax=top)
+        ax_row[2].set_title(f"{r['label']} (m)", fontsize=8)
+        fig.colorbar(im, ax=ax_row[2], fraction=0.046, pad=0.02)
+        im = ax_row[3].imshow(err, cmap="magma", vmin=0, vmax=0.5)
+        ax_row[3].set_title(f"|error| / depth (abs_rel {mean_err:.3f})", fontsize=8)
+        fig.colorbar(im, ax=ax_row[3], fraction=0.046, pad=0.02)
+        for ax in ax_row:
+            ax.set_axis_off()
+    fig.tight_layout()
+    return save(fig, path)
