@@ -71,7 +71,7 @@ def normalise_member(
     Parameters
     ----------
     pred : (H, W) float32, the member's raw relative output
-    output_kind : {"relative_depth", "relative_disparity"}
+    output_kind : {"relative_depth", "relative_disparity", "metric_depth"} (metric is depth-like)
     method : "merged_depth" or "median_mad" (``lsq_to_anchor`` needs the anchor: see
         :func:`combine`)
     common_max_m : float, metres

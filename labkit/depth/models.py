@@ -3,7 +3,9 @@
 Every model takes an RGB image ``(H, W, 3) uint8`` and returns a *relative* map ``(H, W)
 float32`` at the input resolution. What the numbers mean is part of the model:
 ``output_kind`` is ``"relative_depth"`` (larger = farther, unknown scale and shift) or
-``"relative_disparity"`` (larger = nearer, an affine function of inverse depth, as MiDaS).
+``"relative_disparity"`` (larger = nearer, an affine function of inverse depth, as MiDaS) or
+``"metric_depth"`` (metres, as ZoeDepth or a metric Depth Anything head; the ensemble treats it
+as a depth-like output).
 The preprocessing (network input size, normalisation, aspect handling) is also declared by the
 model as a :class:`Preprocess`, so every backend (built-in PyTorch, ONNX, torch.hub) resizes
 and normalises images the same way.
@@ -31,6 +33,7 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
+import os
 import warnings
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -48,6 +51,9 @@ __all__ = [
     "Preprocess",
     "TorchDepthModel",
     "WeightsUnavailableError",
+    "ALLOW_DOWNLOAD_ENV",
+    "download_allowed",
+    "offline_variable",
     "build_net",
     "load_builtin",
     "builtin_names",
@@ -57,7 +63,7 @@ __all__ = [
     "check_rgb",
 ]
 
-OUTPUT_KINDS = ("relative_depth", "relative_disparity")
+OUTPUT_KINDS = ("relative_depth", "relative_disparity", "metric_depth")
 
 MODEL_DIR = Path(__file__).resolve().parents[2] / "data" / "models"
 
@@ -67,6 +73,32 @@ IMAGENET_STD = (0.229, 0.224, 0.225)
 
 class WeightsUnavailableError(LabkitError, FileNotFoundError):
     """Model weights are not on this machine and cannot be downloaded (says how to supply them)."""
+
+
+#: the environment variable that opts in to downloads of model code and weights
+ALLOW_DOWNLOAD_ENV = "LABKIT_ALLOW_DOWNLOAD"
+
+
+def download_allowed(allow_download: bool | None = None) -> bool:
+    """Whether a model backend may download: ``allow_download`` when given, else
+    ``$LABKIT_ALLOW_DOWNLOAD`` (``1`` / ``true`` / ``yes`` / ``on``); off by default.
+
+    labkit is offline first: the torch.hub and Hugging Face backends load from local folders
+    and caches and download only when the user opts in here.
+    """
+    if allow_download is not None:
+        return bool(allow_download)
+    value = os.environ.get(ALLOW_DOWNLOAD_ENV, "").strip().lower()
+    return value in ("1", "true", "yes", "on")
+
+
+def offline_variable(names: tuple[str, ...] = ("LABKIT_OFFLINE",)) -> str | None:
+    """The first of ``names`` set in the environment to something other than ``0`` /
+    ``false`` (``LABKIT_OFFLINE=1`` forbids every download, opted in or not), else None."""
+    for var in names:
+        if os.environ.get(var, "").strip().lower() not in ("", "0", "false", "no", "off"):
+            return var
+    return None
 
 
 # --------------------------------------------------------------------------------------------
@@ -172,7 +204,7 @@ class DepthModel(Protocol):
     Attributes
     ----------
     name : str
-    output_kind : {"relative_depth", "relative_disparity"}
+    output_kind : one of OUTPUT_KINDS ("relative_depth", "relative_disparity", "metric_depth")
     preprocess : Preprocess
         Input size, mean, std, keep_aspect (also exposed as attributes of their own).
     """
@@ -222,7 +254,7 @@ class TorchDepthModel(_PreprocessAttrs):
     net : torch.nn.Module
         Maps ``(1, 3, h, w)`` to ``(1, 1, h, w)``, ``(1, h, w)`` or ``(1, h', w')``.
     preprocess : Preprocess
-    output_kind : {"relative_depth", "relative_disparity"}
+    output_kind : one of OUTPUT_KINDS ("relative_depth", "relative_disparity", "metric_depth")
     name : str
     threads : int >= 1 or None
         Intra-op threads set (``torch.set_num_threads``, process-wide, only when the current
