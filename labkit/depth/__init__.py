@@ -2,7 +2,12 @@
 
 - :mod:`labkit.depth.models`   the :class:`DepthModel` protocol, preprocessing, built-in nets
 - :mod:`labkit.depth.onnx`     onnxruntime backend (MiDaS-style exports)
-- :mod:`labkit.depth.hub`      torch.hub backend, offline (local hub folder or cache)
+- :mod:`labkit.depth.hub`      torch.hub backend, offline first (local hub folder or cache;
+  GitHub on an opt-in)
+- :mod:`labkit.depth.hf`       Hugging Face ``transformers`` backend (DPT, Depth Anything,
+  ZoeDepth), offline first (``save_pretrained`` folder or HF cache; download on an opt-in)
+- :mod:`labkit.depth.sources`  one model-spec syntax for all of them (``"hf:ID"``,
+  ``"hub:REPO:ENTRY"``, ``"onnx:PATH"``, ``"builtin:NAME"``) and ensembles of specs
 - :mod:`labkit.depth.ensemble` merged-depth normalisation and 5 : 1 : 1 weighting
 - :mod:`labkit.depth.align`    the study's scale/shift correction and the alternatives
 - :mod:`labkit.depth.metrics`  grid percent errors, abs_rel ... delta3, regions

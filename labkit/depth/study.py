@@ -46,8 +46,8 @@ from labkit.depth import align as al
 from labkit.depth import metrics as mt
 from labkit.depth import plots as dp
 from labkit.depth import study_results as sr
-from labkit.depth.ensemble import NORMALISATIONS, Ensemble, combine
-from labkit.depth.models import load_builtin
+from labkit.depth.ensemble import NORMALISATIONS, combine
+from labkit.depth.sources import load_ensemble
 from labkit.depth.study_results import column, findings, summary, weights_tag
 from labkit.devices.sim import default_renderer
 from labkit.errors import ConfigError
@@ -173,19 +173,21 @@ def far_wall_mask(frame, scene, tol_m: float = 0.05) -> np.ndarray:
 
 
 def _ensemble(config: dict[str, Any], normalisation: str | None = None):
+    """The study's ensemble: ``members`` are model specs (built-in names by default; any
+    source :func:`labkit.depth.sources.load_model` reads), weighted by ``weights``."""
     names = list(config["members"])
     weights = [float(w) for w in config["weights"]]
     if len(names) != len(weights):
         raise ConfigError(
             f"depth_study: {len(names)} members but {len(weights)} weights; give one weight each"
         )
-    model_dir = config.get("model_dir") or None
-    members = [load_builtin(n, model_dir, threads=int(config["threads"])) for n in names]
-    return Ensemble(
-        members,
+    return load_ensemble(
+        names,
         weights,
-        normalisation or str(config["normalisation"]),
-        float(config["common_max_m"]),
+        normalisation=normalisation or str(config["normalisation"]),
+        common_max_m=float(config["common_max_m"]),
+        threads=int(config["threads"]),
+        model_dir=config.get("model_dir") or None,
     )
 
 
