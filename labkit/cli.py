@@ -9,6 +9,12 @@ run EXPERIMENT [--quick] [--out DIR] [--overwrite | --resume] [--seed N]
                                         run.json); --set values in TOML syntax, type-checked;
                                         scans keep their frames in DIR/frames, and --resume
                                         continues a killed scan from its last frame
+sweep EXPERIMENT --grid KEY=V1,V2 [--grid ...] --seeds 0-9 [--quick] [--out DIR]
+      [--workers N | --scheduler tcp://HOST:8786] [--set key=value ...]
+                                        every (grid point, seed) cell as one run on Dask
+                                        distributed (--workers 0: in this process); writes
+                                        results.csv, summary.csv (mean, std, 95 % bootstrap
+                                        interval) and sweep.json; a rerun skips complete cells
 datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
@@ -73,6 +79,28 @@ def _cmd_run(args: argparse.Namespace) -> int:
         )
     print(f"wrote {out / 'metrics.json'} and {out / 'run.json'}")
     return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from labkit.sweep import parse_grid, run_sweep  # lazy: pulls pandas (CLI start-up)
+
+    out = Path(args.out or f"reports/sweeps/{args.experiment}")
+    result = run_sweep(
+        args.experiment,
+        parse_grid(args.grid),
+        args.seeds,
+        quick=args.quick,
+        scheduler=args.scheduler,
+        workers=args.workers,
+        out_dir=out,
+        overrides=_overrides(args.set),
+    )
+    counts = ", ".join(f"{result.count(s)} {s}" for s in ("ok", "skipped", "failed"))
+    print(f"{len(result.outcomes)} cells: {counts}")
+    for o in result.failed:
+        print(f"  failed {o.cell.name}: {o.error}")
+    print(f"wrote {out / 'results.csv'}, {out / 'summary.csv'} and {out / 'sweep.json'}")
+    return 1 if result.failed else 0
 
 
 def _cmd_datasets(args: argparse.Namespace) -> int:
@@ -175,6 +203,40 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a config value (TOML syntax), repeatable",
     )
     e.set_defaults(func=_cmd_run)
+    w = sub.add_parser("sweep", help="run an experiment over a grid of values and seeds")
+    w.add_argument("experiment")
+    w.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="a config key and its values (TOML syntax, comma-separated), repeatable; the "
+        "cells are the product of the grids times the seeds",
+    )
+    w.add_argument("--seeds", default="0", help="seeds: a range 0-9 (inclusive) or 0,3,5")
+    w.add_argument("--quick", action="store_true")
+    w.add_argument("--out", help="output folder (default reports/sweeps/EXPERIMENT)")
+    where = w.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        help="worker processes of the local Dask cluster (default: one per core; 0: run the "
+        "cells one after the other in this process)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a running Dask scheduler, e.g. tcp://host:8786 (its workers must see --out at "
+        "the same path)",
+    )
+    w.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a fixed config value of every cell (TOML syntax), repeatable",
+    )
+    w.set_defaults(func=_cmd_sweep)
     d = sub.add_parser("datasets", help="where each named dataset was found")
     d.set_defaults(func=_cmd_datasets)
     v = sub.add_parser("devices", help="list RealSense cameras and serial ports")
