@@ -13,6 +13,8 @@
 - :mod:`labkit.depth.metrics`  grid percent errors, abs_rel ... delta3, regions
 - :mod:`labkit.depth.train`    training of the built-in members on simulated rooms
 - :mod:`labkit.depth.study`    Experiment 4 (``python -m labkit run depth-study``)
+- :mod:`labkit.depth.evaluation` real RGB-D frames beside constant and ramp priors
+  (``python -m labkit run depth-eval``)
 - :mod:`labkit.depth.plots`    the study's figures
 
 Submodules are imported lazily (torch is only needed by models, training and the study).

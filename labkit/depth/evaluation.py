@@ -103,6 +103,9 @@ __all__ = [
     "summarise",
     "win_table",
     "flat_metrics",
+    "metric_table",
+    "win_pivot",
+    "findings",
     "run",
     "run_experiment",
 ]
@@ -631,9 +634,68 @@ def flat_metrics(summary, wins, headline: tuple[str, str, str]) -> dict[str, Any
         & (summary["alignment"] == method)
     ]
     for r in n.itertuples():
-        if r.dataset != DATASETS_MEAN:
+        if r.dataset not in (ALL, DATASETS_MEAN):
             out[f"n_images_{r.dataset}"] = int(r.n_images)
     return {k: v for k, v in out.items() if np.isfinite(v)}
+
+
+def _order(res: DepthEvalResult, col: str, pooled: tuple[str, ...]) -> list[str]:
+    """Datasets in the order evaluated, then the pooled rows."""
+    first = [d for d in res.per_image["dataset"].unique()]
+    have = set(res.summary["dataset"]) if col == "summary" else set(res.wins["dataset"])
+    return [d for d in first if d in have] + [d for d in pooled if d in have]
+
+
+def metric_table(res: DepthEvalResult, alignment: str, metric: str = "abs_rel"):
+    """``metric`` per dataset (rows, pooled rows last) and model / prior (columns) for one
+    alignment: a pivot of ``res.summary``."""
+    s = res.summary[(res.summary["alignment"] == alignment) & (res.summary["metric"] == metric)]
+    t = s.pivot_table(index="dataset", columns="model", values="value", aggfunc="first")
+    models = [m for m in res.per_image["model"].unique() if m in t.columns]
+    rows = _order(res, "summary", (ALL, SENSOR, DATASETS_MEAN))
+    return t.reindex(index=rows, columns=models)
+
+
+def win_pivot(res: DepthEvalResult, prior: str = "ramp", metric: str = "win_fraction_abs_rel"):
+    """Paired win fraction of every model over ``prior`` per dataset (rows) and alignment
+    (columns), with the image count: a pivot of ``res.wins``."""
+    w = res.wins[(res.wins["prior"] == prior) & (res.wins["metric"] == metric)]
+    t = w.pivot_table(
+        index=["dataset", "model"], columns="alignment", values="value", aggfunc="first"
+    )
+    order = {d: i for i, d in enumerate(_order(res, "wins", (ALL, SENSOR)))}
+    t = t.reset_index()
+    t["_o"] = t["dataset"].map(order)
+    return t.sort_values(["_o", "model"]).drop(columns="_o").set_index(["dataset", "model"])
+
+
+def findings(res: DepthEvalResult) -> str:
+    """The run's headline in words (Markdown), every number read from its tables."""
+    model, prior, method = res.metrics["headline"].split(":")
+    m = res.metrics
+    a, b = m.get(f"abs_rel_{model}_{method}"), m.get(f"abs_rel_{prior}_{method}")
+    c = m.get(f"abs_rel_constant_{method}")
+    w = res.wins[
+        (res.wins["model"] == model)
+        & (res.wins["prior"] == prior)
+        & (res.wins["alignment"] == method)
+    ].set_index("dataset")
+    if a is None or b is None or ALL not in w.index:
+        return f"No {model} / {prior} pair was measured in {method}."
+    tot = w.loc[ALL]
+    verdict = "below" if a < b else "not below"
+    lines = [
+        f"Over {int(tot['n_images'])} images from {m['n_sources']} sources ({m['sources']}), "
+        f"aligned by `{method}`, the {model}'s mean abs_rel is {a:.3f}, {verdict} the "
+        f"{prior} prior's {b:.3f} (constant prior: {c:.3f}); the {model} beats the {prior} on "
+        f"{tot['value']:.0%} of the images ({int(tot['wins'])} of {int(tot['n_images'])}).",
+        "",
+        "Per dataset (share of images where the model beats the prior):",
+        "",
+    ]
+    for d, r in w.drop(index=[i for i in (ALL,) if i in w.index]).iterrows():
+        lines.append(f"- {d}: {r['value']:.0%} ({int(r['wins'])} of {int(r['n_images'])})")
+    return "\n".join(lines)
 
 
 # --------------------------------------------------------------------------------------------
