@@ -18,6 +18,7 @@ import numpy as np
 from labkit import io, plots
 from labkit.camera import Intrinsics, pixel_rays, project
 from labkit.errors import ConfigError
+from labkit.progress import progress
 from labkit.results import check_targets, load_targets
 from labkit.sim import chessboard, sensor
 
@@ -99,7 +100,7 @@ def calibrate_chessboard(
     obj = np.zeros((cols * rows, 3), np.float32)
     obj[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * square_size_m
     used, found_corners = [], []
-    for i, img in enumerate(images):
+    for i, img in enumerate(progress(images, desc="chessboard", unit="image")):
         c = detect_corners(img, pattern_size)
         if c is not None:
             used.append(i)

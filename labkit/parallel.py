@@ -85,14 +85,23 @@ def _worker_init() -> None:
     from labkit.determinism import set_deterministic
 
     set_deterministic()
+    os.environ["LABKIT_PROGRESS"] = "0"  # the parent's bar counts the jobs; none per worker
 
 
-def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int | None = None) -> list:
+def map_jobs(
+    fn: Callable[..., Any],
+    jobs: Sequence[tuple],
+    workers: int | None = None,
+    desc: str = "jobs",
+    unit: str = "job",
+) -> list:
     """``[fn(*job) for job in jobs]``, on a pool of :func:`resolve_workers` processes.
 
     ``fn`` must be importable (a module-level function) and the jobs and results picklable.
     The results come back in the order of ``jobs``; an exception in a job is raised here
-    (the other jobs are cancelled).
+    (the other jobs are cancelled). A progress bar (``desc``, ``unit``;
+    :func:`labkit.progress.progress`) counts the finished jobs, serial or pooled; the
+    workers draw none of their own.
     """
     jobs = list(jobs)
     n = resolve_workers(workers, len(jobs))
@@ -100,7 +109,7 @@ def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int | None 
         log.info("__main__ is not a file a worker can import (stdin?): running serially")
         n = 1
     if n <= 1:
-        return [fn(*job) for job in jobs]
+        return [fn(*job) for job in progress(jobs, desc=desc, unit=unit)]
     saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}
     os.environ.update({k: "1" for k in THREAD_VARIABLES})  # inherited by the workers
     try:
@@ -108,7 +117,7 @@ def map_jobs(fn: Callable[..., Any], jobs: Sequence[tuple], workers: int | None 
         with ProcessPoolExecutor(n, mp_context=context, initializer=_worker_init) as pool:
             futures = [pool.submit(fn, *job) for job in jobs]
             try:
-                return [f.result() for f in progress(futures, desc="jobs", unit="job")]
+                return [f.result() for f in progress(futures, desc=desc, unit=unit)]
             except BaseException:
                 for f in futures:
                     f.cancel()

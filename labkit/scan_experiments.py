@@ -775,7 +775,8 @@ def figure_variants(
     import pandas as pd
 
     jobs = [(name, {**config, **over}) for name, over in variants.items()]
-    table = pd.concat(map_jobs(_figure_variant, jobs, workers), ignore_index=True)
+    done = map_jobs(_figure_variant, jobs, workers, desc="variants", unit="scan")
+    table = pd.concat(done, ignore_index=True)
     return table if long else wide(table, FIGURE_VARIANT_KEYS)
 
 
@@ -836,7 +837,8 @@ def _room_study(
             slots.append(i)
         else:
             tables[i] = _measure_room_variant(result, mobile, cfg, scene, *job[2:])
-    for i, table in zip(slots, map_jobs(_room_variant, jobs, workers), strict=True):
+    done = map_jobs(_room_variant, jobs, workers, desc="variants", unit="scan")
+    for i, table in zip(slots, done, strict=True):
         tables[i] = table
     return pd.concat([tables[i] for i in range(len(variants))], ignore_index=True)
 

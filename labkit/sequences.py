@@ -74,6 +74,7 @@ from labkit import io
 from labkit.camera import Frame, Intrinsics, left_handed_to_opencv, orthonormalize_poses
 from labkit.devices.realsense import RealSenseCamera
 from labkit.errors import ConfigError, DataFormatError, DatasetNotFoundError, LabkitWarning
+from labkit.progress import progress
 
 __all__ = [
     "FORMATS",
@@ -1403,7 +1404,8 @@ def _write_tum(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool, s
     head = "written by labkit.sequences.write_sequence\n# timestamp filename"
     depth_lines = [f"# depth maps {head}"]
     rgb_lines = [f"# color images {head}"]
-    for i, (f, t) in enumerate(zip(frames, ts, strict=True)):
+    pairs = progress(zip(frames, ts, strict=True), total=len(frames), desc="write", unit="frame")
+    for i, (f, t) in enumerate(pairs):
         io.write_depth_png(folder / "depth" / f"{i:06d}.png", f.depth, scale)
         depth_lines.append(f"{float(t)!r} depth/{i:06d}.png")
         if rgb:
@@ -1418,7 +1420,7 @@ def _write_tum(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool, s
 
 
 def _write_frames(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool, scale: float):
-    for i, f in enumerate(frames):
+    for i, f in enumerate(progress(frames, desc="write", unit="frame")):
         stem = folder / f"frame-{i:06d}"
         io.write_depth_png(f"{stem}.depth.png", f.depth, scale)
         if rgb:
@@ -1430,7 +1432,7 @@ def _write_frames(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool
 
 def _write_redwood(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool, scale: float):
     match = []
-    for i, f in enumerate(frames):
+    for i, f in enumerate(progress(frames, desc="write", unit="frame")):
         io.write_depth_png(folder / "depth" / f"{i:05d}.png", f.depth, scale)
         if rgb:
             io.write_color(folder / "color" / f"{i:05d}.png", f.rgb)

@@ -9,8 +9,9 @@ from labkit.errors import ConfigError
 from labkit.experiment import load_config
 
 
-def _square_and_pid(x: int) -> tuple[int, int, str | None]:
-    return x * x, os.getpid(), os.environ.get("OMP_NUM_THREADS")
+def _square_and_pid(x: int) -> tuple[int, int, str | None, str | None]:
+    return x * x, os.getpid(), os.environ.get("OMP_NUM_THREADS"), os.environ.get(
+        "LABKIT_PROGRESS")
 
 
 def _fails(x: int) -> int:
@@ -39,6 +40,7 @@ def test_jobs_run_in_worker_processes_in_order_on_one_thread_each(monkeypatch):
     assert [r[0] for r in out] == [k * k for k in range(6)]
     assert os.getpid() not in {r[1] for r in out}  # not in this process
     assert {r[2] for r in out} == {"1"}  # BLAS / OpenMP pinned to one thread per worker
+    assert {r[3] for r in out} == {"0"}  # no bars in the workers: the parent's counts jobs
     assert os.environ["OMP_NUM_THREADS"] == "4"  # and this process's setting restored
     # one worker: in this process, no pool
     assert {r[1] for r in parallel.map_jobs(_square_and_pid, [(1,), (2,)], workers=1)} == {

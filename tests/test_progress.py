@@ -27,3 +27,18 @@ def test_disabled_returns_the_iterable_itself_enabled_yields_the_same_items(caps
     bar = pg.progress(items, desc="views", unit="view", enabled=True)
     assert bar is not items and list(bar) == items
     assert "views" in capsys.readouterr().err  # the bar was drawn on stderr
+
+
+def _double(x):
+    return 2 * x
+
+
+def test_map_jobs_counts_its_jobs_serial_too(monkeypatch, capsys):
+    from labkit.parallel import map_jobs
+
+    monkeypatch.setenv("LABKIT_PROGRESS", "1")
+    assert map_jobs(_double, [(1,), (2,)], workers=1, desc="scenes", unit="scene") == [2, 4]
+    assert "scenes" in capsys.readouterr().err
+    monkeypatch.setenv("LABKIT_PROGRESS", "0")
+    assert map_jobs(_double, [(3,)], workers=1, desc="scenes") == [6]
+    assert capsys.readouterr().err == ""

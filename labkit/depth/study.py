@@ -53,6 +53,7 @@ from labkit.devices.sim import default_renderer
 from labkit.errors import ConfigError
 from labkit.experiment import load_config as load_experiment_config
 from labkit.parallel import map_jobs
+from labkit.progress import progress
 from labkit.sim import (
     REGIONS,
     DepthSensorConfig,
@@ -142,7 +143,8 @@ def render_environment(scene, config: dict[str, Any], seed: int, T_start=None) -
     )
     rng = np.random.default_rng([int(seed), int(scene.meta.get("environment", 0)), 4])
     render = default_renderer()  # render_frame, through the render cache when it is on
-    return [render(scene, T, rng, depth_config=dcfg, color_config=ccfg) for T in poses]
+    return [render(scene, T, rng, depth_config=dcfg, color_config=ccfg)
+            for T in progress(poses, desc="render", unit="frame")]
 
 
 def far_wall_mask(frame, scene, tol_m: float = 0.05) -> np.ndarray:
@@ -204,7 +206,7 @@ def time_models(ensemble, rgb: np.ndarray, runs: int = 20) -> Any:
     per = {m.name: np.zeros(runs) for m in ensemble.members}
     for m in ensemble.members:
         m.predict(rgb)
-    for i in range(runs):
+    for i in progress(range(runs), desc="timing", unit="run"):
         t0 = time.perf_counter()
         preds = ensemble.predict_members(rgb)
         ensemble.merge(preds)
@@ -237,7 +239,7 @@ def tum_evaluation(ensemble, frames: list[str]) -> Any:
     rows = []
     if not datasets.available("tum_rgbd"):
         return pd.DataFrame(rows)
-    for item in frames:
+    for item in progress(frames, desc="TUM frames", unit="frame"):
         seq, _, idx = item.partition(":")
         f = datasets.tum_frame(seq, int(idx or 1))
         preds = ensemble.predict_members(f.rgb)
@@ -481,7 +483,8 @@ def heldout_sequences(
     while len(rows) < int(n_scenes) and tried < 5 * int(n_scenes):
         batch = range(tried, min(tried + int(n_scenes) - len(rows), 5 * int(n_scenes)))
         jobs = [(ensemble, config, int(seed) + i, variants) for i in batch]
-        for i, row in zip(batch, map_jobs(_heldout_scene, jobs, workers), strict=True):
+        done = map_jobs(_heldout_scene, jobs, workers, desc="held-out scenes", unit="scene")
+        for i, row in zip(batch, done, strict=True):
             if row is None:
                 skipped.append(int(seed) + i)  # the wall is hidden in a frame: no shift, as
             else:  # in the study, which needs the wall in view
@@ -557,7 +560,8 @@ def _observe(scene, ens, config: dict[str, Any], seed: int, clock: dict[str, flo
     frames = render_environment(scene, config, seed)
     clock["render"] += time.perf_counter() - t0
     t0 = time.perf_counter()
-    member_preds = [ens.predict_members(f.rgb) for f in frames]
+    member_preds = [ens.predict_members(f.rgb)
+                    for f in progress(frames, desc="predict", unit="frame")]
     clock["predict"] += time.perf_counter() - t0
     tol = float(config["wall_plane_tol_m"])
     walls = [far_wall_mask(f, scene, tol) for f in frames]
@@ -868,7 +872,8 @@ def evaluate(config: dict[str, Any], out_dir: Path | str) -> tuple[Any, dict[str
     # their figures here, in order
     jobs = [(scene, ens, config, seed, weight_sets) for scene in envs]
     workers = None if _picklable(ens) else 1
-    for e, env_rows, env_clock in map_jobs(_environment, jobs, workers):
+    done = map_jobs(_environment, jobs, workers, desc="environments", unit="env")
+    for e, env_rows, env_clock in done:
         rows += env_rows
         clock = {k: clock[k] + env_clock[k] for k in clock}
         _env_figures(e, config, figs)

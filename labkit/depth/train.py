@@ -420,7 +420,8 @@ def evaluate(model, data: dict[str, np.ndarray], max_depth_m: float = 10.0) -> d
     ``baseline_abs_rel``, ``baseline_rmse``, ``baseline_delta1``, ``n_frames``.
     """
     rows, base = [], []
-    for rgb, gt in zip(data["rgb"], data["depth"], strict=True):
+    pairs = zip(data["rgb"], data["depth"], strict=True)
+    for rgb, gt in progress(pairs, total=len(data["rgb"]), desc="evaluate", unit="frame"):
         pred = model.predict(rgb)
         if model.output_kind == "relative_disparity":
             corrected = align_lsq_disparity(pred, gt, max_depth_m=max_depth_m).apply(pred)

@@ -15,6 +15,7 @@ import numpy as np
 
 from labkit.camera import Intrinsics, invert, make_pose, project, rotation
 from labkit.errors import ConfigError
+from labkit.progress import progress
 from labkit.sim.actuators import make_rng
 from labkit.sim.scene import Light, Material, Scene, plane_quad
 from labkit.sim.sensor import ColorCameraConfig, d435_rgb, render_color
@@ -198,7 +199,7 @@ def render_chessboard_views(
                           [blo[0], bhi[1], 0]], dtype=np.float64)
     obj = chessboard_object_points(s)
     images, poses, img_pts = [], [], []
-    for _ in range(int(n_views)):
+    for _ in progress(range(int(n_views)), desc="chessboard views", unit="view"):
         for _attempt in range(200):
             phi = rng.uniform(0, 2 * np.pi)
             tilt = math.radians(rng.uniform(0.0, max_tilt_deg))
