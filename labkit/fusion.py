@@ -221,14 +221,15 @@ TSDF_SURFACE_M2 = 80.0
 TSDF_PREALLOC_MB = 512
 
 
-def tsdf_block_count(voxel_m: float, block_resolution: int = 16) -> int:
+def tsdf_block_count(voxel_m: float, block_resolution: int = 8) -> int:
     """Initial block capacity of a :class:`TsdfVolume` for :data:`TSDF_SURFACE_M2` of
-    surface: twice the blocks that tile it (a surface crosses block faces, and the
-    truncation band is thick), at least 1000 and at most what :data:`TSDF_PREALLOC_MB`
-    holds (voxels of 20 bytes: TSDF, weight, colour), beyond which the map grows."""
+    surface: three times the blocks that tile it (a surface crosses block faces obliquely,
+    and the truncation band is about one 8-voxel block thick), at least 1000 and at most what
+    :data:`TSDF_PREALLOC_MB` holds (voxels of 20 bytes: TSDF, weight, colour), beyond which
+    the map grows."""
     edge = voxel_m * block_resolution
     cap = TSDF_PREALLOC_MB * 1e6 / (20 * block_resolution**3)
-    return int(max(1000, min(cap, math.ceil(2 * TSDF_SURFACE_M2 / edge**2))))
+    return int(max(1000, min(cap, math.ceil(3 * TSDF_SURFACE_M2 / edge**2))))
 
 
 class TsdfVolume:
@@ -246,13 +247,16 @@ class TsdfVolume:
     depth_max_m : float, metres
         Depth beyond this is not integrated.
     block_resolution : int
-        Voxels per block edge (16: blocks of 16^3 voxels).
+        Voxels per block edge (8: blocks of 8^3 voxels). Blocks are allocated where the
+        truncation band passes, so smaller blocks hold fewer empty voxels: on the 2-stop
+        mission (24 frames, 2 cm voxels) 8 against Open3D's customary 16 took 0.93 against 1.5
+        CPU s for integration and extraction together, for the same surface.
     block_count : int or None
         Initial capacity of the block hash map; it grows when exceeded, but a grown map
         integrates about 2.5x slower on Open3D 0.20's CPU (measured: 31 against 12 ms per
         640x480 frame), so the capacity should hold the scene from the start. Each block
-        holds ``block_resolution^3`` voxels allocated up front (1000 blocks of 16^3 voxels
-        with colour: 82 MB). None: room for :data:`TSDF_SURFACE_M2` of surface
+        holds ``block_resolution^3`` voxels allocated up front (1000 blocks of 8^3 voxels
+        with colour: 10 MB). None: room for :data:`TSDF_SURFACE_M2` of surface
         (:func:`tsdf_block_count`).
     device : "auto", "cpu" or "cuda:0"
         Where the volume lives; "auto" takes the GPU when Open3D has CUDA and one is visible.
@@ -271,7 +275,7 @@ class TsdfVolume:
         *,
         trunc_voxels: float = 4.0,
         depth_max_m: float = 6.0,
-        block_resolution: int = 16,
+        block_resolution: int = 8,
         block_count: int | None = None,
         device: str | None = "auto",
         color: bool = True,

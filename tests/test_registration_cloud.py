@@ -180,12 +180,14 @@ def test_tsdf_meshes_of_the_same_frames_are_identical_arrays():
 
 
 def test_tsdf_volume_is_sized_for_a_room_from_the_start():
-    # 80 m^2 twice over blocks of 16 voxels: 2 cm voxels -> 1563 blocks, capped at 512 MB
-    assert fusion.tsdf_block_count(0.02) == 1563
+    # 80 m^2 three times over blocks of 8 voxels: 2 cm voxels -> 9375 blocks (the 2-stop
+    # mission allocates 4220), capped at 512 MB
+    assert fusion.tsdf_block_count(0.02) == 9375
+    assert fusion.tsdf_block_count(0.02, 16) == 2344
     assert fusion.tsdf_block_count(0.1) == 1000  # never fewer than 1000
-    assert fusion.tsdf_block_count(0.005) == int(512e6 / (20 * 16**3))
+    assert fusion.tsdf_block_count(0.005) == int(512e6 / (20 * 8**3))
     vol = fusion.TsdfVolume(0.02, device="cpu")
-    assert vol._grid.hashmap().capacity() >= 1563
+    assert vol._grid.hashmap().capacity() >= 9375
 
 
 def test_a_frame_without_valid_depth_is_skipped_not_fatal():
