@@ -41,6 +41,7 @@ from labkit.depth.models import (
     WeightsUnavailableError,
     load_builtin,
 )
+from labkit.depth.sources import load_ensemble, load_model
 
 __all__ = [
     "ALIGN_METHODS",
@@ -63,4 +64,6 @@ __all__ = [
     "TorchDepthModel",
     "WeightsUnavailableError",
     "load_builtin",
+    "load_model",
+    "load_ensemble",
 ]
