@@ -54,6 +54,7 @@ import itertools
 import json
 import logging
 import math
+import os
 import re
 import sys
 import traceback
@@ -497,19 +498,52 @@ def _client(scheduler: Any, workers: int | None, n_cells: int) -> Iterator[Any]:
             yield client
         return
     n = resolve_workers(workers, n_cells)
-    env = {k: "1" for k in THREAD_VARIABLES}
     with (
+        _local_worker_environment(),
         LocalCluster(
             n_workers=n,
             threads_per_worker=1,
             processes=True,
             dashboard_address=None,
             silence_logs=logging.WARNING,
-            env=env,
+            env={k: "1" for k in THREAD_VARIABLES},
         ) as cluster,
         Client(cluster) as client,
     ):
         yield client
+
+
+#: variables a Dask nanny writes into this process's environment before it spawns a worker
+_NANNY_VARIABLES = (*THREAD_VARIABLES, "MALLOC_TRIM_THRESHOLD_", "PYTHONHASHSEED")
+
+
+@contextlib.contextmanager
+def _local_worker_environment() -> Iterator[None]:
+    """The environment the local cluster's workers start with, this process's restored after.
+
+    BLAS / OpenMP on one thread (they read it once, at start-up), and glibc's own malloc
+    thresholds: Dask's nannies set ``MALLOC_TRIM_THRESHOLD_=65536`` by default, which also
+    switches off glibc's adaptive mmap threshold, so that every large numpy array is mapped
+    and unmapped afresh; a calibration cell ran 1.5-1.9x slower so (measured 2026-12-18,
+    3.7-3.9 s against 2.1-2.4 s). A nanny writes its variables into ``os.environ`` of the
+    process that starts it (this one); they are put back as they were on leaving.
+    """
+    import dask
+
+    saved = {k: os.environ.get(k) for k in _NANNY_VARIABLES}
+    os.environ.update({k: "1" for k in THREAD_VARIABLES})
+    os.environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    spawn = {f"distributed.nanny.pre-spawn-environ.{k}": 1 for k in THREAD_VARIABLES}
+    spawn["distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_"] = None
+    try:
+        with dask.config.set(spawn):
+            yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _outcome(cell: Cell, result: Mapping[str, Any]) -> CellOutcome:

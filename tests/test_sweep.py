@@ -187,24 +187,25 @@ def test_a_2x2_sweep_on_a_two_worker_local_cluster_gives_the_serial_metrics(seri
     assert json.loads((tmp_path / "sweep.json").read_text())["ran_on"].startswith("LocalCluster")
 
 
-def _worker_threads() -> tuple[int, str | None, int, int]:
+def _worker_threads() -> tuple:
     import cv2
     import open3d as o3d
 
     with sweep.pinned_threads():
-        return (
-            os.getpid(),
-            os.environ.get("OMP_NUM_THREADS"),
-            cv2.getNumThreads(),
-            int(o3d.utility.get_max_threads()),
-        )
+        threads = cv2.getNumThreads(), int(o3d.utility.get_max_threads())
+    env = os.environ.get("OMP_NUM_THREADS"), os.environ.get("MALLOC_TRIM_THRESHOLD_")
+    return os.getpid(), *env, *threads
 
 
-def test_the_local_cluster_has_one_single_threaded_process_per_worker():
+def test_the_local_cluster_has_one_single_threaded_process_per_worker(monkeypatch):
+    monkeypatch.setenv("OMP_NUM_THREADS", "4")
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
     with sweep._client(None, 2, 2) as client:
         found = client.run(_worker_threads)
     assert len(found) == 2 and len({v[0] for v in found.values()}) == 2
-    assert all(v[0] != os.getpid() and v[1:] == ("1", 1, 1) for v in found.values())
+    # OMP / BLAS on one thread, glibc's malloc left adaptive, OpenCV and Open3D on one thread
+    assert all(v[0] != os.getpid() and v[1:] == ("1", None, 1, 1) for v in found.values())
+    assert os.environ["OMP_NUM_THREADS"] == "4" and "PYTHONHASHSEED" not in os.environ
 
 
 def test_pinned_threads_restores_the_previous_counts():

@@ -1,0 +1,129 @@
+"""Sweep throughput on Dask distributed: 1 against N local workers, and the cost of a task.
+
+Runs the same CPU-bound sweep (QUICK calibrations cut to ``--views`` views without
+supersampling, ``--cells`` seeds) through :func:`labkit.sweep.run_sweep` on a local cluster of
+1 and of ``--workers`` single-threaded worker processes, each cluster started and warmed up
+(labkit imported in every worker) before the clock starts, and prints side by side:
+
+* cells per second on each cluster and their ratio (the parallel speed-up), with the clusters'
+  start-up times apart;
+* that the two sweeps gave identical metrics (run times aside);
+* the per-task overhead: the median round trip of a trivial Dask task (submit, run, result)
+  on the warm cluster, and what ``labkit run``'s bookkeeping (config, run.json with git state
+  and checksums, metrics, targets, tables) adds to a cell beyond the experiment function,
+  from a serial sweep (wall time per cell minus the cell's own ``time_total_s``).
+
+    .venv/bin/python experiments/benchmarks/bench_sweep.py [--workers 2] [--cells 8]
+
+A benchmark, not a test: the numbers depend on the machine and on what else runs on it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from labkit import parallel, sweep
+
+EXPERIMENT = "calibration"
+
+
+def _noop(k: int) -> int:
+    return k
+
+
+def _warm() -> int:
+    import labkit.calibration  # noqa: F401  (the experiment's imports: cv2, the twin)
+
+    return os.getpid()
+
+
+def _timeless(table):
+    keep = ~table["metric"].str.startswith("time_")
+    return table[keep].sort_values(["cell", "metric"]).reset_index(drop=True)
+
+
+def _timed_sweep(scheduler, out: Path, args) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    result = sweep.run_sweep(
+        EXPERIMENT,
+        {},
+        range(args.cells),
+        quick=True,
+        scheduler=scheduler,
+        out_dir=out,
+        progress=False,
+        overrides={"views": args.views, "min_views": 3, "supersample": 1},
+    )
+    return time.perf_counter() - t0, result
+
+
+def _on_cluster(n: int, out: Path, args) -> dict:
+    """Start a local cluster of ``n`` workers, warm it up, run the sweep and the round trips."""
+    t0 = time.perf_counter()
+    with sweep._client(None, n, n) as client:
+        client.run(_warm)
+        start_s = time.perf_counter() - t0
+        wall_s, result = _timed_sweep(client, out, args)
+        trips = []
+        for k in range(args.round_trips):
+            t1 = time.perf_counter()
+            client.submit(_noop, k, pure=False).result()
+            trips.append(time.perf_counter() - t1)
+    failed = [o.cell.name for o in result.failed]
+    if failed:
+        raise SystemExit(f"cells failed on {n} worker(s): {failed}")
+    return {"start_s": start_s, "wall_s": wall_s, "table": result.table, "trip_s": trips}
+
+
+def _bookkeeping_s(out: Path, args) -> tuple[float, float]:
+    """Serial sweep: (wall per cell, wall per cell minus the experiment function's time)."""
+    _warm()  # the imports are paid once per process, not per cell
+    wall_s, result = _timed_sweep(sweep.SERIAL, out, args)
+    inner = [o.metrics["time_total_s"] for o in result.outcomes]
+    per_cell = wall_s / len(inner)
+    return per_cell, per_cell - statistics.mean(inner)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--cells", type=int, default=8, help="cells (seeds) of the sweep")
+    p.add_argument("--views", type=int, default=5, help="chessboard views per cell")
+    p.add_argument("--round-trips", type=int, default=50)
+    args = p.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
+        runs = {n: _on_cluster(n, Path(tmp) / f"w{n}", args) for n in (1, args.workers)}
+        per_cell, overhead = _bookkeeping_s(Path(tmp) / "serial", args)
+    one, many = runs[1], runs[args.workers]
+    same = _timeless(one["table"]).equals(_timeless(many["table"]))
+    rate = {n: args.cells / r["wall_s"] for n, r in runs.items()}
+    print(
+        f"{args.cells} {EXPERIMENT} cells (QUICK, {args.views} views, supersample 1), "
+        f"cores available: {parallel.available_cores()}"
+    )
+    print(f"{'':26}{'1 worker':>12}{f'{args.workers} workers':>12}")
+    print(f"{'cluster start + warm-up s':26}{one['start_s']:12.1f}{many['start_s']:12.1f}")
+    print(f"{'sweep wall s':26}{one['wall_s']:12.1f}{many['wall_s']:12.1f}")
+    print(f"{'cells per second':26}{rate[1]:12.3f}{rate[args.workers]:12.3f}")
+    print(f"  throughput ratio        {rate[args.workers] / rate[1]:.2f} x ({args.workers} / 1)")
+    trips = [t * 1e3 for r in runs.values() for t in r["trip_s"]]
+    print(
+        f"  trivial task round trip {statistics.median(trips):.2f} ms median "
+        f"({len(trips)} sequential submit + result on the warm clusters)"
+    )
+    print(
+        f"  serial cell             {per_cell:.2f} s, of which labkit run's bookkeeping "
+        f"{overhead * 1e3:.0f} ms (wall minus the experiment's time_total_s)"
+    )
+    print(f"  identical metrics on 1 and {args.workers} workers: {same}")
+    print(f"  load average: {os.getloadavg()[0]:.2f}")
+    return 0 if same else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
