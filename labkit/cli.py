@@ -159,6 +159,44 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_sweep_parser(sub) -> None:
+    """The ``sweep`` subcommand's arguments."""
+    w = sub.add_parser("sweep", help="run an experiment over a grid of values and seeds")
+    w.add_argument("experiment")
+    w.add_argument(
+        "--grid",
+        action="append",
+        default=[],
+        metavar="KEY=V1,V2",
+        help="a config key and its values (TOML syntax, comma-separated), repeatable; the "
+        "cells are the product of the grids times the seeds",
+    )
+    w.add_argument("--seeds", default="0", help="seeds: a range 0-9 (inclusive) or 0,3,5")
+    w.add_argument("--quick", action="store_true")
+    w.add_argument("--out", help="output folder (default reports/sweeps/EXPERIMENT)")
+    where = w.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=int,
+        help="worker processes of the local Dask cluster (default: one per core; 0: run the "
+        "cells one after the other in this process)",
+    )
+    where.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a running Dask scheduler, e.g. tcp://host:8786 (its workers must see --out at "
+        "the same path)",
+    )
+    w.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a fixed config value of every cell (TOML syntax), repeatable",
+    )
+    w.set_defaults(func=_cmd_sweep)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m labkit",
@@ -203,40 +241,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a config value (TOML syntax), repeatable",
     )
     e.set_defaults(func=_cmd_run)
-    w = sub.add_parser("sweep", help="run an experiment over a grid of values and seeds")
-    w.add_argument("experiment")
-    w.add_argument(
-        "--grid",
-        action="append",
-        default=[],
-        metavar="KEY=V1,V2",
-        help="a config key and its values (TOML syntax, comma-separated), repeatable; the "
-        "cells are the product of the grids times the seeds",
-    )
-    w.add_argument("--seeds", default="0", help="seeds: a range 0-9 (inclusive) or 0,3,5")
-    w.add_argument("--quick", action="store_true")
-    w.add_argument("--out", help="output folder (default reports/sweeps/EXPERIMENT)")
-    where = w.add_mutually_exclusive_group()
-    where.add_argument(
-        "--workers",
-        type=int,
-        help="worker processes of the local Dask cluster (default: one per core; 0: run the "
-        "cells one after the other in this process)",
-    )
-    where.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="a running Dask scheduler, e.g. tcp://host:8786 (its workers must see --out at "
-        "the same path)",
-    )
-    w.add_argument(
-        "--set",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="a fixed config value of every cell (TOML syntax), repeatable",
-    )
-    w.set_defaults(func=_cmd_sweep)
+    _add_sweep_parser(sub)
     d = sub.add_parser("datasets", help="where each named dataset was found")
     d.set_defaults(func=_cmd_datasets)
     v = sub.add_parser("devices", help="list RealSense cameras and serial ports")
