@@ -6,14 +6,15 @@ supersampling, ``--cells`` seeds) through :func:`labkit.sweep.run_sweep` on a lo
 (labkit imported in every worker) before the clock starts, and prints side by side:
 
 * cells per second on each cluster and their ratio (the parallel speed-up), with the clusters'
-  start-up times apart;
+  start-up times apart, and how many cores the workers got (their CPU seconds over the wall
+  time: on a shared machine the second core may be busy with someone else's work);
 * that the two sweeps gave identical metrics (run times aside);
 * the per-task overhead: the median round trip of a trivial Dask task (submit, run, result)
   on the warm cluster, and what ``labkit run``'s bookkeeping (config, run.json with git state
   and checksums, metrics, targets, tables) adds to a cell beyond the experiment function,
   from a serial sweep (wall time per cell minus the cell's own ``time_total_s``).
 
-    .venv/bin/python experiments/benchmarks/bench_sweep.py [--workers 2] [--cells 8]
+    .venv/bin/python experiments/benchmarks/bench_sweep.py [--workers 2] [--cells 8] [--repeats 2]
 
 A benchmark, not a test: the numbers depend on the machine and on what else runs on it.
 """
@@ -62,13 +63,20 @@ def _timed_sweep(scheduler, out: Path, args) -> tuple[float, object]:
     return time.perf_counter() - t0, result
 
 
+def _cpu_s() -> float:
+    return time.process_time()
+
+
 def _on_cluster(n: int, out: Path, args) -> dict:
-    """Start a local cluster of ``n`` workers, warm it up, run the sweep and the round trips."""
+    """Start a local cluster of ``n`` workers, warm it up, run the sweep and the round trips;
+    the workers' CPU seconds during the sweep tell how many cores the machine gave them."""
     t0 = time.perf_counter()
     with sweep._client(None, n, n) as client:
         client.run(_warm)
         start_s = time.perf_counter() - t0
+        cpu0 = sum(client.run(_cpu_s).values())
         wall_s, result = _timed_sweep(client, out, args)
+        cpu_s = sum(client.run(_cpu_s).values()) - cpu0
         trips = []
         for k in range(args.round_trips):
             t1 = time.perf_counter()
@@ -77,7 +85,13 @@ def _on_cluster(n: int, out: Path, args) -> dict:
     failed = [o.cell.name for o in result.failed]
     if failed:
         raise SystemExit(f"cells failed on {n} worker(s): {failed}")
-    return {"start_s": start_s, "wall_s": wall_s, "table": result.table, "trip_s": trips}
+    return {
+        "start_s": start_s,
+        "wall_s": wall_s,
+        "cpu_s": cpu_s,
+        "table": result.table,
+        "trip_s": trips,
+    }
 
 
 def _bookkeeping_s(out: Path, args) -> tuple[float, float]:
@@ -89,40 +103,52 @@ def _bookkeeping_s(out: Path, args) -> tuple[float, float]:
     return per_cell, per_cell - statistics.mean(inner)
 
 
+def _report(runs: list[dict[int, dict]], per_cell: float, overhead: float, args) -> bool:
+    n = args.workers
+    print(
+        f"{args.cells} {EXPERIMENT} cells (QUICK, {args.views} views, supersample 1), "
+        f"cores available: {parallel.available_cores()}"
+    )
+    print(f"{'':28}{'1 worker':>12}{f'{n} workers':>12}{'ratio':>8}")
+    for k, run in enumerate(runs, 1):
+        rate = {w: args.cells / r["wall_s"] for w, r in run.items()}
+        cores = {w: r["cpu_s"] / r["wall_s"] for w, r in run.items()}
+        print(f"run {k}: start + warm-up s   {run[1]['start_s']:12.1f}{run[n]['start_s']:12.1f}")
+        print(f"       sweep wall s        {run[1]['wall_s']:12.1f}{run[n]['wall_s']:12.1f}")
+        print(f"       cells per second    {rate[1]:12.3f}{rate[n]:12.3f}{rate[n] / rate[1]:7.2f}x")
+        print(f"       cores the workers got{cores[1]:11.2f}{cores[n]:12.2f}")
+    trips = [t * 1e3 for run in runs for r in run.values() for t in r["trip_s"]]
+    print(
+        f"trivial task round trip {statistics.median(trips):.2f} ms median "
+        f"({len(trips)} sequential submit + result on the warm clusters)"
+    )
+    print(
+        f"serial cell {per_cell:.2f} s, of which labkit run's bookkeeping "
+        f"{overhead * 1e3:.0f} ms (wall minus the experiment's time_total_s)"
+    )
+    first = _timeless(runs[0][1]["table"])
+    same = all(_timeless(r["table"]).equals(first) for run in runs for r in run.values())
+    print(f"identical metrics on 1 and {n} workers: {same}")
+    print(f"load average: {os.getloadavg()[0]:.2f}")
+    return same
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--cells", type=int, default=8, help="cells (seeds) of the sweep")
     p.add_argument("--views", type=int, default=5, help="chessboard views per cell")
     p.add_argument("--round-trips", type=int, default=50)
+    p.add_argument("--repeats", type=int, default=1, help="1 / N worker runs, alternated")
     args = p.parse_args(argv)
+    runs = []
     with tempfile.TemporaryDirectory(prefix="bench_sweep_") as tmp:
-        runs = {n: _on_cluster(n, Path(tmp) / f"w{n}", args) for n in (1, args.workers)}
+        for k in range(args.repeats):
+            runs.append(
+                {n: _on_cluster(n, Path(tmp) / f"r{k}w{n}", args) for n in (1, args.workers)}
+            )
         per_cell, overhead = _bookkeeping_s(Path(tmp) / "serial", args)
-    one, many = runs[1], runs[args.workers]
-    same = _timeless(one["table"]).equals(_timeless(many["table"]))
-    rate = {n: args.cells / r["wall_s"] for n, r in runs.items()}
-    print(
-        f"{args.cells} {EXPERIMENT} cells (QUICK, {args.views} views, supersample 1), "
-        f"cores available: {parallel.available_cores()}"
-    )
-    print(f"{'':26}{'1 worker':>12}{f'{args.workers} workers':>12}")
-    print(f"{'cluster start + warm-up s':26}{one['start_s']:12.1f}{many['start_s']:12.1f}")
-    print(f"{'sweep wall s':26}{one['wall_s']:12.1f}{many['wall_s']:12.1f}")
-    print(f"{'cells per second':26}{rate[1]:12.3f}{rate[args.workers]:12.3f}")
-    print(f"  throughput ratio        {rate[args.workers] / rate[1]:.2f} x ({args.workers} / 1)")
-    trips = [t * 1e3 for r in runs.values() for t in r["trip_s"]]
-    print(
-        f"  trivial task round trip {statistics.median(trips):.2f} ms median "
-        f"({len(trips)} sequential submit + result on the warm clusters)"
-    )
-    print(
-        f"  serial cell             {per_cell:.2f} s, of which labkit run's bookkeeping "
-        f"{overhead * 1e3:.0f} ms (wall minus the experiment's time_total_s)"
-    )
-    print(f"  identical metrics on 1 and {args.workers} workers: {same}")
-    print(f"  load average: {os.getloadavg()[0]:.2f}")
-    return 0 if same else 1
+    return 0 if _report(runs, per_cell, overhead, args) else 1
 
 
 if __name__ == "__main__":
