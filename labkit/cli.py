@@ -37,7 +37,7 @@ from labkit.reproduce import reproduce
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    results = reproduce(quick=args.quick, only=args.only, seed=args.seed)
+    results = reproduce(quick=args.quick, only=args.only, seed=args.seed, jobs=args.jobs)
     failed = [r for r in results if r.status == "failed"]
     print(
         f"{len(results) - len(failed)} of {len(results)} notebooks ran "
@@ -208,6 +208,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quick", action="store_true", help="QUICK mode (small frames, few stops)")
     r.add_argument("--only", nargs="*", help="only notebooks whose name contains one of these")
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument(
+        "--jobs",
+        type=int,
+        default=None,
+        help="notebooks executed at once (default: one per core, at most 2; "
+        "1: each notebook alone, for the times they measure)",
+    )
     r.set_defaults(func=_cmd_reproduce)
     e = sub.add_parser("run", help="run one experiment and write metrics.json")
     e.add_argument("experiment")

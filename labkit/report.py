@@ -138,16 +138,32 @@ def _section(result: Any, reports: Path) -> str:
 
 
 def write_report(
-    results: Sequence[Any], reports: Path, *, quick: bool, seed: int
+    results: Sequence[Any],
+    reports: Path,
+    *,
+    quick: bool,
+    seed: int,
+    jobs: int = 1,
+    wall_s: float | None = None,
 ) -> Path:
     """Write ``reports/index.html`` for the notebooks of one run (``results``:
     :class:`labkit.reproduce.NotebookResult`, in order) and their HTML pages
-    (``reports/html/``); returns the index's path."""
+    (``reports/html/``); returns the index's path. ``jobs``: notebooks that ran at once;
+    ``wall_s``: the run's wall time (the notebooks' own times add up to more when several ran
+    at once)."""
     from labkit import __version__
 
     reports = Path(reports)
     reports.mkdir(parents=True, exist_ok=True)
     total = sum(r.seconds for r in results)
+    if jobs > 1:
+        took = f"{wall_s:.1f} s" if wall_s is not None else "?"
+        timing = (
+            f"{took}, {int(jobs)} at a time ({total:.1f} s of notebook time; the times a "
+            "notebook measures were taken beside another notebook)"
+        )
+    else:
+        timing = f"{wall_s if wall_s is not None else total:.1f} s, one at a time"
     when = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
     rows = "".join(
         f'<tr><td><a href="#{html.escape(r.name)}">{html.escape(r.name)}</a></td>'
@@ -163,7 +179,7 @@ def write_report(
         "<h1>labkit reproduce</h1>",
         f"<p>{'QUICK' if quick else 'full'} mode, seed {int(seed)}, labkit "
         f"{html.escape(str(__version__))}, {html.escape(when)}: {len(results)} notebooks in "
-        f"{total:.1f} s.</p>",
+        f"{html.escape(timing)}.</p>",
         "<table><tr><th>notebook</th><th>status</th><th>seconds</th><th>figures</th></tr>",
         rows,
         "</table>",

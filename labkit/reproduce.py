@@ -8,6 +8,12 @@ run left there is removed first), and the run ends with ``reports/index.html``
 (:mod:`labkit.report`), which links them all. A notebook that stops on a
 :class:`~labkit.errors.DatasetNotFoundError` is reported as skipped with that message.
 
+Notebooks are independent (each writes only its own folder), so they run two at a time on a
+2-core machine (``--jobs``, ``LABKIT_NOTEBOOK_JOBS``; :func:`resolve_jobs`), the longest of
+the previous run first. What a notebook computes does not depend on it; the times it measures
+(processing seconds, per-model inference) do, since another notebook shares the CPU:
+``--jobs 1`` gives each notebook the machine to itself.
+
 The simulated camera's render cache is on for these runs: :func:`reproduce` sets
 ``LABKIT_RENDER_CACHE`` (inherited by the kernels) to ``~/.cache/labkit/renders``
 (``$XDG_CACHE_HOME/labkit/renders`` when that is set) unless it is set already, so frames
@@ -150,8 +156,10 @@ def reproduce(
     only: list[str] | None = None,
     seed: int = 0,
     reports: Path = REPORTS_DIR,
+    jobs: int | None = None,
 ) -> list[NotebookResult]:
-    """Execute every notebook (or those whose name contains one of ``only``).
+    """Execute every notebook (or those whose name contains one of ``only``), ``jobs`` at a
+    time (default: one per core, at most :data:`MAX_JOBS`; :func:`resolve_jobs`).
 
     The render cache is on unless ``LABKIT_RENDER_CACHE`` says otherwise (module docstring);
     the variable is restored afterwards.
@@ -159,7 +167,9 @@ def reproduce(
     saved = os.environ.get(RENDER_CACHE_ENV)
     try:
         print(_render_cache_env(), flush=True)
-        return _reproduce(quick=quick, only=only, seed=seed, reports=reports)
+        return _reproduce(
+            quick=quick, only=only, seed=seed, reports=reports, jobs=resolve_jobs(jobs)
+        )
     finally:
         if saved is None:
             os.environ.pop(RENDER_CACHE_ENV, None)
@@ -167,29 +177,95 @@ def reproduce(
             os.environ[RENDER_CACHE_ENV] = saved
 
 
-def _reproduce(
-    *, quick: bool, only: list[str] | None, seed: int, reports: Path
+#: notebooks executed at once by default (one per core up to this)
+MAX_JOBS = 2
+JOBS_ENV = "LABKIT_NOTEBOOK_JOBS"
+
+
+def resolve_jobs(jobs: int | None = None) -> int:
+    """How many notebooks run at once: ``jobs``, else ``LABKIT_NOTEBOOK_JOBS``, else one per
+    core (:func:`labkit.parallel.available_cores`) up to :data:`MAX_JOBS`."""
+    from labkit.errors import ConfigError
+    from labkit.parallel import available_cores
+
+    if jobs is None:
+        text = os.environ.get(JOBS_ENV, "").strip()
+        try:
+            jobs = int(text) if text else min(MAX_JOBS, available_cores())
+        except ValueError:
+            raise ConfigError(f"{JOBS_ENV}={text!r}: must be a whole number >= 1") from None
+    if int(jobs) < 1:
+        raise ConfigError(f"jobs={jobs!r}: at least one notebook at a time (--jobs 1: serial)")
+    return int(jobs)
+
+
+def longest_first(paths: list[Path], reports: Path) -> list[Path]:
+    """``paths`` in the order to start them when several run at once: the longest first by
+    the run times of the previous run in ``reports/summary.json`` (a notebook it does not
+    list counts as the longest), otherwise in their own order."""
+    try:
+        previous = {
+            r["name"]: float(r["seconds"])
+            for r in json.loads((reports / "summary.json").read_text())
+        }
+    except (OSError, ValueError, KeyError, TypeError):
+        return list(paths)
+    rank = {p: previous.get(p.stem, float("inf")) for p in paths}
+    return sorted(paths, key=lambda p: -rank[p])
+
+
+def _execute_all(
+    paths: list[Path], reports: Path, *, quick: bool, seed: int, jobs: int
 ) -> list[NotebookResult]:
+    """Every notebook of ``paths`` through :func:`execute`; with ``jobs > 1`` on a pool of
+    ``spawn`` processes (each notebook has its own kernel process either way, and its own
+    figures folder), longest first. The results come back in the order of ``paths``."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
     from tqdm import tqdm
 
+    def args(path: Path) -> tuple:
+        return (path, reports / "notebooks" / path.name, reports / "figures" / path.stem)
+
+    kw = {"quick": quick, "seed": seed}
+    bar = tqdm(total=len(paths), desc="notebooks", unit="nb")
+    done: dict[Path, NotebookResult] = {}
+    if jobs <= 1 or len(paths) <= 1:
+        for path in paths:
+            bar.set_postfix_str(path.stem)
+            done[path] = execute(*args(path), **kw)
+            tqdm.write(done[path].summary())
+            bar.update()
+    else:
+        import multiprocessing
+
+        ctx = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(min(jobs, len(paths)), mp_context=ctx) as pool:
+            running = {
+                pool.submit(execute, *args(p), **kw): p for p in longest_first(paths, reports)
+            }
+            for fut in as_completed(running):
+                done[running[fut]] = fut.result()
+                tqdm.write(done[running[fut]].summary())
+                bar.update()
+    bar.close()
+    return [done[p] for p in paths]
+
+
+def _reproduce(
+    *, quick: bool, only: list[str] | None, seed: int, reports: Path, jobs: int = 1
+) -> list[NotebookResult]:
     paths = [p for p in notebooks() if not only or any(o in p.stem for o in only)]
-    results = []
-    bar = tqdm(paths, desc="notebooks", unit="nb")
-    for path in bar:
-        bar.set_postfix_str(path.stem)
-        res = execute(
-            path,
-            reports / "notebooks" / path.name,
-            reports / "figures" / path.stem,
-            quick=quick,
-            seed=seed,
-        )
-        tqdm.write(res.summary())
-        results.append(res)
+    t0 = time.perf_counter()
+    print(f"notebooks: {len(paths)}, {jobs} at a time", flush=True)
+    results = _execute_all(paths, reports, quick=quick, seed=seed, jobs=jobs)
+    wall = time.perf_counter() - t0
+    print(f"all notebooks: {wall:.1f} s ({jobs} at a time)", flush=True)
     (reports / "summary.json").write_text(
         json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n"
     )
     from labkit.report import write_report
 
-    print(f"report: {write_report(results, reports, quick=quick, seed=seed)}", flush=True)
+    report = write_report(results, reports, quick=quick, seed=seed, jobs=jobs, wall_s=wall)
+    print(f"report: {report}", flush=True)
     return results

@@ -100,3 +100,54 @@ def test_train_depth_takes_overrides_and_names_bad_ones(capsys):
     assert "device='tpu'" in capsys.readouterr().err
     assert cli.main(["train-depth", "--quick", "--set", "device"]) == 2
     assert "expected key=value" in capsys.readouterr().err
+
+
+def _rendezvous(me: str, other: str) -> str:
+    """A notebook body that leaves ``me``.flag in OUT_DIR's parent and waits (at most 120 s)
+    for ``other``.flag: it completes only when the other notebook runs at the same time."""
+    return (
+        "import pathlib, time\n"
+        "root = pathlib.Path(OUT_DIR).parent\n"
+        f"(root / '{me}.flag').write_text('here')\n"
+        "t0 = time.monotonic()\n"
+        f"while not (root / '{other}.flag').exists():\n"
+        "    assert time.monotonic() - t0 < 120, 'the other notebook never started'\n"
+        "    time.sleep(0.05)\n"
+        "pathlib.Path(OUT_DIR).mkdir(parents=True, exist_ok=True)\n"
+        f"(pathlib.Path(OUT_DIR) / 'done.json').write_text('\"{me}\"')\n"
+    )
+
+
+def test_notebooks_run_two_at_a_time_and_report_in_their_order(tmp_path):
+    a = _notebook(tmp_path / "10_a.ipynb", _rendezvous("a", "b"))
+    b = _notebook(tmp_path / "20_b.ipynb", _rendezvous("b", "a"))
+    reports = tmp_path / "reports"
+    done = reproduce._execute_all([a, b], reports, quick=True, seed=0, jobs=2)
+    assert [r.name for r in done] == ["10_a", "20_b"]
+    assert [r.status for r in done] == ["ok", "ok"], [r.message for r in done]
+    for name, me in (("10_a", "a"), ("20_b", "b")):
+        assert json.loads((reports / "figures" / name / "done.json").read_text()) == me
+        assert (reports / "notebooks" / f"{name}.ipynb").is_file()
+
+
+def test_the_longest_notebook_of_the_previous_run_starts_first(tmp_path, monkeypatch):
+    paths = [tmp_path / f"{n}.ipynb" for n in ("00_x", "01_y", "02_z", "03_new")]
+    assert reproduce.longest_first(paths, tmp_path) == paths  # no previous run
+    (tmp_path / "summary.json").write_text(
+        json.dumps([{"name": "00_x", "seconds": 5.0}, {"name": "01_y", "seconds": 90.0},
+                    {"name": "02_z", "seconds": 30.0}])
+    )
+    names = [p.stem for p in reproduce.longest_first(paths, tmp_path)]
+    assert names == ["03_new", "01_y", "02_z", "00_x"]  # one it has not timed goes first
+    (tmp_path / "summary.json").write_text("{torn")
+    assert reproduce.longest_first(paths, tmp_path) == paths
+    monkeypatch.setenv("LABKIT_NOTEBOOK_JOBS", "1")
+    assert reproduce.resolve_jobs() == 1
+    assert reproduce.resolve_jobs(3) == 3
+    monkeypatch.setenv("LABKIT_NOTEBOOK_JOBS", "two")
+    with pytest.raises(ConfigError, match="LABKIT_NOTEBOOK_JOBS='two'"):
+        reproduce.resolve_jobs()
+    monkeypatch.delenv("LABKIT_NOTEBOOK_JOBS")
+    assert 1 <= reproduce.resolve_jobs() <= reproduce.MAX_JOBS
+    with pytest.raises(ConfigError, match="jobs=0"):
+        reproduce.resolve_jobs(0)
