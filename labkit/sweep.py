@@ -72,7 +72,7 @@ from labkit.experiment import (
     resolve,
     run_experiment,
 )
-from labkit.parallel import THREAD_VARIABLES, resolve_workers
+from labkit.parallel import THREAD_VARIABLES, resolve_workers, restore_environ
 from labkit.progress import progress as _progress
 
 __all__ = [
@@ -539,11 +539,7 @@ def _local_worker_environment() -> Iterator[None]:
         with dask.config.set(spawn):
             yield
     finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
+        restore_environ(saved)
 
 
 def _outcome(cell: Cell, result: Mapping[str, Any]) -> CellOutcome:

@@ -116,3 +116,32 @@ def test_jupyterlab_gets_the_trame_view_and_the_png(what, env, shows, tmp_path):
     assert kwargs["jupyter_backend"] == "trame" and kwargs["return_viewer"] is True
     assert plotter.notebook is True and plotter.mesh is not None
     assert shows["display"] == ["trame-widget"]
+
+
+def test_a_real_kernel_gets_a_trame_widget_and_the_png(tmp_path, monkeypatch):
+    """End to end in a real Jupyter kernel (no browser): with the view forced on, the cell's
+    output holds pyvista's trame widget and the PNG is written."""
+    pytest.importorskip("trame_pyvista")
+    import nbformat
+    from nbclient import NotebookClient
+
+    from labkit.reproduce import kernel_name
+
+    png = tmp_path / "cloud.png"
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [
+        nbformat.v4.new_code_cell(
+            "import numpy as np, open3d as o3d\n"
+            "from labkit import plots\n"
+            "pts = np.random.default_rng(0).random((500, 3))\n"
+            "pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))\n"
+            f"print(plots.interactive_3d(), plots.render_point_cloud(pcd, {str(png)!r}))\n"
+        )
+    ]
+    monkeypatch.setenv("LABKIT_INTERACTIVE", "1")
+    NotebookClient(nb, kernel_name=kernel_name(), timeout=300).execute()
+    outputs = nb.cells[0].outputs
+    kinds = [k for o in outputs for k in o.get("data", {})]
+    assert "application/vnd.jupyter.widget-view+json" in kinds
+    assert any(f"True {png}" in o.get("text", "") for o in outputs)
+    assert png.is_file() and png.stat().st_size > 1000
