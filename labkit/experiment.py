@@ -302,6 +302,9 @@ def notebook_parameters(quick: Any, out_dir: Any, seed: Any, **others: Any) -> t
                 f"notebook parameter {key}={value!r}: give a string (or None), e.g. -p {key} text"
             )
         rest.append(value)
+    from labkit.parallel import apply_thread_limit
+
+    apply_thread_limit()  # LABKIT_THREADS: set by `labkit reproduce` for side-by-side kernels
     return (quick, str(out_dir), seed, *rest)
 
 

@@ -133,3 +133,52 @@ def restore_environ(saved: dict[str, str | None]) -> None:
             os.environ.pop(k, None)
         else:
             os.environ[k] = v
+
+
+#: threads per process for Open3D, torch and OpenCV (``labkit reproduce`` sets it to 1 for
+#: its kernels when notebooks run side by side; see :func:`apply_thread_limit`)
+THREADS_ENV = "LABKIT_THREADS"
+
+
+def apply_thread_limit() -> int | None:
+    """Limit this process's Open3D (TBB), torch and OpenCV thread pools to
+    ``$LABKIT_THREADS`` threads when it is set (a notebook calls this through
+    :func:`labkit.experiment.notebook_parameters`); returns the limit, or None when unset.
+
+    Two notebooks that each run their libraries on both cores of a 2-core machine take
+    turns on them and spin in each other's way; on one thread each they share the machine
+    (OpenMP / BLAS read ``OMP_NUM_THREADS`` and the like, which the caller sets as well).
+    Per-point work (normals, outlier removal, down-sampling, TSDF) gives the same numbers
+    on any number of threads; the order-dependent reductions are single-threaded anyway
+    (:mod:`labkit.determinism`).
+
+    Raises
+    ------
+    ConfigError
+        ``LABKIT_THREADS`` that is not a positive integer.
+    """
+    text = os.environ.get(THREADS_ENV, "").strip()
+    if not text:
+        return None
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise ConfigError(f"{THREADS_ENV}={text!r}: give a positive integer, e.g. 1")
+    import open3d as o3d
+
+    o3d.utility.set_max_threads(n)
+    try:
+        import cv2
+
+        cv2.setNumThreads(n)
+    except ImportError:  # pragma: no cover - opencv is a dependency
+        pass
+    try:
+        import torch
+
+        torch.set_num_threads(n)
+    except ImportError:  # pragma: no cover - torch is in environment.txt
+        pass
+    return n

@@ -10,7 +10,9 @@ run left there is removed first), and the run ends with ``reports/index.html``
 
 Notebooks are independent (each writes only its own folder), so they run two at a time on a
 2-core machine (``--jobs``, ``LABKIT_NOTEBOOK_JOBS``; :func:`resolve_jobs`), the longest of
-the previous run first. What a notebook computes does not depend on it; the times it measures
+the previous run first, each on one thread (:func:`_one_thread_each`: two kernels that each
+spread over both cores spin in each other's way). What a notebook computes does not depend on
+it; the times it measures
 (processing seconds, per-model inference) do, since another notebook shares the CPU:
 ``--jobs 1`` gives each notebook the machine to itself.
 
@@ -214,6 +216,20 @@ def longest_first(paths: list[Path], reports: Path) -> list[Path]:
     return sorted(paths, key=lambda p: -rank[p])
 
 
+def _one_thread_each() -> dict[str, str | None]:
+    """Environment for kernels that run side by side: one thread each for Open3D, torch,
+    OpenCV (``LABKIT_THREADS``, :func:`labkit.parallel.apply_thread_limit`), OpenMP and
+    BLAS, and one process for the studies' pools (``LABKIT_WORKERS``), unless the caller
+    set them; returns what to restore."""
+    from labkit.parallel import THREAD_VARIABLES, THREADS_ENV
+
+    names = (THREADS_ENV, "LABKIT_WORKERS", *THREAD_VARIABLES)
+    saved = {k: os.environ.get(k) for k in names}
+    for k in names:
+        os.environ.setdefault(k, "1")
+    return saved
+
+
 def _execute_all(
     paths: list[Path], reports: Path, *, quick: bool, seed: int, jobs: int
 ) -> list[NotebookResult]:
@@ -239,15 +255,22 @@ def _execute_all(
     else:
         import multiprocessing
 
+        from labkit.parallel import restore_environ
+
         ctx = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(jobs, len(paths)), mp_context=ctx) as pool:
-            running = {
-                pool.submit(execute, *args(p), **kw): p for p in longest_first(paths, reports)
-            }
-            for fut in as_completed(running):
-                done[running[fut]] = fut.result()
-                tqdm.write(done[running[fut]].summary())
-                bar.update()
+        saved = _one_thread_each()
+        try:
+            with ProcessPoolExecutor(min(jobs, len(paths)), mp_context=ctx) as pool:
+                running = {
+                    pool.submit(execute, *args(p), **kw): p
+                    for p in longest_first(paths, reports)
+                }
+                for fut in as_completed(running):
+                    done[running[fut]] = fut.result()
+                    tqdm.write(done[running[fut]].summary())
+                    bar.update()
+        finally:
+            restore_environ(saved)
     bar.close()
     return [done[p] for p in paths]
 

@@ -64,3 +64,40 @@ def test_a_study_on_two_workers_gives_the_serial_numbers():
     a = serial[serial["metric"].isin(timeless)].reset_index(drop=True)
     b = pooled[pooled["metric"].isin(timeless)].reset_index(drop=True)
     assert a.equals(b)  # bit-identical: seeds in the jobs, reductions single-threaded
+
+
+def test_labkit_threads_limits_open3d_torch_and_opencv(monkeypatch):
+    import cv2
+    import open3d as o3d
+    import torch
+
+    before = (o3d.utility.get_max_threads(), torch.get_num_threads(), cv2.getNumThreads())
+    monkeypatch.delenv("LABKIT_THREADS", raising=False)
+    assert parallel.apply_thread_limit() is None
+    try:
+        monkeypatch.setenv("LABKIT_THREADS", "1")
+        assert parallel.apply_thread_limit() == 1
+        assert o3d.utility.get_max_threads() == 1
+        assert torch.get_num_threads() == 1
+        assert cv2.getNumThreads() == 1
+        monkeypatch.setenv("LABKIT_THREADS", "none")
+        with pytest.raises(ConfigError, match="LABKIT_THREADS='none'"):
+            parallel.apply_thread_limit()
+    finally:
+        o3d.utility.set_max_threads(before[0])
+        torch.set_num_threads(before[1])
+        cv2.setNumThreads(before[2])
+
+
+def test_side_by_side_kernels_get_one_thread_each_unless_told(monkeypatch):
+    from labkit import reproduce
+
+    for k in ("LABKIT_THREADS", "LABKIT_WORKERS", *parallel.THREAD_VARIABLES):
+        monkeypatch.delenv(k, raising=False)
+    monkeypatch.setenv("LABKIT_WORKERS", "2")  # the caller's choice stays
+    saved = reproduce._one_thread_each()
+    assert os.environ["LABKIT_THREADS"] == "1" and os.environ["OMP_NUM_THREADS"] == "1"
+    assert os.environ["LABKIT_WORKERS"] == "2"
+    parallel.restore_environ(saved)
+    assert "LABKIT_THREADS" not in os.environ and "OMP_NUM_THREADS" not in os.environ
+    assert os.environ["LABKIT_WORKERS"] == "2"
