@@ -340,7 +340,8 @@ class TsdfVolume:
         on_cpu = self.device.get_type() == o3c.Device.DeviceType.CPU
 
         def image(a: np.ndarray):
-            img = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(a)))
+            # shares the array's memory (no copy) for the call; the GPU gets its own copy
+            img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(np.ascontiguousarray(a)))
             return img if on_cpu else img.to(self.device)
 
         depth = image(frame.depth.astype(np.float32, copy=False))
@@ -348,10 +349,11 @@ class TsdfVolume:
             depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
         )
         if self.color:
+            col = self._colour_buffer(frame.depth.shape)
             if frame.rgb is None:
-                col = np.full(frame.depth.shape + (3,), 0.5, np.float32)
+                col.fill(0.5)
             else:
-                col = np.multiply(frame.rgb, np.float32(1 / 255.0), dtype=np.float32)
+                np.multiply(frame.rgb, np.float32(1 / 255.0), out=col, dtype=np.float32)
             self._grid.integrate(
                 blocks, depth, image(col), K, K, ext, 1.0, self.depth_max_m, self.trunc_voxels
             )
@@ -359,6 +361,14 @@ class TsdfVolume:
             self._grid.integrate(blocks, depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels)
         self.frames_integrated += 1
         return True
+
+    def _colour_buffer(self, shape: tuple[int, int]) -> np.ndarray:
+        """One float32 colour image reused for every frame of this size (a fresh 3.7 MB
+        array per 640x480 frame cost its page faults every time)."""
+        buf = getattr(self, "_colour", None)
+        if buf is None or buf.shape[:2] != tuple(shape):
+            buf = self._colour = np.empty(tuple(shape) + (3,), np.float32)
+        return buf
 
     def _check(self) -> None:
         if self.frames_integrated == 0:

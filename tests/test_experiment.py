@@ -1,6 +1,7 @@
 """Typed configuration, notebook parameters and run folders owned by the run (issue 15)."""
 
 import hashlib
+import importlib.util
 import json
 import os
 
@@ -22,6 +23,12 @@ stops = { ge = 1 }
 step_deg = { gt = 0, le = 360 }
 crop = [0.01, 1]
 """
+
+#: the long table the runner writes: CSV, and Parquet where pyarrow imports (it does in the
+#: pinned environment)
+TABLES = ("results.csv",) + (
+    ("results.parquet",) if importlib.util.find_spec("pyarrow") is not None else ()
+)
 
 
 @pytest.fixture
@@ -172,7 +179,7 @@ def test_a_run_writes_run_json_with_its_record_and_checksums(demo, tmp_path):
     assert record["started"].endswith("+00:00") and record["finished"] >= record["started"]
     listed = {o["path"]: o for o in record["outputs"]}
     # results.csv: the metrics as a long table, written by the runner for every experiment
-    assert set(listed) == {"cloud.ply", "metrics.json", "results.csv"}
+    assert set(listed) == {"cloud.ply", "metrics.json", *TABLES}
     for rel, entry in listed.items():
         data = (out / rel).read_bytes()
         assert entry["sha256"] == hashlib.sha256(data).hexdigest()
@@ -192,7 +199,7 @@ def test_a_rerun_is_refused_and_overwrite_removes_the_previous_outputs_only(demo
     assert not (out / "extra.txt").exists()  # stale output of the first run: gone
     assert (out / "notes.txt").is_file()  # not listed: left alone
     record = json.loads((out / "run.json").read_text())
-    assert {o["path"] for o in record["outputs"]} == {"cloud.ply", "metrics.json", "results.csv"}
+    assert {o["path"] for o in record["outputs"]} == {"cloud.ply", "metrics.json", *TABLES}
 
 
 def test_a_folder_with_only_metrics_json_counts_as_used(demo, tmp_path, capsys):

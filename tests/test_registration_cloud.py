@@ -206,3 +206,20 @@ def test_a_frame_without_valid_depth_is_skipped_not_fatal():
         empty.mesh()
     # its registration cloud is empty, not an error
     assert len(fusion.registration_cloud(blind, voxel_m=0.025).points) == 0
+
+
+def test_tsdf_frames_shared_with_open3d_give_the_same_mesh_from_any_depth_dtype():
+    # Open3D reads the frame's own memory (no copy); a float64 depth map is converted to a
+    # temporary float32 one, which must stay alive for the call and give the same volume
+    n, d = tilted_plane(0.1, z0=1.5)
+    depth = plane_depth(n, d)
+    rgb = np.full(depth.shape + (3,), 200, np.uint8)
+    meshes = []
+    for dt in (np.float32, np.float64):
+        vol = fusion.TsdfVolume(0.02, depth_max_m=6.0, device="cpu")
+        for _ in range(3):
+            assert vol.integrate(Frame(rgb, depth.astype(dt), INTR))
+        meshes.append(vol.mesh())
+    np.testing.assert_array_equal(np.asarray(meshes[0].vertices), np.asarray(meshes[1].vertices))
+    colours = np.asarray(meshes[0].vertex_colors)
+    np.testing.assert_allclose(colours, 200 / 255, atol=1e-6)  # the reused colour buffer
