@@ -105,6 +105,10 @@ def execute(
         )
     t0 = time.perf_counter()
     status, message = "ok", ""
+    # a papermill kernel is never an interactive JupyterLab one, even when `labkit reproduce`
+    # runs from a JupyterLab terminal or cell (whose JPY_SESSION_NAME the kernel would inherit:
+    # progress bars and trame views are for a person at the notebook)
+    session = os.environ.pop("JPY_SESSION_NAME", None)
     try:
         pm.execute_notebook(
             str(path),
@@ -121,6 +125,9 @@ def execute(
             status, message = "skipped", exc.evalue
         else:
             status, message = "failed", f"{exc.ename}: {exc.evalue} (cell {exc.exec_count})"
+    finally:
+        if session is not None:
+            os.environ["JPY_SESSION_NAME"] = session
     figures = len(list(out_dir.rglob("*.png")))
     return NotebookResult(path.stem, status, time.perf_counter() - t0, figures, message)
 

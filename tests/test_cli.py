@@ -1,4 +1,5 @@
 import json
+import os
 
 import nbformat
 import pytest
@@ -151,3 +152,24 @@ def test_the_longest_notebook_of_the_previous_run_starts_first(tmp_path, monkeyp
     assert 1 <= reproduce.resolve_jobs() <= reproduce.MAX_JOBS
     with pytest.raises(ConfigError, match="jobs=0"):
         reproduce.resolve_jobs(0)
+
+
+def test_a_run_started_inside_jupyterlab_gives_its_kernels_no_session(tmp_path, monkeypatch):
+    # `labkit reproduce` from a JupyterLab terminal: the kernels must not count as
+    # interactive (no trame views, no progress bars in the executed notebooks)
+    monkeypatch.setenv("JPY_SESSION_NAME", "/home/me/notebooks/02_room_scan.ipynb")
+    nb = _notebook(
+        tmp_path / "93_session.ipynb",
+        "import json, os, pathlib\n"
+        "from labkit import plots, progress\n"
+        "pathlib.Path(OUT_DIR).mkdir(parents=True, exist_ok=True)\n"
+        "seen = [os.environ.get('JPY_SESSION_NAME'), plots.interactive_3d(),\n"
+        "        progress.progress_enabled()]\n"
+        "pathlib.Path(OUT_DIR, 'seen.json').write_text(json.dumps(seen))",
+    )
+    monkeypatch.delenv("LABKIT_INTERACTIVE", raising=False)
+    monkeypatch.delenv("LABKIT_PROGRESS", raising=False)
+    res = reproduce.execute(nb, tmp_path / "out.ipynb", tmp_path / "fig", quick=True)
+    assert res.status == "ok", res.message
+    assert json.loads((tmp_path / "fig" / "seen.json").read_text()) == [None, False, False]
+    assert os.environ["JPY_SESSION_NAME"].endswith("02_room_scan.ipynb")  # restored here
