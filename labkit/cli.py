@@ -46,6 +46,18 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def _cmd_intervals(args: argparse.Namespace) -> int:
+    from labkit.results import markdown_table
+    from labkit.sweep import target_intervals
+
+    table = target_intervals(args.sweeps)
+    if args.out:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        table.to_csv(args.out, index=False)
+    print(markdown_table(table.set_index(["experiment", "target"]).drop(columns="source"), 2))
+    return 0
+
+
 def _overrides(items: list[str]) -> dict:
     overrides = {}
     for item in items:
@@ -265,6 +277,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a value of experiments/train_depth.toml (e.g. device=cuda), repeatable",
     )
     t.set_defaults(func=_cmd_train_depth)
+    iv = sub.add_parser(
+        "intervals", help="the experiments' targets against the 95 % intervals of sweeps"
+    )
+    iv.add_argument("sweeps", nargs="+", help="sweep folders (labkit sweep --out)")
+    iv.add_argument("--out", help="write the table as CSV here")
+    iv.set_defaults(func=_cmd_intervals)
     c = sub.add_parser("reconstruct", help="reconstruct a real RGB-D sequence")
     c.add_argument("source", help="a sequence folder (or a .bag/.db3 recording)")
     c.add_argument(

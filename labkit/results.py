@@ -314,3 +314,46 @@ def targets_markdown(table, digits: int = 2, source: bool = True) -> str:
     tally = ", ".join(f"{int(counts.get(s, 0))} {s}" for s in ("met", "missed", "absent"))
     cols = ["what", "value", "limit", "status"] + (["source"] if source else [])
     return f"**Targets: {tally}.**\n\n" + markdown_table(table[cols], digits)
+
+
+def check_targets_interval(summary, targets: Iterable[Target]):
+    """Targets against the 95 % interval of a metric over seeds (a sweep's ``summary.csv``:
+    ``metric``, ``mean``, ``ci_low``, ``ci_high``, ``n``), so that a miss can be told from
+    noise.
+
+    ``status`` is "met" when the whole interval meets the bound, "missed" when none of it
+    does, "within noise" when the bound lies inside the interval (one seed could meet it and
+    another miss it), and "absent" where the sweep has no such metric (or one seed only, which
+    has no interval).
+
+    Returns
+    -------
+    pandas.DataFrame, one row per target (index: its label) with ``what``, ``mean``,
+    ``ci_low``, ``ci_high``, ``n``, ``limit``, ``status`` and ``source``
+    """
+    import pandas as pd
+
+    by_metric = {str(r["metric"]): r for _, r in summary.iterrows()}
+    rows = {}
+    for t in targets:
+        r = by_metric.get(t.metric)
+        lo, hi = (float(r["ci_low"]), float(r["ci_high"])) if r is not None else (math.nan,) * 2
+        if r is None or math.isnan(lo) or math.isnan(hi):
+            status = "absent"
+        else:
+            ends = (t.test(lo), t.test(hi))
+            status = "met" if all(ends) else "missed" if not any(ends) else "within noise"
+        rows[t.label] = {
+            "what": t.what,
+            "mean": float(r["mean"]) if r is not None else math.nan,
+            "ci_low": lo,
+            "ci_high": hi,
+            "n": int(r["n"]) if r is not None else 0,
+            "limit": t.limit,
+            "status": status,
+            "source": t.source,
+        }
+    columns = ["what", "mean", "ci_low", "ci_high", "n", "limit", "status", "source"]
+    table = pd.DataFrame.from_dict(rows, orient="index", columns=columns)
+    table.index.name = "target"
+    return table

@@ -66,3 +66,43 @@ def test_markdown_table_formats_numbers_and_escapes_pipes():
     assert md[0] == "|  | a | b |"
     assert md[2] == "| r1 | 1.23 | x\\|y |"
     assert md[3] == "| r2 |  | z |"
+
+
+def test_targets_against_intervals_tell_a_miss_from_noise(tmp_path, capsys):
+    import json
+
+    import pandas as pd
+
+    from labkit import cli
+    from labkit.errors import ConfigError
+    from labkit.results import Target, check_targets_interval
+    from labkit.sweep import target_intervals
+
+    summary = pd.DataFrame(
+        [
+            {"point": "", "metric": "a", "mean": 9.0, "ci_low": 8.5, "ci_high": 9.5, "n": 10},
+            {"point": "", "metric": "b", "mean": 10.1, "ci_low": 9.5, "ci_high": 10.6, "n": 10},
+            {"point": "", "metric": "c", "mean": 12.0, "ci_low": 11.0, "ci_high": 13.0, "n": 10},
+            {"point": "", "metric": "d", "mean": 5.0, "ci_low": float("nan"),
+             "ci_high": float("nan"), "n": 1},
+        ]
+    )
+    targets = [Target(m, "le", 9.7) for m in "abcde"] + [Target("c", "ge", 10.0)]
+    table = check_targets_interval(summary, targets)
+    assert list(table["status"]) == [
+        "met", "within noise", "missed", "absent", "absent", "met"
+    ]
+    assert table.loc["b <= 9.7", "ci_high"] == 10.6 and table.loc["a <= 9.7", "n"] == 10
+    # a sweep folder of the mobile scan: its TOML's [targets] against the summary
+    sweep = tmp_path / "sw"
+    sweep.mkdir()
+    (sweep / "sweep.json").write_text(json.dumps({"experiment": "mobile-scan"}))
+    summary.assign(metric=["seam_mm", "wall_rms_mm", "x", "y"]).to_csv(sweep / "summary.csv")
+    both = target_intervals([sweep])
+    row = both[both["target"].str.startswith("wall_rms_mm")].iloc[0]
+    assert row["experiment"] == "mobile-scan" and row["mean"] == 10.1
+    assert set(both["status"]) <= {"met", "missed", "within noise", "absent"}
+    assert cli.main(["intervals", str(sweep), "--out", str(tmp_path / "t.csv")]) == 0
+    assert "wall_rms_mm" in capsys.readouterr().out and (tmp_path / "t.csv").is_file()
+    with pytest.raises(ConfigError, match="no sweep.json.*labkit sweep"):
+        target_intervals([tmp_path / "nothing"])
