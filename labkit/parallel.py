@@ -108,6 +108,10 @@ def map_jobs(
     if n > 1 and not _spawnable():
         log.info("__main__ is not a file a worker can import (stdin?): running serially")
         n = 1
+    if n > 1 and multiprocessing.current_process().daemon:
+        # a daemonic process (a Dask worker's, a pool's) may not start processes of its own
+        log.info("map_jobs in a daemonic worker process: running its %d jobs serially", len(jobs))
+        n = 1
     if n <= 1:
         return [fn(*job) for job in progress(jobs, desc=desc, unit=unit)]
     saved = {k: os.environ.get(k) for k in THREAD_VARIABLES}

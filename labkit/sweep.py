@@ -383,14 +383,19 @@ def plan_cells(
 
 @contextlib.contextmanager
 def pinned_threads() -> Iterator[None]:
-    """Run the block with one thread in Open3D (:func:`labkit.determinism.single_threaded`)
-    and, where this process has imported them, torch (``torch.set_num_threads(1)``) and
-    OpenCV (``cv2.setNumThreads(1)``); their previous counts are restored afterwards.
+    """Run the block with one thread in Open3D (:func:`labkit.determinism.single_threaded`),
+    one process for the experiment's own pools (``LABKIT_WORKERS=1``: a Dask worker is
+    daemonic and may not start any) and, where this process has imported them, torch
+    (``torch.set_num_threads(1)``) and OpenCV (``cv2.setNumThreads(1)``); their previous
+    counts are restored afterwards.
     BLAS / OpenMP read their thread counts once, from the environment a worker starts with
     (:data:`labkit.parallel.THREAD_VARIABLES`)."""
     from labkit.determinism import single_threaded
 
     restore: list[Callable[[], Any]] = []
+    saved_workers = os.environ.get("LABKIT_WORKERS")
+    os.environ["LABKIT_WORKERS"] = "1"  # a cell is one core: its studies' pools run serially
+    restore.append(lambda: restore_environ({"LABKIT_WORKERS": saved_workers}))
     torch = sys.modules.get("torch")
     if torch is not None:
         n_torch = torch.get_num_threads()

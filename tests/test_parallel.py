@@ -101,3 +101,23 @@ def test_side_by_side_kernels_get_one_thread_each_unless_told(monkeypatch):
     parallel.restore_environ(saved)
     assert "LABKIT_THREADS" not in os.environ and "OMP_NUM_THREADS" not in os.environ
     assert os.environ["LABKIT_WORKERS"] == "2"
+
+
+def _map_in_child(queue):
+    queue.put(parallel.map_jobs(pow, [(2, 3), (3, 2)], workers=2))
+
+
+def test_map_jobs_in_a_daemonic_process_runs_serially():
+    # a Dask worker (or any pool worker) is daemonic and may not start a pool of its own:
+    # the depth study swept by `labkit sweep` failed on every cell before this
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("spawn")
+    queue = ctx.Queue()
+    child = ctx.Process(target=_map_in_child, args=(queue,), daemon=True)
+    child.start()
+    try:
+        assert queue.get(timeout=120) == [8, 9]
+    finally:
+        child.join(timeout=60)
+    assert child.exitcode == 0
