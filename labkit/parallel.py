@@ -15,6 +15,7 @@ this process may run on; one worker (or one job) runs in this process, without a
 
 from __future__ import annotations
 
+import importlib
 import logging
 import multiprocessing
 import os
@@ -58,15 +59,8 @@ def resolve_workers(workers: int | None = None, jobs: int | None = None) -> int:
         ``workers`` (or ``LABKIT_WORKERS``) that is not a positive integer.
     """
     source = "workers"
-    if workers is None and os.environ.get("LABKIT_WORKERS"):
-        source, workers = "LABKIT_WORKERS", os.environ["LABKIT_WORKERS"]
-        try:
-            workers = int(workers)
-        except ValueError:
-            raise ConfigError(
-                f"LABKIT_WORKERS={os.environ['LABKIT_WORKERS']!r}: give a positive integer "
-                "(e.g. LABKIT_WORKERS=1 for serial runs)"
-            ) from None
+    if workers is None and os.environ.get("LABKIT_WORKERS", "").strip():
+        source, workers = "LABKIT_WORKERS", env_count("LABKIT_WORKERS")
     if workers is None:
         workers = available_cores()
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
@@ -161,7 +155,25 @@ def apply_thread_limit() -> int | None:
     ConfigError
         ``LABKIT_THREADS`` that is not a positive integer.
     """
-    text = os.environ.get(THREADS_ENV, "").strip()
+    n = env_count(THREADS_ENV)
+    if n is None:
+        return None
+    import open3d as o3d
+
+    o3d.utility.set_max_threads(n)
+    set_library_threads(n)
+    return n
+
+
+def env_count(name: str) -> int | None:
+    """The positive integer in environment variable ``name``; None when it is unset or empty.
+
+    Raises
+    ------
+    ConfigError
+        Naming the variable, when it holds anything else.
+    """
+    text = os.environ.get(name, "").strip()
     if not text:
         return None
     try:
@@ -169,20 +181,37 @@ def apply_thread_limit() -> int | None:
     except ValueError:
         n = 0
     if n < 1:
-        raise ConfigError(f"{THREADS_ENV}={text!r}: give a positive integer, e.g. 1")
-    import open3d as o3d
-
-    o3d.utility.set_max_threads(n)
-    try:
-        import cv2
-
-        cv2.setNumThreads(n)
-    except ImportError:  # pragma: no cover - opencv is a dependency
-        pass
-    try:
-        import torch
-
-        torch.set_num_threads(n)
-    except ImportError:  # pragma: no cover - torch is in environment.txt
-        pass
+        raise ConfigError(f"{name}={text!r}: give a positive integer (e.g. {name}=1)")
     return n
+
+
+def set_library_threads(n: int, *, imported_only: bool = False) -> dict[str, int]:
+    """Set torch's and OpenCV's thread pools to ``n`` threads (with ``imported_only``, only
+    those this process has imported already); returns their previous counts, for
+    :func:`restore_library_threads`. Open3D's limit is set apart
+    (``open3d.utility.set_max_threads``, :mod:`labkit.determinism`)."""
+    previous: dict[str, int] = {}
+    for name in ("torch", "cv2"):
+        if imported_only and name not in sys.modules:
+            continue
+        try:
+            module = importlib.import_module(name)
+        except ImportError:  # pragma: no cover - both are in environment.txt
+            continue
+        if name == "torch":
+            previous[name] = module.get_num_threads()
+            module.set_num_threads(n)
+        else:
+            previous[name] = module.getNumThreads()
+            module.setNumThreads(n)
+    return previous
+
+
+def restore_library_threads(previous: dict[str, int]) -> None:
+    """Put back the counts :func:`set_library_threads` returned."""
+    for name, n in previous.items():
+        module = sys.modules[name]
+        if name == "torch":
+            module.set_num_threads(n)
+        else:
+            module.setNumThreads(n)

@@ -12,9 +12,8 @@ Notebooks are independent (each writes only its own folder), so they run two at 
 2-core machine (``--jobs``, ``LABKIT_NOTEBOOK_JOBS``; :func:`resolve_jobs`), the longest of
 the previous run first, each on one thread (:func:`_one_thread_each`: two kernels that each
 spread over both cores spin in each other's way). What a notebook computes does not depend on
-it; the times it measures
-(processing seconds, per-model inference) do, since another notebook shares the CPU:
-``--jobs 1`` gives each notebook the machine to itself.
+it; the times it measures (processing seconds, per-model inference) do, since another
+notebook shares the CPU: ``--jobs 1`` gives each notebook the machine to itself.
 
 The simulated camera's render cache is on for these runs: :func:`reproduce` sets
 ``LABKIT_RENDER_CACHE`` (inherited by the kernels) to ``~/.cache/labkit/renders``
@@ -195,14 +194,10 @@ def resolve_jobs(jobs: int | None = None) -> int:
     """How many notebooks run at once: ``jobs``, else ``LABKIT_NOTEBOOK_JOBS``, else one per
     core (:func:`labkit.parallel.available_cores`) up to :data:`MAX_JOBS`."""
     from labkit.errors import ConfigError
-    from labkit.parallel import available_cores
+    from labkit.parallel import available_cores, env_count
 
     if jobs is None:
-        text = os.environ.get(JOBS_ENV, "").strip()
-        try:
-            jobs = int(text) if text else min(MAX_JOBS, available_cores())
-        except ValueError:
-            raise ConfigError(f"{JOBS_ENV}={text!r}: must be a whole number >= 1") from None
+        jobs = env_count(JOBS_ENV) or min(MAX_JOBS, available_cores())
     if int(jobs) < 1:
         raise ConfigError(f"jobs={jobs!r}: at least one notebook at a time (--jobs 1: serial)")
     return int(jobs)

@@ -47,7 +47,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import datetime as _dt
 import difflib
 import hashlib
 import itertools
@@ -56,7 +55,6 @@ import logging
 import math
 import os
 import re
-import sys
 import traceback
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
@@ -64,6 +62,7 @@ from typing import Any
 
 from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import (
+    _utc_now,
     atomic_write_text,
     check_out_dir,
     check_type,
@@ -72,8 +71,15 @@ from labkit.experiment import (
     resolve,
     run_experiment,
 )
-from labkit.parallel import THREAD_VARIABLES, resolve_workers, restore_environ
+from labkit.parallel import (
+    THREAD_VARIABLES,
+    resolve_workers,
+    restore_environ,
+    restore_library_threads,
+    set_library_threads,
+)
 from labkit.progress import progress as _progress
+from labkit.results import _is_number
 
 __all__ = [
     "SERIAL",
@@ -392,26 +398,15 @@ def pinned_threads() -> Iterator[None]:
     (:data:`labkit.parallel.THREAD_VARIABLES`)."""
     from labkit.determinism import single_threaded
 
-    restore: list[Callable[[], Any]] = []
-    saved_workers = os.environ.get("LABKIT_WORKERS")
+    saved_workers = {"LABKIT_WORKERS": os.environ.get("LABKIT_WORKERS")}
     os.environ["LABKIT_WORKERS"] = "1"  # a cell is one core: its studies' pools run serially
-    restore.append(lambda: restore_environ({"LABKIT_WORKERS": saved_workers}))
-    torch = sys.modules.get("torch")
-    if torch is not None:
-        n_torch = torch.get_num_threads()
-        torch.set_num_threads(1)
-        restore.append(lambda: torch.set_num_threads(n_torch))
-    cv2 = sys.modules.get("cv2")
-    if cv2 is not None:
-        n_cv = cv2.getNumThreads()
-        cv2.setNumThreads(1)
-        restore.append(lambda: cv2.setNumThreads(n_cv))
+    previous = set_library_threads(1, imported_only=True)
     try:
         with single_threaded():
             yield
     finally:
-        for undo in reversed(restore):
-            undo()
+        restore_library_threads(previous)
+        restore_environ(saved_workers)
 
 
 def _plain(metrics: Mapping[str, Any]) -> dict[str, Any]:
@@ -615,10 +610,6 @@ def _execute(
 # --------------------------------------------------------------------------------------------
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def cells_table(outcomes: Iterable[CellOutcome], grid_keys: Iterable[str]):
     """The long-form table of a sweep: a row per cell and numeric metric (see the module);
     a failed cell is one row with ``status "failed"``, its ``error`` and no value.
@@ -710,10 +701,6 @@ def summarise(table, grid_keys: Iterable[str] = (), **bootstrap: Any):
         )
     columns = [*keys, "metric", "mean", "std", "n", "ci_low", "ci_high", "n_failed"]
     return pd.DataFrame(rows, columns=columns)
-
-
-def _utc_now() -> str:
-    return _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")
 
 
 def _manifest(experiment, grid, outcomes, out, **info: Any) -> dict[str, Any]:
