@@ -203,17 +203,34 @@ def resolve_jobs(jobs: int | None = None) -> int:
     return int(jobs)
 
 
+#: seconds each notebook took in a full run one at a time (2026-12-18, 2-core CPU): only the
+#: order in which a first run starts them, before a ``summary.json`` of its own exists (on a
+#: fresh clone in file order, the depth study started last and ran alone at the end: 493 s
+#: against 449 s longest first)
+TYPICAL_SECONDS = {
+    "04_depth_study": 165.3,
+    "03_mobile_scan": 152.8,
+    "02_room_scan": 129.2,
+    "01_figure_scan": 106.3,
+    "06_depth_real": 29.6,
+    "00_calibration": 19.4,
+    "05_real_sequence": 12.9,
+    "00_rgbd_basics": 6.2,
+}
+
+
 def longest_first(paths: list[Path], reports: Path) -> list[Path]:
     """``paths`` in the order to start them when several run at once: the longest first by
-    the run times of the previous run in ``reports/summary.json`` (a notebook it does not
-    list counts as the longest), otherwise in their own order."""
+    the run times of the previous run in ``reports/summary.json``, or by
+    :data:`TYPICAL_SECONDS` when there is none (a notebook neither lists counts as the
+    longest; ties keep their own order)."""
     try:
         previous = {
             r["name"]: float(r["seconds"])
             for r in json.loads((reports / "summary.json").read_text())
         }
     except (OSError, ValueError, KeyError, TypeError):
-        return list(paths)
+        previous = TYPICAL_SECONDS
     rank = {p: previous.get(p.stem, float("inf")) for p in paths}
     return sorted(paths, key=lambda p: -rank[p])
 

@@ -142,6 +142,10 @@ def test_the_longest_notebook_of_the_previous_run_starts_first(tmp_path, monkeyp
     assert names == ["03_new", "01_y", "02_z", "00_x"]  # one it has not timed goes first
     (tmp_path / "summary.json").write_text("{torn")
     assert reproduce.longest_first(paths, tmp_path) == paths
+    names = ("00_rgbd_basics", "03_mobile_scan", "04_depth_study")
+    shipped = [tmp_path / f"{n}.ipynb" for n in names]
+    first = reproduce.longest_first(shipped, tmp_path / "fresh-clone")  # no summary.json yet
+    assert [p.stem for p in first] == ["04_depth_study", "03_mobile_scan", "00_rgbd_basics"]
     monkeypatch.setenv("LABKIT_NOTEBOOK_JOBS", "1")
     assert reproduce.resolve_jobs() == 1
     assert reproduce.resolve_jobs(3) == 3
