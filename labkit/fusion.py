@@ -293,10 +293,13 @@ class TsdfVolume:
         self.depth_max_m = float(depth_max_m)
         self.device = _tensor_device(device)
         self.color = bool(color)
-        names, dtypes, channels = ["tsdf", "weight"], [o3d.core.float32] * 2, [1, 1]
+        # weights are frame counts and colours 8-bit averages: uint16 holds both exactly
+        # enough (Open3D scales colour by 255 to store it), in 12 bytes a voxel against 20
+        names = ["tsdf", "weight"]
+        dtypes, channels = [o3d.core.float32, o3d.core.uint16], [1, 1]
         if self.color:
             names.append("color")
-            dtypes.append(o3d.core.float32)
+            dtypes.append(o3d.core.uint16)
             channels.append(3)
         self._grid = o3d.t.geometry.VoxelBlockGrid(
             attr_names=names,
@@ -389,14 +392,23 @@ class TsdfVolume:
             raise ConfigError(f"min_observations={min_observations!r}: must be >= 1")
         # Open3D keeps voxels whose weight exceeds the threshold strictly
         grid_mesh = self._grid.extract_triangle_mesh(weight_threshold=min_observations - 0.5)
-        mesh = grid_mesh.to_legacy()
-        if len(mesh.vertices) == 0:
+        if grid_mesh.is_empty() or "positions" not in grid_mesh.vertex:
+            n_vertices = 0
+        else:
+            n_vertices = len(grid_mesh.vertex["positions"])
+        if n_vertices == 0:
             raise ConfigError(
                 f"TSDF mesh is empty after {self.frames_integrated} frames (min_observations="
                 f"{min_observations}): check the poses, depth_max_m={self.depth_max_m} and "
                 "that depth is in metres"
             )
-        mesh = canonical_mesh(mesh)
+        # straight from the tensor mesh's arrays (its legacy copy cost as much as sorting)
+        vertex = grid_mesh.vertex
+        mesh = canonical_mesh_arrays(
+            vertex["positions"].cpu().numpy(),
+            grid_mesh.triangle["indices"].cpu().numpy(),
+            vertex["colors"].cpu().numpy() if "colors" in vertex else None,
+        )
         mesh.compute_vertex_normals()
         return mesh
 
@@ -432,20 +444,52 @@ def canonical_mesh(mesh):
     sampled on the mesh and the last digits of every sum over it. After this, the same
     volume gives the same arrays. Normals are dropped (recompute them).
     """
+    colours = np.asarray(mesh.vertex_colors) if mesh.has_vertex_colors() else None
+    return canonical_mesh_arrays(np.asarray(mesh.vertices), np.asarray(mesh.triangles), colours)
+
+
+def _order_key(values: np.ndarray) -> np.ndarray:
+    """Unsigned integers in the order of ``values`` (float32 or float64; equal values, -0.0
+    and 0.0 aside, equal keys): the IEEE bit patterns with the sign bit flipped for positive
+    numbers and every bit flipped for negative ones."""
+    bits = values.view(np.uint32 if values.dtype == np.float32 else np.uint64)
+    top = bits.dtype.type(1 << (8 * bits.dtype.itemsize - 1))
+    return np.where(bits & top, ~bits, bits | top)
+
+
+def _vertex_order(V: np.ndarray) -> np.ndarray:
+    """``np.lexsort((z, y, x))`` of an (N, 3) float array, in one fewer pass for float32
+    coordinates (x and y's keys packed into one 64-bit key)."""
+    if V.dtype == np.float32:
+        k = _order_key(np.ascontiguousarray(V)).astype(np.uint64)
+        return np.lexsort((k[:, 2], (k[:, 0] << np.uint64(32)) | k[:, 1]))
+    return np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
+
+
+def canonical_mesh_arrays(V: np.ndarray, F: np.ndarray, colours: np.ndarray | None = None):
+    """:func:`canonical_mesh` of a mesh given as arrays: vertices ``V`` (N, 3; float32 as
+    Open3D's tensor meshes hold them, or float64), triangles ``F`` (M, 3) and optional vertex
+    colours (N, 3). Returns a legacy ``open3d.geometry.TriangleMesh`` (float64 vertices; the
+    same arrays whichever of the two dtypes the vertices came in)."""
     import open3d as o3d
 
-    V = np.asarray(mesh.vertices)
-    F = np.asarray(mesh.triangles)
-    order = np.lexsort((V[:, 2], V[:, 1], V[:, 0]))
-    Vs = V[order]
+    order = _vertex_order(V)
+    Vs = V[order].astype(np.float64, copy=False)
     new = np.r_[True, np.any(Vs[1:] != Vs[:-1], axis=1)]
     group = np.cumsum(new) - 1
     index = np.empty(len(V), dtype=np.int64)
     index[order] = group
     F = index[F]
-    F = F[(F[:, 0] != F[:, 1]) & (F[:, 1] != F[:, 2]) & (F[:, 0] != F[:, 2])]
-    first = np.argmin(F, axis=1)
-    F = np.take_along_axis(F, (first[:, None] + np.arange(3)) % 3, axis=1)
+    a, b, c = F[:, 0], F[:, 1], F[:, 2]
+    keep = (a != b) & (b != c) & (a != c)
+    a, b, c = a[keep], b[keep], c[keep]
+    # start each triangle at its smallest index, keeping its cyclic order
+    at_b = (b < a) & (b < c)
+    at_c = (c < a) & (c < b)
+    F = np.empty((len(a), 3), dtype=np.int64)
+    F[:, 0] = np.where(at_b, b, np.where(at_c, c, a))
+    F[:, 1] = np.where(at_b, c, np.where(at_c, a, b))
+    F[:, 2] = np.where(at_b, a, np.where(at_c, b, c))
     n = np.int64(max(len(Vs), 1))
     if n < 2_000_000:  # one int64 key per triangle: n^3 < 2^63
         F = F[np.argsort((F[:, 0] * n + F[:, 1]) * n + F[:, 2])]
@@ -454,8 +498,8 @@ def canonical_mesh(mesh):
     out = o3d.geometry.TriangleMesh(
         o3d.utility.Vector3dVector(Vs[new]), o3d.utility.Vector3iVector(F.astype(np.int32))
     )
-    if mesh.has_vertex_colors():
-        C = np.asarray(mesh.vertex_colors)[order]
+    if colours is not None and len(colours):
+        C = colours[order].astype(np.float64, copy=False)
         count = np.bincount(group)
         out.vertex_colors = o3d.utility.Vector3dVector(
             np.stack([np.bincount(group, C[:, j]) for j in range(3)], axis=1) / count[:, None]

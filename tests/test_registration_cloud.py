@@ -163,6 +163,29 @@ def test_canonical_mesh_does_not_depend_on_the_order_and_merges_coincident_verti
     assert len(c.vertices) == 50 and len(c.triangles) == 81
 
 
+def test_canonical_mesh_of_float32_arrays_equals_that_of_float64_vertices():
+    """The TSDF's mesh is canonicalised from its float32 tensor arrays with packed integer
+    sort keys; the order must be the (x, y, z) order of the float64 path, negative
+    coordinates, duplicates and colours included."""
+    rng = np.random.default_rng(5)
+    V = rng.normal(0, 1, (400, 3)).astype(np.float32)
+    V[:399:7, 0] = V[1::7, 0]  # ties in x, broken by y and z
+    V[:20, 1] = -V[:20, 1]
+    V = np.vstack([V, V[:30]])  # block-boundary copies
+    F = np.array([rng.choice(len(V), 3, replace=False) for _ in range(600)])
+    C = rng.uniform(0, 1, (len(V), 3)).astype(np.float32)
+    a = fusion.canonical_mesh_arrays(V, F, C)
+    legacy = _mesh(V.astype(np.float64), F)
+    legacy.vertex_colors = o3d.utility.Vector3dVector(C.astype(np.float64))
+    b = fusion.canonical_mesh(legacy)
+    for key in ("vertices", "triangles", "vertex_colors"):
+        np.testing.assert_array_equal(np.asarray(getattr(a, key)), np.asarray(getattr(b, key)))
+    Vs = np.asarray(a.vertices)
+    assert len(Vs) == 400 and np.all(np.diff(Vs[:, 0]) >= 0)
+    order = fusion._vertex_order(V)
+    np.testing.assert_array_equal(order, np.lexsort((V[:, 2], V[:, 1], V[:, 0])))
+
+
 def test_tsdf_meshes_of_the_same_frames_are_identical_arrays():
     n, d = tilted_plane(20.0, z0=1.5)
     frames = [
