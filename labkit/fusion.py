@@ -225,7 +225,7 @@ def tsdf_block_count(voxel_m: float, block_resolution: int = 8) -> int:
     """Initial block capacity of a :class:`TsdfVolume` for :data:`TSDF_SURFACE_M2` of
     surface: three times the blocks that tile it (a surface crosses block faces obliquely,
     and the truncation band is about one 8-voxel block thick), at least 1000 and at most what
-    :data:`TSDF_PREALLOC_MB` holds (voxels of 20 bytes: TSDF, weight, colour), beyond which
+    :data:`TSDF_PREALLOC_MB` holds (voxels of at most 20 bytes: TSDF, weight, colour), beyond which
     the map grows."""
     edge = voxel_m * block_resolution
     cap = TSDF_PREALLOC_MB * 1e6 / (20 * block_resolution**3)
@@ -293,13 +293,15 @@ class TsdfVolume:
         self.depth_max_m = float(depth_max_m)
         self.device = _tensor_device(device)
         self.color = bool(color)
-        # weights are frame counts and colours 8-bit averages: uint16 holds both exactly
-        # enough (Open3D scales colour by 255 to store it), in 12 bytes a voxel against 20
+        # with colour, weights (frame counts) and colours (8-bit averages; Open3D scales
+        # them by 255 to store them) are uint16: 12 bytes a voxel against 20, the same
+        # surface. Open3D 0.20 integrates uint16 weights only beside uint16 colours.
+        small = o3d.core.uint16 if self.color else o3d.core.float32
         names = ["tsdf", "weight"]
-        dtypes, channels = [o3d.core.float32, o3d.core.uint16], [1, 1]
+        dtypes, channels = [o3d.core.float32, small], [1, 1]
         if self.color:
             names.append("color")
-            dtypes.append(o3d.core.uint16)
+            dtypes.append(small)
             channels.append(3)
         self._grid = o3d.t.geometry.VoxelBlockGrid(
             attr_names=names,

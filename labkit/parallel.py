@@ -21,13 +21,13 @@ import multiprocessing
 import os
 import sys
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor
 from typing import Any
 
 from labkit.errors import ConfigError
 from labkit.progress import progress
 
-__all__ = ["available_cores", "resolve_workers", "map_jobs"]
+__all__ = ["available_cores", "resolve_workers", "map_jobs", "thread_count", "thread_map"]
 
 log = logging.getLogger(__name__)
 
@@ -136,6 +136,30 @@ def restore_environ(saved: dict[str, str | None]) -> None:
 #: threads per process for Open3D, torch and OpenCV (``labkit reproduce`` sets it to 1 for
 #: its kernels when notebooks run side by side; see :func:`apply_thread_limit`)
 THREADS_ENV = "LABKIT_THREADS"
+
+
+def thread_count() -> int:
+    """Threads for this process's own per-item work (:func:`thread_map`):
+    ``$LABKIT_THREADS`` where set (notebooks side by side: 1), else ``$OMP_NUM_THREADS``
+    where set (a pool or Dask worker: 1), else :func:`available_cores`."""
+    n = env_count(THREADS_ENV)
+    if n is None:
+        try:
+            n = env_count("OMP_NUM_THREADS")
+        except ConfigError:  # not ours to police: OpenMP reads it itself
+            n = None
+    return n or available_cores()
+
+
+def thread_map(func: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
+    """``[func(x) for x in items]`` on :func:`thread_count` threads, results in the order of
+    ``items``. For per-item numpy work that releases the GIL (array arithmetic, sorting):
+    each item is computed as it would be alone, so the results equal the serial ones."""
+    n = min(thread_count(), len(items))
+    if n <= 1:
+        return [func(x) for x in items]
+    with ThreadPoolExecutor(n) as pool:
+        return list(pool.map(func, items))
 
 
 def apply_thread_limit() -> int | None:

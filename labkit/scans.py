@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit import fusion, registration
+from labkit import fusion, parallel, registration
 from labkit.camera import Frame, invert
 from labkit.errors import ConfigError
 from labkit.meshing import poisson_mesh
@@ -389,11 +389,13 @@ def view_clouds(frames: list[Frame], p: RoomScanParams | MobileScanParams) -> li
     image, normals from the pixel grid, no outlier removal) when the mesh is a TSDF
     (``mesh_method="tsdf"``: the surface comes from the frames, the clouds only register
     them), else the study's full clouds (:func:`pan_clouds`)."""
-    if p.mesh_method == "tsdf":
-        return [
-            fusion.registration_cloud(f, voxel_m=p.registration_voxel_m, depth_max_m=p.depth_max_m)
-            for f in frames
-        ]
+    if p.mesh_method == "tsdf":  # numpy per frame: on both cores (parallel.thread_map)
+        return parallel.thread_map(
+            lambda f: fusion.registration_cloud(
+                f, voxel_m=p.registration_voxel_m, depth_max_m=p.depth_max_m
+            ),
+            frames,
+        )
     return pan_clouds(frames, **_pan_cloud_kw(p))
 
 

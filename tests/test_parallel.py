@@ -2,6 +2,8 @@
 
 import os
 
+import numpy as np
+
 import pytest
 
 from labkit import parallel, scan_experiments
@@ -121,3 +123,36 @@ def test_map_jobs_in_a_daemonic_process_runs_serially():
     finally:
         child.join(timeout=60)
     assert child.exitcode == 0
+
+
+def test_thread_map_keeps_the_order_and_follows_the_thread_variables(monkeypatch):
+    import threading
+
+    seen = set()
+
+    def work(x):
+        seen.add(threading.get_ident())
+        return np.sort(np.random.default_rng(x).normal(size=20_000))[:3]
+
+    items = list(range(8))
+    serial = [work(x) for x in items]
+    monkeypatch.delenv("LABKIT_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    assert parallel.thread_count() == parallel.available_cores()
+    seen.clear()
+    threaded = parallel.thread_map(work, items)
+    assert all(np.array_equal(a, b) for a, b in zip(serial, threaded, strict=True))
+    # a worker (OMP_NUM_THREADS=1) or a notebook beside another (LABKIT_THREADS=1): serial
+    monkeypatch.setenv("OMP_NUM_THREADS", "1")
+    assert parallel.thread_count() == 1
+    monkeypatch.setenv("LABKIT_THREADS", "3")
+    assert parallel.thread_count() == 3  # labkit's own variable first
+    monkeypatch.setenv("LABKIT_THREADS", "1")
+    seen.clear()
+    assert all(
+        np.array_equal(a, b) for a, b in zip(serial, parallel.thread_map(work, items), strict=True)
+    )
+    assert seen == {threading.get_ident()}  # in this thread, no pool
+    monkeypatch.setenv("LABKIT_THREADS", "two")
+    with pytest.raises(ConfigError, match="LABKIT_THREADS"):
+        parallel.thread_map(work, items)
