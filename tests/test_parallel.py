@@ -3,7 +3,6 @@
 import os
 
 import numpy as np
-
 import pytest
 
 from labkit import parallel, scan_experiments
