@@ -676,6 +676,7 @@ def run_experiment(
     overwrite: bool = False,
     resume: bool = False,
     save_frames: bool | None = None,
+    figures: bool = True,
 ) -> dict[str, Any]:
     """Run one experiment end to end into the run folder ``out_dir`` (:class:`RunFolder`):
     ``metrics.json`` and ``run.json``. The config and the folder are checked before any
@@ -692,15 +693,22 @@ def run_experiment(
         Keep a scan's raw frames in ``out_dir/frames`` (a capture session, one frame durable
         on disk before the next move); ``None``: on for the scans (so that any run can be
         resumed), which is the only place it means anything. Recorded in ``run.json``.
+    figures
+        False: a scan writes its metrics and tables but no figures, clouds or meshes (a
+        sweep's cells, where only the numbers are kept). The other experiments' figures are
+        part of what they compute and are always written. Recorded in ``run.json``.
     """
     out_dir = Path(out_dir)
     func = resolve(name)
     options = _run_options(name, resume, save_frames)
+    if name in SCAN_EXPERIMENTS:
+        options["figures"] = bool(figures)
     config = load_config(name, overrides, quick=quick, seed=seed)
     folder = RunFolder(
         out_dir, name, config, overrides, int(seed), overwrite=overwrite, resume=resume
     )
     folder.record["save_frames"] = options.get("save_frames")
+    folder.record["figures"] = options.get("figures", True)
     with folder:
         t0 = time.perf_counter()
         metrics = dict(func(config, out_dir, **options))

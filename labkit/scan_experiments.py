@@ -571,26 +571,38 @@ def figure_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
     return scan_sim("figure", config, scene, **capture)
 
 
-def _run(experiment: str, config, out_dir: Path, save_frames: bool, resume: bool):
+def _run(experiment: str, config, out_dir: Path, save_frames: bool, resume: bool, figures: bool):
     """A scan experiment on the simulated rig: its frames kept or replayed
     (:func:`scan_frames`), then :func:`finish_run`."""
     name = f"{experiment}-scan"
     with scan_frames(out_dir, name, config, save_frames=save_frames, resume=resume) as capture:
         result, sim, _ = scan_sim(experiment, config, **capture)
-    return finish_run(name, result, sim, config, out_dir)
+    return finish_run(name, result, sim, config, out_dir, figures=figures)
 
 
 def run_figure_scan(
-    config: dict[str, Any], out_dir: Path, *, save_frames: bool = False, resume: bool = False
+    config: dict[str, Any],
+    out_dir: Path,
+    *,
+    save_frames: bool = False,
+    resume: bool = False,
+    figures: bool = True,
 ) -> dict[str, Any]:
     """Experiment 1: the figure scan on the simulated rig, measured against ground truth.
     ``save_frames`` keeps the raw frames in ``out_dir/frames``; ``resume`` continues a killed
-    run from them (:func:`scan_frames`)."""
-    return _run("figure", config, out_dir, save_frames, resume)
+    run from them (:func:`scan_frames`); ``figures=False`` writes the numbers only (no
+    figures, clouds or meshes)."""
+    return _run("figure", config, out_dir, save_frames, resume, figures)
 
 
 def finish_run(
-    experiment: str, result: scans.ScanResult, sim, config: dict[str, Any], out_dir: Path
+    experiment: str,
+    result: scans.ScanResult,
+    sim,
+    config: dict[str, Any],
+    out_dir: Path,
+    *,
+    figures: bool = True,
 ):
     """The measuring half of a scan experiment (``experiment``: figure-scan, room-scan or
     mobile-scan) on a finished scan of the simulated rig ``sim``: metrics against the truth,
@@ -614,7 +626,8 @@ def finish_run(
         name, view, label = "mobile", "top", _scene_name(config, "room")
     else:
         raise ConfigError(f"finish_run: {experiment!r} is not a scan experiment")
-    _write_outputs(result, out_dir, name, view)
+    if figures:  # False: the numbers only (a sweep's cell)
+        _write_outputs(result, out_dir, name, view)
     (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
     measured = {k: v for k, v in m.items() if k not in ("step_deg",)}
     results.write_table(metrics_table(measured, label), out_dir)
@@ -627,11 +640,16 @@ def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
 
 
 def run_room_scan(
-    config: dict[str, Any], out_dir: Path, *, save_frames: bool = False, resume: bool = False
+    config: dict[str, Any],
+    out_dir: Path,
+    *,
+    save_frames: bool = False,
+    resume: bool = False,
+    figures: bool = True,
 ) -> dict[str, Any]:
-    """Experiment 2: the 360 deg room scan on the spot (``save_frames``, ``resume``: as
-    :func:`run_figure_scan`)."""
-    return _run("room", config, out_dir, save_frames, resume)
+    """Experiment 2: the 360 deg room scan on the spot (``save_frames``, ``resume``,
+    ``figures``: as :func:`run_figure_scan`)."""
+    return _run("room", config, out_dir, save_frames, resume, figures)
 
 
 def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
@@ -640,11 +658,16 @@ def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
 
 
 def run_mobile_scan(
-    config: dict[str, Any], out_dir: Path, *, save_frames: bool = False, resume: bool = False
+    config: dict[str, Any],
+    out_dir: Path,
+    *,
+    save_frames: bool = False,
+    resume: bool = False,
+    figures: bool = True,
 ) -> dict[str, Any]:
     """Experiment 3: hop and spin, measured against ground truth (``save_frames``,
-    ``resume``: as :func:`run_figure_scan`)."""
-    return _run("mobile", config, out_dir, save_frames, resume)
+    ``resume``, ``figures``: as :func:`run_figure_scan`)."""
+    return _run("mobile", config, out_dir, save_frames, resume, figures)
 
 
 # --------------------------------------------------------------------------------------------

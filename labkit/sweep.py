@@ -432,11 +432,20 @@ def run_cell(spec: Mapping[str, Any]) -> dict[str, Any]:
                 seed=spec["seed"],
                 overrides=spec["overrides"],
                 overwrite=spec["overwrite"],
+                **_cell_options(spec["experiment"]),
             )
         return {"status": "ok", "metrics": _plain(metrics), "error": None}
     except Exception as exc:
         _write_error(folder, traceback.format_exc())
         return {"status": "failed", "metrics": {}, "error": f"{type(exc).__name__}: {exc}"}
+
+
+def _cell_options(experiment: str) -> dict[str, Any]:
+    """A cell keeps its numbers: a scan saves no raw frames (a killed cell runs again from
+    scratch) and writes no figures, clouds or meshes."""
+    from labkit.experiment import SCAN_EXPERIMENTS
+
+    return {"save_frames": False, "figures": False} if experiment in SCAN_EXPERIMENTS else {}
 
 
 def _write_error(folder: Path, text: str) -> None:

@@ -1,0 +1,125 @@
+"""labkit.seed_studies: the notebooks' studies as sweeps over seeds. Seed 0 of a study equals
+the notebook's old loop over its variants, the intervals and paired headline numbers are
+those of the cells, a rerun resumes, bad input is refused before any work."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from labkit import scan_experiments as se
+from labkit import seed_studies as ss
+from labkit.errors import ConfigError
+from labkit.experiment import load_config
+
+
+def test_seed_count_defaults_and_refusals():
+    assert ss.seed_count(None, quick=True) == 2
+    assert ss.seed_count(None, quick=False) == 1
+    assert ss.seed_count(10, quick=False) == 10
+    assert ss.seed_count("3", quick=True) == 3  # papermill's -p SEEDS 3 from a shell
+    for bad in (0, -2, True, 2.5, "ten"):
+        with pytest.raises(ConfigError, match="SEEDS"):
+            ss.seed_count(bad, quick=True)
+
+
+def test_unknown_notebooks_studies_and_values_are_refused_before_any_work(tmp_path):
+    config = load_config("room-scan", quick=True)
+    with pytest.raises(ConfigError, match="no studies over seeds"):
+        ss.run_studies("07_nothing", config, 2, quick=True, out_dir=tmp_path)
+    with pytest.raises(ConfigError, match="no study 'pan'.*room_step"):
+        ss.run_studies("02_room_scan", config, 2, quick=True, out_dir=tmp_path, studies=["pan"])
+    with pytest.raises(ConfigError, match="voxel_m"):  # the notebook's own bad value
+        ss.run_studies("02_room_scan", {**config, "voxel_m": -0.01}, 2, quick=True,
+                       out_dir=tmp_path, studies=["room_step"], scheduler="serial")
+    assert not any(tmp_path.iterdir())
+
+
+@pytest.fixture(scope="module")
+def room_step(tmp_path_factory):
+    out = tmp_path_factory.mktemp("studies")
+    config = load_config("room-scan", quick=True, seed=0)
+    res = ss.run_studies("02_room_scan", config, 2, quick=True, out_dir=out,
+                         studies=["room_step"], scheduler="serial", progress=False)
+    return config, out, res
+
+
+def test_seed_zero_of_a_study_is_the_notebooks_loop_and_the_intervals_are_the_cells(room_step):
+    config, _, res = room_step
+    assert res.failures() == []
+    table = res.table("room_step")
+    assert list(table.index) == ["30 deg (12 views)", "60 deg (6 views)"]  # QUICK variants
+    loop = se.room_step_study(config, (30, 60), workers=1)
+    long = res.long("room_step")
+    for label in table.index:
+        seed0 = long[(long["variant"] == label) & (long["seed"] == 0)].set_index("metric")
+        for metric in ("completeness_pct", "voxel_gap_pct", "accuracy_mm", "points"):
+            assert seed0.loc[metric, "value"] == pytest.approx(loop.loc[label, metric], rel=1e-12)
+    # the mean and its interval are those of the two seeds' values
+    summary = res.summary("room_step")
+    row = summary[(summary["variant"] == "30 deg (12 views)")
+                  & (summary["metric"] == "completeness_pct")].iloc[0]
+    values = long[(long["variant"] == "30 deg (12 views)")
+                  & (long["metric"] == "completeness_pct")]["value"].to_numpy()
+    assert row["n"] == 2 and row["mean"] == pytest.approx(values.mean())
+    assert row["ci_low"] == pytest.approx(values.min()) and row["ci_high"] == pytest.approx(
+        values.max())  # a bootstrap of two values spans them
+    assert values[0] != values[1]  # the seeds differ (servo, sensor noise)
+    assert table.loc["30 deg (12 views)", "completeness_pct ci_low"] == row["ci_low"]
+    assert (table["n"] == 2).all()
+
+
+def test_a_rerun_reads_the_cells_back(room_step):
+    config, out, res = room_step
+    again = ss.run_studies("02_room_scan", config, 2, quick=True, out_dir=out,
+                           studies=["room_step"], scheduler="serial", progress=False)
+    assert all(s.count("skipped") == 2 for s in again.sweeps.values())
+    assert again.summary("room_step").equals(res.summary("room_step"))
+
+
+def test_the_interval_figure_is_written(room_step, tmp_path):
+    _, _, res = room_step
+    path = tmp_path / "step.png"
+    ss.plot_intervals(res, "room_step", ["completeness_pct", "voxel_gap_pct"], path)
+    assert path.is_file() and path.stat().st_size > 5000
+
+
+def test_paired_headline_numbers_and_targets_over_seeds():
+    values = {("static (1 stop)", "voxel_gap_pct"): 30.0,
+              ("mobile (2 stops)", "voxel_gap_pct"): 22.5,
+              ("static (1 stop)", "points"): 1000.0, ("mobile (2 stops)", "points"): 2600.0}
+    derived = ss.DERIVED["static_vs_mobile"](values)
+    assert derived == {
+        "static_vs_mobile.static_voxel_gap_pct": 30.0,
+        "static_vs_mobile.voxel_gap_static_minus_mobile_pct": 7.5,
+        "static_vs_mobile.points_mobile_over_static": 2.6,
+    }
+    assert ss.DERIVED["static_vs_mobile"]({}) == {}  # a variant missing: nothing made up
+
+
+def test_a_prefixed_variant_and_a_derived_number_reach_the_targets(tmp_path):
+    config = load_config("mobile-scan", quick=True, seed=0)
+    res = ss.run_studies("03_mobile_scan", config, 2, quick=True, out_dir=tmp_path,
+                         studies=["static_vs_mobile"], scheduler="serial", progress=False)
+    per_seed = res.per_seed()
+    long = res.long("static_vs_mobile")
+    for seed in (0, 1):
+        gap = long[(long["seed"] == seed) & (long["metric"] == "voxel_gap_pct")].set_index(
+            "variant")["value"]
+        got = per_seed[(per_seed["seed"] == seed) & (
+            per_seed["metric"] == "static_vs_mobile.voxel_gap_static_minus_mobile_pct")]
+        assert got["value"].item() == pytest.approx(
+            gap["static (1 stop)"] - gap["mobile (2 stops)"])
+    targets = res.targets()
+    targets.index = [label.split(" ")[0] for label in targets.index]  # "metric <= bound"
+    row = targets.loc["static_vs_mobile.voxel_gap_static_minus_mobile_pct"]
+    assert row["n"] == 2 and row["status"] in ("met", "missed", "within noise")
+    assert row["ci_low"] <= row["mean"] <= row["ci_high"]
+    # the mobile scan's own targets were not run here: absent, not made up
+    assert targets.loc["wall_rms_mm", "status"] == "absent" and math.isnan(
+        targets.loc["wall_rms_mm", "mean"])
+    md = ss.headline_markdown({"03_mobile_scan": targets})
+    assert "static_vs_mobile.voxel_gap_static_minus_mobile_pct" in md and "| absent |" in md
+    assert np.isfinite(res.headline()["mean"]).all()
