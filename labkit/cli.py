@@ -37,7 +37,9 @@ from labkit.reproduce import reproduce
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
-    results = reproduce(quick=args.quick, only=args.only, seed=args.seed, jobs=args.jobs)
+    results = reproduce(
+        quick=args.quick, only=args.only, seed=args.seed, seeds=args.seeds, jobs=args.jobs
+    )
     failed = [r for r in results if r.status == "failed"]
     print(
         f"{len(results) - len(failed)} of {len(results)} notebooks ran "
@@ -220,6 +222,13 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--quick", action="store_true", help="QUICK mode (small frames, few stops)")
     r.add_argument("--only", nargs="*", help="only notebooks whose name contains one of these")
     r.add_argument("--seed", type=int, default=0)
+    r.add_argument(
+        "--seeds",
+        type=int,
+        default=None,
+        help="the notebooks' studies over this many seeds from --seed, with 95 %% intervals "
+        "(default: 2 in QUICK mode, 1 in full mode; make sweeps: 10)",
+    )
     r.add_argument(
         "--jobs",
         type=int,

@@ -29,7 +29,7 @@ th, td { border: 1px solid #ccc; padding: 0.2em 0.6em; text-align: left; }
 th { background: #f3f3f3; }
 .ok, .met { color: #176117; font-weight: 600; }
 .failed, .missed { color: #a01010; font-weight: 600; }
-.skipped, .absent { color: #7a6000; font-weight: 600; }
+.skipped, .absent, .within { color: #7a6000; font-weight: 600; }
 .figs img { max-width: 22em; max-height: 16em; margin: 0.3em; border: 1px solid #ddd; }
 section { border-top: 1px solid #ccc; margin-top: 1.5em; }
 """
@@ -114,9 +114,10 @@ def _section(result: Any, reports: Path) -> str:
     if links:
         parts.append("<p>" + " · ".join(links) + "</p>")
     csvs = sorted(figures.glob("*.csv")) if figures.is_dir() else []
-    targets = [p for p in csvs if p.name == "targets.csv"]
+    targets = [p for p in csvs if p.name in ("targets.csv", "targets_over_seeds.csv")]
     for p in targets:
-        parts.append(f'<h3>Targets (<a href="{_rel(p, reports)}">{p.name}</a>)</h3>')
+        what = "Targets over seeds (95 % intervals)" if "seeds" in p.name else "Targets"
+        parts.append(f'<h3>{what} (<a href="{_rel(p, reports)}">{p.name}</a>)</h3>')
         parts.append(_csv_table(p))
     for p in (p for p in csvs if "metrics" in p.name):
         parts.append(f'<h3>Metrics (<a href="{_rel(p, reports)}">{p.name}</a>)</h3>')

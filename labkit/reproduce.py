@@ -33,6 +33,7 @@ import os
 import time
 from pathlib import Path
 
+from labkit.errors import ConfigError
 from labkit.experiment import REPO_ROOT
 
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
@@ -88,9 +89,12 @@ def execute(
     *,
     quick: bool,
     seed: int = 0,
+    seeds: int | None = None,
     timeout_s: int = 1800,
 ) -> NotebookResult:
-    """Execute one notebook; failures are returned as results, skips recognised."""
+    """Execute one notebook; failures are returned as results, skips recognised. ``seeds``:
+    the ``SEEDS`` parameter of a notebook that has one (its studies over seeds,
+    :mod:`labkit.seed_studies`); None leaves the notebook's default."""
     import papermill as pm
 
     clear_outputs(out_dir)
@@ -108,11 +112,14 @@ def execute(
     # runs from a JupyterLab terminal or cell (whose JPY_SESSION_NAME the kernel would inherit:
     # progress bars and trame views are for a person at the notebook)
     session = os.environ.pop("JPY_SESSION_NAME", None)
+    parameters = {"QUICK": bool(quick), "OUT_DIR": str(out_dir), "SEED": int(seed)}
+    if seeds is not None and "SEEDS" in notebook_parameter_names(path):
+        parameters["SEEDS"] = int(seeds)
     try:
         pm.execute_notebook(
             str(path),
             str(out_notebook),
-            parameters={"QUICK": bool(quick), "OUT_DIR": str(out_dir), "SEED": int(seed)},
+            parameters=parameters,
             kernel_name=kernel_name(),
             language="python",
             cwd=str(path.parent),
@@ -127,7 +134,7 @@ def execute(
     finally:
         if session is not None:
             os.environ["JPY_SESSION_NAME"] = session
-    figures = len(list(out_dir.rglob("*.png")))
+    figures = len(list(out_dir.glob("*.png")))  # the notebook's own (not its sweeps' cells)
     return NotebookResult(path.stem, status, time.perf_counter() - t0, figures, message)
 
 
@@ -158,16 +165,32 @@ def _render_cache_env() -> str:
     )
 
 
+def notebook_parameter_names(path: Path) -> set[str]:
+    """The names assigned in a notebook's ``parameters`` cell."""
+    import ast
+
+    nb = json.loads(Path(path).read_text(encoding="utf-8"))
+    for cell in nb.get("cells", []):
+        if "parameters" in cell.get("metadata", {}).get("tags", []):
+            tree = ast.parse("".join(cell.get("source", [])))
+            return {t.id for node in tree.body if isinstance(node, ast.Assign)
+                    for t in node.targets if isinstance(t, ast.Name)}
+    return set()
+
+
 def reproduce(
     *,
     quick: bool = False,
     only: list[str] | None = None,
     seed: int = 0,
+    seeds: int | None = None,
     reports: Path = REPORTS_DIR,
     jobs: int | None = None,
 ) -> list[NotebookResult]:
     """Execute every notebook (or those whose name contains one of ``only``), ``jobs`` at a
-    time (default: one per core, at most :data:`MAX_JOBS`; :func:`resolve_jobs`).
+    time (default: one per core, at most :data:`MAX_JOBS`; :func:`resolve_jobs`). ``seeds``:
+    the notebooks' studies over that many seeds from ``seed`` (``SEEDS``; None: the
+    notebooks' default, 2 in QUICK mode and 1 in full mode).
 
     The render cache is on unless ``LABKIT_RENDER_CACHE`` says otherwise (module docstring);
     the variable is restored afterwards.
@@ -175,8 +198,12 @@ def reproduce(
     saved = os.environ.get(RENDER_CACHE_ENV)
     try:
         print(_render_cache_env(), flush=True)
+        if seeds is not None and (isinstance(seeds, bool) or not isinstance(seeds, int)
+                                  or seeds < 1):
+            raise ConfigError(f"--seeds {seeds!r}: give a positive number of seeds, e.g. 10")
         return _reproduce(
-            quick=quick, only=only, seed=seed, reports=reports, jobs=resolve_jobs(jobs)
+            quick=quick, only=only, seed=seed, seeds=seeds, reports=reports,
+            jobs=resolve_jobs(jobs),
         )
     finally:
         if saved is None:
@@ -250,7 +277,8 @@ def _one_thread_each() -> dict[str, str | None]:
 
 
 def _execute_all(
-    paths: list[Path], reports: Path, *, quick: bool, seed: int, jobs: int
+    paths: list[Path], reports: Path, *, quick: bool, seed: int, jobs: int,
+    seeds: int | None = None,
 ) -> list[NotebookResult]:
     """Every notebook of ``paths`` through :func:`execute`; with ``jobs > 1`` on a pool of
     ``spawn`` processes (each notebook has its own kernel process either way, and its own
@@ -262,7 +290,7 @@ def _execute_all(
     def args(path: Path) -> tuple:
         return (path, reports / "notebooks" / path.name, reports / "figures" / path.stem)
 
-    kw = {"quick": quick, "seed": seed}
+    kw = {"quick": quick, "seed": seed, "seeds": seeds}
     bar = tqdm(total=len(paths), desc="notebooks", unit="nb")
     done: dict[Path, NotebookResult] = {}
     if jobs <= 1 or len(paths) <= 1:
@@ -295,12 +323,13 @@ def _execute_all(
 
 
 def _reproduce(
-    *, quick: bool, only: list[str] | None, seed: int, reports: Path, jobs: int = 1
+    *, quick: bool, only: list[str] | None, seed: int, reports: Path, jobs: int = 1,
+    seeds: int | None = None,
 ) -> list[NotebookResult]:
     paths = [p for p in notebooks() if not only or any(o in p.stem for o in only)]
     t0 = time.perf_counter()
     print(f"notebooks: {len(paths)}, {jobs} at a time", flush=True)
-    results = _execute_all(paths, reports, quick=quick, seed=seed, jobs=jobs)
+    results = _execute_all(paths, reports, quick=quick, seed=seed, jobs=jobs, seeds=seeds)
     wall = time.perf_counter() - t0
     print(f"all notebooks: {wall:.1f} s ({jobs} at a time)", flush=True)
     (reports / "summary.json").write_text(

@@ -26,8 +26,9 @@ What comes back (:class:`StudiesResult`):
 How many seeds (:func:`seed_count`): the notebooks' ``SEEDS`` parameter; by default 2 in
 QUICK mode and 1 in full mode, so that ``make reproduce`` stays the one-seed figures job;
 ``python -m labkit reproduce --seeds 10`` (``make sweeps``) runs the same notebooks over 10
-seeds. With one seed a study is the notebook's own loop (no intervals, the headline runs
-skipped: the notebook's main run is that seed).
+seeds. With one seed a study is the notebook's own loop (no intervals). The headline runs
+(a study with ``headline=True``: the experiment's own run, scanned again per seed) run in
+full mode with two seeds or more only.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ __all__ = [
     "run_studies",
     "StudiesResult",
     "plot_intervals",
+    "targets_markdown",
     "headline_markdown",
 ]
 
@@ -277,9 +279,19 @@ class StudiesResult:
         columns = ["variant", "metric", "mean", "std", "n", "ci_low", "ci_high", "n_failed"]
         return table[columns].reset_index(drop=True)
 
-    def table(self, study: str):
+    def table(self, study: str, seed: int | None = None):
         """The study's wide table: a row per variant, the mean of each metric over the seeds
-        and, with two seeds or more, its interval (``<metric> ci_low`` / ``ci_high``)."""
+        and, with two seeds or more, its interval (``<metric> ci_low`` / ``ci_high``); with
+        ``seed``, that seed's values alone (the notebook's own run, for its targets)."""
+        if seed is not None:
+            if seed not in self.seeds:
+                raise ConfigError(f"seed {seed} was not run; the seeds: {self.seeds}")
+            long = self.long(study)
+            long = long[long["seed"] == seed]
+            wide = long.pivot(index="variant", columns="metric", values="value")
+            spec = self.studies[study]
+            labels = [v.label for v in spec.variants if v.label in wide.index]
+            return wide.loc[labels, [m for m in spec.metrics if m in wide.columns]]
         summary = self.summary(study)
         wide = summary.pivot(index="variant", columns="metric", values="mean")
         spec = self.studies[study]
@@ -294,6 +306,25 @@ class StudiesResult:
             wide = wide[[c for m in metrics for c in (m, f"{m} ci_low", f"{m} ci_high")]]
         wide["n"] = summary.groupby("variant")["n"].min().loc[labels]
         wide.index.name = "variant"
+        return wide
+
+    def text_table(self, study: str, digits: int = 2):
+        """:meth:`table` for reading: a cell per variant and metric, ``mean [ci_low,
+        ci_high]`` with two seeds or more, else the value; and the seeds' count ``n``."""
+        summary = self.summary(study)
+        spec = self.studies[study]
+
+        def cell(r) -> str:
+            if not math.isfinite(r["ci_low"]):
+                return f"{r['mean']:.{digits}f}"
+            return f"{r['mean']:.{digits}f} [{r['ci_low']:.{digits}f}, {r['ci_high']:.{digits}f}]"
+
+        summary = summary.assign(text=[cell(r) for _, r in summary.iterrows()])
+        wide = summary.pivot(index="variant", columns="metric", values="text")
+        labels = [v.label for v in spec.variants if v.label in wide.index]
+        wide = wide.loc[labels, [m for m in spec.metrics if m in wide.columns]]
+        wide["n"] = summary.groupby("variant")["n"].min().loc[labels]
+        wide.columns.name = None
         return wide
 
     def per_seed(self):
@@ -332,6 +363,36 @@ class StudiesResult:
         intervals (``check_targets_interval``)."""
         experiment = experiment or next(iter(self.studies.values())).experiment
         return check_targets_interval(self.headline(), load_targets(experiment))
+
+
+    def write(self, out_dir: Path | str) -> list[Path]:
+        """``<study>_over_seeds.csv`` (:meth:`summary`) of each study, and with two seeds or
+        more ``headline_over_seeds.csv`` (:meth:`headline`) and ``targets_over_seeds.csv``
+        (:meth:`targets`) into ``out_dir``."""
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        paths = []
+        for name in self.studies:
+            paths.append(out / f"{name}_over_seeds.csv")
+            self.summary(name).to_csv(paths[-1], index=False)
+        if len(self.seeds) > 1:
+            paths.append(out / "headline_over_seeds.csv")
+            self.headline().to_csv(paths[-1], index=False)
+            paths.append(out / "targets_over_seeds.csv")
+            self.targets().to_csv(paths[-1])
+        return paths
+
+
+def targets_markdown(table, digits: int = 2) -> str:
+    """:meth:`StudiesResult.targets` as Markdown, a tally of met / missed / within noise /
+    absent in front."""
+    from labkit.results import markdown_table
+
+    counts = table["status"].value_counts()
+    states = ("met", "missed", "within noise", "absent")
+    tally = ", ".join(f"{int(counts.get(s, 0))} {s}" for s in states)
+    cols = ["what", "mean", "ci_low", "ci_high", "n", "limit", "status"]
+    return f"**Targets over seeds: {tally}.**\n\n" + markdown_table(table[cols], digits)
 
 
 def _client_for(scheduler: Any, workers: int | None, n_cells: int):
@@ -373,8 +434,10 @@ def run_studies(
     out_dir
         The studies' folder (``<out_dir>/<study>/<variant>/``); reruns resume there.
     studies
-        Names of the studies to run (default: all of the notebook's; with one seed the
-        headline ones are left out, the notebook's own run being that seed).
+        Names of the studies to run. Default: the notebook's studies, and its headline runs
+        in full mode with two seeds or more (with one seed the notebook's own run is that
+        seed; QUICK numbers are not the headline ones, and leaving them out keeps the QUICK
+        suite short).
     scheduler, workers
         As :func:`labkit.sweep.run_sweep`; one process (``LABKIT_WORKERS=1``) runs the cells
         serially in this one.
@@ -395,8 +458,9 @@ def run_studies(
     if not seed_list:
         raise ConfigError(f"seeds={seeds!r}: give at least one seed")
     known = {s.name: s for s in STUDIES[notebook]}
+    headline = len(seed_list) > 1 and not quick
     names = list(studies) if studies is not None else [
-        s.name for s in STUDIES[notebook] if len(seed_list) > 1 or not s.headline
+        s.name for s in STUDIES[notebook] if headline or not s.headline
     ]
     unknown = [n for n in names if n not in known]
     if unknown:

@@ -107,6 +107,8 @@ BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0
 #: the file a failed cell leaves its traceback in
 ERROR_FILE = "error.txt"
+#: the file a cell's log records (labkit's loggers, INFO and above) go to
+LOG_FILE = "cell.log"
 #: columns of the long-form table besides the grid keys
 TABLE_COLUMNS = ("experiment", "point", "cell", "seed", "metric", "value", "status", "error")
 #: config keys a grid cannot sweep (they have flags of their own)
@@ -422,9 +424,10 @@ def run_cell(spec: Mapping[str, Any]) -> dict[str, Any]:
     """
     folder = Path(spec["folder"])
     (folder / ERROR_FILE).unlink(missing_ok=True)
+    (folder / LOG_FILE).unlink(missing_ok=True)
     try:
         resolve(spec["experiment"])  # its imports first, so that torch / cv2 get pinned
-        with pinned_threads():
+        with pinned_threads(), _cell_log(folder):
             metrics = run_experiment(
                 spec["experiment"],
                 folder,
@@ -438,6 +441,31 @@ def run_cell(spec: Mapping[str, Any]) -> dict[str, Any]:
     except Exception as exc:
         _write_error(folder, traceback.format_exc())
         return {"status": "failed", "metrics": {}, "error": f"{type(exc).__name__}: {exc}"}
+
+
+@contextlib.contextmanager
+def _cell_log(folder: Path) -> Iterator[None]:
+    """labkit's log records of a cell go to its folder's :data:`LOG_FILE` (written after the
+    run), not to the console of the process running it: a notebook's serial sweep would
+    otherwise repeat every rejected ICP refinement of every seed."""
+    records: list[logging.LogRecord] = []
+
+    class _Keep(logging.Handler):
+        def emit(self, record: logging.LogRecord) -> None:
+            records.append(record)
+
+    root = logging.getLogger("labkit")
+    handler, propagate = _Keep(logging.INFO), root.propagate
+    root.addHandler(handler)
+    root.propagate = False
+    try:
+        yield
+    finally:
+        root.removeHandler(handler)
+        root.propagate = propagate
+        if records and folder.is_dir():
+            fmt = logging.Formatter("%(levelname)s %(name)s: %(message)s")
+            (folder / LOG_FILE).write_text("".join(fmt.format(r) + "\n" for r in records))
 
 
 def _cell_options(experiment: str) -> dict[str, Any]:

@@ -123,3 +123,26 @@ def test_a_prefixed_variant_and_a_derived_number_reach_the_targets(tmp_path):
     md = ss.headline_markdown({"03_mobile_scan": targets})
     assert "static_vs_mobile.voxel_gap_static_minus_mobile_pct" in md and "| absent |" in md
     assert np.isfinite(res.headline()["mean"]).all()
+
+
+def test_a_headline_run_over_seeds_is_the_notebooks_own_run_under_the_targets_names(tmp_path):
+    """Seed 0 of the room scan's headline study (``labkit run room-scan`` without and with
+    the sector ICP) gives the numbers notebook 02 measures on its own pan, under the names of
+    the experiment's targets (``yaw_icp.`` for the ICP variant); QUICK leaves headline runs
+    out unless asked for."""
+    config = load_config("room-scan", quick=True, seed=0)
+    default = ss.run_studies("02_room_scan", config, 2, quick=True, out_dir=tmp_path / "a",
+                             scheduler="serial", progress=False)
+    assert list(default.studies) == ["room_step"] and not (tmp_path / "a" / "room").exists()
+    res = ss.run_studies("02_room_scan", config, [0], quick=True, out_dir=tmp_path / "b",
+                         studies=["room"], scheduler="serial", progress=False)
+    rig = se.open_devices("sim", "room", config)
+    with rig:
+        own = se.run_scan(rig, "room", config)
+    mine = se.room_metrics(own, rig.scene, config)
+    per_seed = res.per_seed().set_index("metric")["value"]
+    for metric in ("wall_rms_mm", "voxel_gap_pct", "completeness_pct", "mesh_accuracy_mm"):
+        assert per_seed[metric] == pytest.approx(mine[metric], rel=1e-9)
+    assert "yaw_icp.wall_rms_mm" in per_seed and per_seed["yaw_icp.wall_rms_mm"] > 0
+    targets = res.targets()
+    assert set(targets["status"]) == {"absent"}  # one seed: no interval, nothing claimed

@@ -399,3 +399,17 @@ def test_the_bootstrap_summary_matches_a_hand_computed_case():
     assert a["n_failed"] == 0 and b["n_failed"] == 1
     assert (b["mean"], b["n"]) == (5.0, 1)
     assert math.isnan(b["std"]) and math.isnan(b["ci_low"]) and math.isnan(b["ci_high"])
+
+
+def test_a_cells_log_goes_to_its_folder_not_to_the_console(tmp_path, caplog):
+    import logging
+
+    log = logging.getLogger("labkit.registration")
+    with caplog.at_level(logging.WARNING), sweep._cell_log(tmp_path):
+        log.warning("ICP refinement view 3 rejected: fitness 0.1 < 0.3")
+    assert "view 3 rejected" not in caplog.text  # not repeated on the console
+    assert (tmp_path / sweep.LOG_FILE).read_text() == (
+        "WARNING labkit.registration: ICP refinement view 3 rejected: fitness 0.1 < 0.3\n"
+    )
+    log.warning("after the cell")
+    assert "after the cell" in caplog.text  # propagation restored
