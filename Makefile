@@ -11,7 +11,7 @@ endif
 export MPLBACKEND := Agg
 export PYVISTA_OFF_SCREEN := true
 
-.PHONY: setup reproduce reproduce-quick test lint lab clean
+.PHONY: setup reproduce reproduce-quick sweeps test lint lab clean
 
 setup:
 	@bash scripts/setup.sh
@@ -22,6 +22,11 @@ reproduce: setup
 
 reproduce-quick: setup
 	$(PY) -m labkit reproduce --quick
+
+## the notebooks with their studies over 10 seeds (95 % intervals), and the README's table
+sweeps: setup
+	$(PY) -m labkit reproduce --seeds 10
+	$(PY) -m labkit headline reports/figures --readme README.md
 
 ## the test suite, ruff included
 test: setup lint

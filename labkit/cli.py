@@ -2,7 +2,9 @@
 
 Commands
 --------
-reproduce [--quick] [--only NAME]      execute every notebook into reports/
+reproduce [--quick] [--only NAME] [--jobs N] [--seeds N]
+                                        execute every notebook into reports/ (--seeds: the
+                                        studies over N seeds, with 95 % intervals)
 run EXPERIMENT [--quick] [--out DIR] [--overwrite | --resume] [--seed N]
     [--save-frames | --no-save-frames] [--set key=value ...]
                                         run one experiment into a run folder (metrics.json,
@@ -15,6 +17,9 @@ sweep EXPERIMENT --grid KEY=V1,V2 [--grid ...] --seeds 0-9 [--quick] [--out DIR]
                                         distributed (--workers 0: in this process); writes
                                         results.csv, summary.csv (mean, std, 95 % bootstrap
                                         interval) and sweep.json; a rerun skips complete cells
+intervals DIR [DIR ...] [--out FILE]    a sweep's experiment's targets against its intervals
+headline [ROOT] [--readme FILE]         the notebooks' headline numbers over seeds (after
+                                        reproduce --seeds 10) as a Markdown table
 datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
@@ -46,6 +51,29 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         f"({sum(r.status == 'skipped' for r in results)} skipped); reports in reports/"
     )
     return 1 if failed else 0
+
+
+#: the README's markers around the table ``labkit headline --readme`` writes
+HEADLINE_MARKERS = ("<!-- headline over seeds: begin -->", "<!-- headline over seeds: end -->")
+
+
+def _cmd_headline(args: argparse.Namespace) -> int:
+    from labkit.errors import ConfigError
+    from labkit.seed_studies import headline_markdown
+
+    table = headline_markdown(args.root)
+    if args.readme:
+        path = Path(args.readme)
+        text = path.read_text(encoding="utf-8")
+        begin, end = HEADLINE_MARKERS
+        if begin not in text or end not in text:
+            raise ConfigError(f"{path}: no {begin} ... {end} markers to put the table between")
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        path.write_text(f"{head}{begin}\n{table}{end}{tail}", encoding="utf-8")
+        print(f"wrote the table into {path}")
+    print(table, end="")
+    return 0
 
 
 def _cmd_intervals(args: argparse.Namespace) -> int:
@@ -292,6 +320,16 @@ def build_parser() -> argparse.ArgumentParser:
     iv.add_argument("sweeps", nargs="+", help="sweep folders (labkit sweep --out)")
     iv.add_argument("--out", help="write the table as CSV here")
     iv.set_defaults(func=_cmd_intervals)
+    hl = sub.add_parser(
+        "headline", help="the notebooks' headline numbers over seeds as a Markdown table"
+    )
+    hl.add_argument(
+        "root", nargs="?", default="reports/figures",
+        help="the notebooks' figure folders (default reports/figures, after "
+        "labkit reproduce --seeds 10)",
+    )
+    hl.add_argument("--readme", help="also put the table between the markers of this file")
+    hl.set_defaults(func=_cmd_headline)
     c = sub.add_parser("reconstruct", help="reconstruct a real RGB-D sequence")
     c.add_argument("source", help="a sequence folder (or a .bag/.db3 recording)")
     c.add_argument(

@@ -533,17 +533,55 @@ def _fmt(value: float) -> str:
     return f"{value:.{digits}f}"
 
 
-def headline_markdown(targets_tables: Mapping[str, Any]) -> str:
-    """A Markdown table of the notebooks' targets over seeds (``{notebook: targets table}``,
-    :meth:`StudiesResult.targets`): notebook, target, mean [95 % interval], n, bound, status."""
+#: headline numbers besides the targets, per notebook (README's table of intervals)
+HEADLINE_EXTRA: dict[str, tuple[str, ...]] = {
+    "01_figure_scan": ("accuracy_mm", "completeness_pct", "mesh_accuracy_mm"),
+    "02_room_scan": ("completeness_pct", "accuracy_mm", "yaw_icp.completeness_pct"),
+    "03_mobile_scan": ("mesh_accuracy_mm", "completeness_pct", "accuracy_mm"),
+    "04_depth_study": (),
+}
+
+
+def headline_markdown(figures_root: Path | str) -> str:
+    """A Markdown table of the notebooks' headline numbers over seeds, from what
+    :meth:`StudiesResult.write` left in ``figures_root/<notebook>/``
+    (``targets_over_seeds.csv``, ``headline_over_seeds.csv``): notebook, metric, mean
+    [95 % interval], n, target and status; the targets first, then :data:`HEADLINE_EXTRA`.
+
+    Raises
+    ------
+    ConfigError
+        When no notebook folder holds them (run ``python -m labkit reproduce --seeds 10``).
+    """
+    import pandas as pd
+
+    root = Path(figures_root)
     lines = ["| notebook | metric | mean [95 % interval] | n | target | status |",
              "|---|---|---|---|---|---|"]
-    for notebook, table in targets_tables.items():
-        for name, row in table.iterrows():
-            interval = f"{_fmt(row['mean'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]"
-            n = "" if not math.isfinite(row["n"]) else str(int(row["n"]))
-            lines.append(
-                f"| {notebook} | {row['what']} (`{name}`) | {interval} | {n} | {row['limit']} | "
-                f"{row['status']} |"
-            )
+    found = 0
+    for notebook in STUDIES:
+        targets_csv = root / notebook / "targets_over_seeds.csv"
+        headline_csv = root / notebook / "headline_over_seeds.csv"
+        if not targets_csv.is_file() or not headline_csv.is_file():
+            continue
+        found += 1
+        targets = pd.read_csv(targets_csv, index_col=0)
+        for label, row in targets.iterrows():
+            lines.append(_row(notebook, f"{row['what']} (`{str(label).split(' ')[0]}`)", row,
+                              f"{label.split(' ', 1)[1]}", row["status"]))
+        headline = pd.read_csv(headline_csv).set_index("metric")
+        for metric in HEADLINE_EXTRA.get(notebook, ()):
+            if metric in headline.index:
+                lines.append(_row(notebook, f"`{metric}`", headline.loc[metric], "", ""))
+    if not found:
+        raise ConfigError(
+            f"{root}: no notebook folder with targets_over_seeds.csv; run the notebooks over "
+            "seeds first: python -m labkit reproduce --seeds 10 (make sweeps)"
+        )
     return "\n".join(lines) + "\n"
+
+
+def _row(notebook: str, what: str, row, bound: str, status: str) -> str:
+    n = int(row["n"]) if math.isfinite(float(row["n"])) else 0
+    interval = f"{_fmt(row['mean'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]"
+    return f"| {notebook} | {what} | {interval if n else '-'} | {n} | {bound} | {status} |"

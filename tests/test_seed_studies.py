@@ -120,9 +120,18 @@ def test_a_prefixed_variant_and_a_derived_number_reach_the_targets(tmp_path):
     # the mobile scan's own targets were not run here: absent, not made up
     assert targets.loc["wall_rms_mm", "status"] == "absent" and math.isnan(
         targets.loc["wall_rms_mm", "mean"])
-    md = ss.headline_markdown({"03_mobile_scan": targets})
-    assert "static_vs_mobile.voxel_gap_static_minus_mobile_pct" in md and "| absent |" in md
     assert np.isfinite(res.headline()["mean"]).all()
+    # the files the notebook writes, and the README's table made from them
+    res.write(tmp_path / "figures" / "03_mobile_scan")
+    md = ss.headline_markdown(tmp_path / "figures")
+    line = next(x for x in md.splitlines() if "voxel_gap_static_minus_mobile_pct" in x)
+    gap = targets.loc["static_vs_mobile.voxel_gap_static_minus_mobile_pct"]
+    assert f"{gap['mean']:.2f} [{gap['ci_low']:.2f}, {gap['ci_high']:.2f}]" in line
+    assert line.endswith(f"| 2 | > 0 | {gap['status']} |")
+    assert "| 03_mobile_scan | mesh RMS on the plain walls" in md
+    assert "| 0 | <= 9.7 | absent |" in md
+    with pytest.raises(ConfigError, match="reproduce --seeds 10"):
+        ss.headline_markdown(tmp_path / "nothing")
 
 
 def test_a_headline_run_over_seeds_is_the_notebooks_own_run_under_the_targets_names(tmp_path):
@@ -146,3 +155,40 @@ def test_a_headline_run_over_seeds_is_the_notebooks_own_run_under_the_targets_na
     assert "yaw_icp.wall_rms_mm" in per_seed and per_seed["yaw_icp.wall_rms_mm"] > 0
     targets = res.targets()
     assert set(targets["status"]) == {"absent"}  # one seed: no interval, nothing claimed
+
+
+def test_reproduce_gives_seeds_to_the_notebooks_with_studies_over_seeds():
+    from labkit.reproduce import NOTEBOOK_DIR, notebook_parameter_names, reproduce
+
+    with_seeds = {p.stem for p in sorted(NOTEBOOK_DIR.glob("*.ipynb"))
+                  if "SEEDS" in notebook_parameter_names(p)}
+    assert with_seeds == set(ss.STUDIES)  # the notebooks of STUDIES, and only those
+    with pytest.raises(ConfigError, match="--seeds 0"):
+        reproduce(seeds=0, only=["nothing"])
+
+
+def test_headline_cli_writes_the_table_between_the_readme_markers(tmp_path, capsys):
+    from labkit.cli import HEADLINE_MARKERS, main
+
+    figures = tmp_path / "figures" / "02_room_scan"
+    figures.mkdir(parents=True)
+    pd = pytest.importorskip("pandas")
+    pd.DataFrame({"what": ["mesh wall RMS (mm)"], "mean": [8.0], "ci_low": [7.5],
+                  "ci_high": [8.6], "n": [10], "limit": [9.7], "status": ["met"],
+                  "source": ["Study A"]}, index=pd.Index(["wall_rms_mm <= 9.7"], name="target")
+                 ).to_csv(figures / "targets_over_seeds.csv")
+    pd.DataFrame({"metric": ["completeness_pct"], "mean": [12.7], "std": [1.0], "n": [10],
+                  "ci_low": [10.4], "ci_high": [15.2]}).to_csv(
+        figures / "headline_over_seeds.csv", index=False)
+    readme = tmp_path / "README.md"
+    begin, end = HEADLINE_MARKERS
+    readme.write_text(f"intro\n{begin}\nold table\n{end}\noutro\n")
+    assert main(["headline", str(tmp_path / "figures"), "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert "old table" not in text and text.startswith("intro\n") and text.endswith("outro\n")
+    assert ("| 02_room_scan | mesh wall RMS (mm) (`wall_rms_mm`) | 8.00 [7.50, 8.60] | 10 | <= 9.7 "
+            "| met |") in text
+    assert "| 02_room_scan | `completeness_pct` | 12.70 [10.40, 15.20] | 10 |  |  |" in text
+    readme.write_text("no markers\n")
+    assert main(["headline", str(tmp_path / "figures"), "--readme", str(readme)]) == 2
+    assert "markers" in capsys.readouterr().err
