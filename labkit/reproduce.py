@@ -90,7 +90,7 @@ def execute(
     quick: bool,
     seed: int = 0,
     seeds: int | None = None,
-    timeout_s: int = 1800,
+    timeout_s: int | None = None,
 ) -> NotebookResult:
     """Execute one notebook; failures are returned as results, skips recognised. ``seeds``:
     the ``SEEDS`` parameter of a notebook that has one (its studies over seeds,
@@ -115,6 +115,8 @@ def execute(
     parameters = {"QUICK": bool(quick), "OUT_DIR": str(out_dir), "SEED": int(seed)}
     if seeds is not None and "SEEDS" in notebook_parameter_names(path):
         parameters["SEEDS"] = int(seeds)
+    if timeout_s is None:  # a cell's limit: 30 minutes a seed of its studies
+        timeout_s = CELL_TIMEOUT_S * max(1, int(parameters.get("SEEDS", 1)))
     try:
         pm.execute_notebook(
             str(path),
@@ -163,6 +165,10 @@ def _render_cache_env() -> str:
         f"render cache: {folder} (frames rendered before are read back; "
         f"{RENDER_CACHE_ENV}=off turns it off)"
     )
+
+
+#: the longest a notebook cell may run (per seed of its studies), seconds
+CELL_TIMEOUT_S = 1800
 
 
 def notebook_parameter_names(path: Path) -> set[str]:
