@@ -495,7 +495,8 @@ def _config_overrides(experiment: str, config: Mapping[str, Any], quick: bool) -
 
 def plot_intervals(result: StudiesResult, study: str, metrics: Sequence[str], path=None):
     """Each metric's mean over the seeds per variant with its 95 % interval (error bars;
-    a point alone where there is one seed), one panel per metric; saved to ``path``."""
+    a point alone where there is one seed), one panel per metric. Returns the figure, or
+    with ``path`` the PNG written there (the figure closed)."""
     import matplotlib.pyplot as plt
     import numpy as np
 
@@ -521,9 +522,11 @@ def plot_intervals(result: StudiesResult, study: str, metrics: Sequence[str], pa
     what = "95 % interval of the mean" if n > 1 else "one seed, no interval"
     fig.suptitle(f"{result.studies[study].title}: {n} seed{'s' if n > 1 else ''} ({what})")
     fig.tight_layout()
-    if path is not None:
-        plots.save(fig, path)
-    return fig
+    if path is None:
+        return fig
+    plots.save(fig, path)
+    plt.close(fig)
+    return Path(path)
 
 
 def _fmt(value: float) -> str:

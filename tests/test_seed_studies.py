@@ -82,7 +82,7 @@ def test_a_rerun_reads_the_cells_back(room_step):
 def test_the_interval_figure_is_written(room_step, tmp_path):
     _, _, res = room_step
     path = tmp_path / "step.png"
-    ss.plot_intervals(res, "room_step", ["completeness_pct", "voxel_gap_pct"], path)
+    assert ss.plot_intervals(res, "room_step", ["completeness_pct", "voxel_gap_pct"], path) == path
     assert path.is_file() and path.stat().st_size > 5000
 
 
