@@ -585,6 +585,7 @@ def headline_markdown(figures_root: Path | str) -> str:
 
 
 def _row(notebook: str, what: str, row, bound: str, status: str) -> str:
+    what = what.replace("|", "\\|")  # a target's text may hold |error|: not a column
     n = int(row["n"]) if math.isfinite(float(row["n"])) else 0
     interval = f"{_fmt(row['mean'])} [{_fmt(row['ci_low'])}, {_fmt(row['ci_high'])}]"
     return f"| {notebook} | {what} | {interval if n else '-'} | {n} | {bound} | {status} |"
