@@ -6,8 +6,10 @@ supersampling, ``--cells`` seeds) through :func:`labkit.sweep.run_sweep` on a lo
 (labkit imported in every worker) before the clock starts, and prints side by side:
 
 * cells per second on each cluster and their ratio (the parallel speed-up), with the clusters'
-  start-up times apart, and how many cores the workers got (their CPU seconds over the wall
-  time: on a shared machine the second core may be busy with someone else's work);
+  start-up times apart, how many cores the workers got (their CPU seconds over the wall
+  time: on a shared machine the second core may be busy with someone else's work) and the CPU
+  seconds a cell took on each (a cell that needs more CPU time beside another one is slowed
+  by the machine, caches and memory, not by the scheduler);
 * that the two sweeps gave identical metrics (run times aside);
 * the per-task overhead: the median round trip of a trivial Dask task (submit, run, result)
   on the warm cluster, and what ``labkit run``'s bookkeeping (config, run.json with git state
@@ -117,6 +119,8 @@ def _report(runs: list[dict[int, dict]], per_cell: float, overhead: float, args)
         print(f"       sweep wall s        {run[1]['wall_s']:12.1f}{run[n]['wall_s']:12.1f}")
         print(f"       cells per second    {rate[1]:12.3f}{rate[n]:12.3f}{rate[n] / rate[1]:7.2f}x")
         print(f"       cores the workers got{cores[1]:11.2f}{cores[n]:12.2f}")
+        cpu = {w: r["cpu_s"] / args.cells for w, r in run.items()}
+        print(f"       CPU s per cell      {cpu[1]:12.2f}{cpu[n]:12.2f}{cpu[n] / cpu[1]:7.2f}x")
     trips = [t * 1e3 for run in runs for r in run.values() for t in r["trip_s"]]
     print(
         f"trivial task round trip {statistics.median(trips):.2f} ms median "
