@@ -40,7 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from labkit import sweep
-from labkit.errors import ConfigError
+from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import load_config
 from labkit.parallel import resolve_workers
 from labkit.results import check_targets_interval, load_targets
@@ -418,6 +418,7 @@ def run_studies(
     scheduler: Any = None,
     workers: int | None = None,
     progress: bool | None = None,
+    strict: bool = True,
 ) -> StudiesResult:
     """Run the studies of ``notebook`` (:data:`STUDIES`) over ``seeds`` (a count ``n``: the
     config's seed and the ``n - 1`` after it, so that the notebook's own seed is among them;
@@ -441,12 +442,18 @@ def run_studies(
     scheduler, workers
         As :func:`labkit.sweep.run_sweep`; one process (``LABKIT_WORKERS=1``) runs the cells
         serially in this one.
+    strict
+        Raise when a cell failed, after all have run (a table would otherwise lack that
+        seed or variant without a word); False returns the result, failures in
+        :meth:`StudiesResult.failures`.
 
     Raises
     ------
     ConfigError
         An unknown notebook or study, bad seeds; every cell's config is checked before any
         work.
+    LabkitError
+        With ``strict``, when a cell failed (naming each, with its error).
     """
     if notebook not in STUDIES:
         raise ConfigError(f"notebook {notebook!r} has no studies over seeds; {sorted(STUDIES)}")
@@ -483,7 +490,16 @@ def run_studies(
                 experiment, {}, seed_list, quick=quick, scheduler=client, out_dir=folder,
                 progress=progress, overrides=overrides,
             )
-    return StudiesResult(notebook, seed_list, {n: known[n] for n in names}, sweeps)
+    result = StudiesResult(notebook, seed_list, {n: known[n] for n in names}, sweeps)
+    failed = result.failures()
+    if failed and strict:
+        shown = "\n  ".join(failed[:10]) + ("\n  ..." if len(failed) > 10 else "")
+        raise LabkitError(
+            f"{notebook}: {len(failed)} of {len(plans) * len(seed_list)} cells failed (each "
+            f"folder's {sweep.ERROR_FILE} has the traceback; a rerun with the same out_dir "
+            f"runs only these again):\n  {shown}"
+        )
+    return result
 
 
 def _config_overrides(experiment: str, config: Mapping[str, Any], quick: bool) -> dict:

@@ -192,3 +192,29 @@ def test_headline_cli_writes_the_table_between_the_readme_markers(tmp_path, caps
     readme.write_text("no markers\n")
     assert main(["headline", str(tmp_path / "figures"), "--readme", str(readme)]) == 2
     assert "markers" in capsys.readouterr().err
+
+
+def test_a_failed_cell_stops_the_notebook_with_its_name_after_the_others_ran(tmp_path,
+                                                                             monkeypatch):
+    from labkit import sweep
+    from labkit.errors import LabkitError
+
+    real = sweep.run_cell
+
+    def flaky(spec):
+        if spec["seed"] == 1 and "60" in spec["folder"]:
+            return {"status": "failed", "metrics": {}, "error": "RuntimeError: sensor unplugged"}
+        return real(spec)
+
+    monkeypatch.setattr(sweep, "run_cell", flaky)
+    config = load_config("room-scan", quick=True, seed=0)
+    kw = dict(quick=True, out_dir=tmp_path, studies=["room_step"], scheduler="serial",
+              progress=False)
+    with pytest.raises(LabkitError, match=r"1 of 4 cells failed(.|\n)*60 deg \(6 views\) / "
+                                          r"seed-1: RuntimeError: sensor unplugged"):
+        ss.run_studies("02_room_scan", config, 2, **kw)
+    res = ss.run_studies("02_room_scan", config, 2, strict=False, **kw)  # the rest read back
+    assert res.failures() == ["room_step / 60 deg (6 views) / seed-1: RuntimeError: sensor "
+                              "unplugged"]
+    assert sum(s.count("skipped") for s in res.sweeps.values()) == 3
+    assert res.table("room_step").loc["60 deg (6 views)", "n"] == 1  # the table says so
