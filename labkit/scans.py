@@ -1255,8 +1255,10 @@ def stop_pose_graph(
 ) -> list[np.ndarray]:
     """Pose graph over the stops: odometry edges between neighbours (information from the
     uncertainty of each hop and 1 deg of rotation), ICP edges (``align``:
-    :func:`panorama_aligner`) between every pair of stops that overlap (rejected ones noted
-    in ``notes``); returns optimised ``T_world_base`` per stop."""
+    :func:`panorama_aligner`) between every pair of stops, the gate rejecting pairs that do
+    not overlap (rejected ones noted in ``notes``); returns optimised ``T_world_base`` per
+    stop. ``n (n - 1) / 2`` registrations: on a 10-stop mission they are most of the
+    processing (11.4 of 15.1 s, measured 2026-12-19)."""
     import open3d as o3d
 
     n = len(odo_base)
