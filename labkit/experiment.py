@@ -700,9 +700,7 @@ def run_experiment(
     """
     out_dir = Path(out_dir)
     func = resolve(name)
-    options = _run_options(name, resume, save_frames)
-    if name in SCAN_EXPERIMENTS:
-        options["figures"] = bool(figures)
+    options = _run_options(name, resume, save_frames, figures)
     config = load_config(name, overrides, quick=quick, seed=seed)
     folder = RunFolder(
         out_dir, name, config, overrides, int(seed), overwrite=overwrite, resume=resume
@@ -735,9 +733,12 @@ def write_targets(out_dir: Path, name: str, metrics: dict[str, Any]) -> Path | N
     return path
 
 
-def _run_options(name: str, resume: bool, save_frames: bool | None) -> dict[str, Any]:
-    """The ``save_frames`` / ``resume`` keywords of experiment ``name``'s function (scans
-    only; another experiment given either is refused, naming it)."""
+def _run_options(
+    name: str, resume: bool, save_frames: bool | None, figures: bool = True
+) -> dict[str, Any]:
+    """The ``save_frames`` / ``resume`` / ``figures`` keywords of experiment ``name``'s
+    function (scans only; another experiment given ``save_frames`` or ``resume`` is refused,
+    naming it, and always writes its figures)."""
     if name not in SCAN_EXPERIMENTS:
         if resume:
             raise ConfigError(
@@ -755,4 +756,8 @@ def _run_options(name: str, resume: bool, save_frames: bool | None) -> dict[str,
             "--resume with --no-save-frames: a resumed scan appends its new frames to the "
             "run's capture session; drop --no-save-frames"
         )
-    return {"save_frames": True if save_frames is None else bool(save_frames), "resume": resume}
+    return {
+        "save_frames": True if save_frames is None else bool(save_frames),
+        "resume": resume,
+        "figures": bool(figures),
+    }

@@ -394,11 +394,7 @@ class TsdfVolume:
             raise ConfigError(f"min_observations={min_observations!r}: must be >= 1")
         # Open3D keeps voxels whose weight exceeds the threshold strictly
         grid_mesh = self._grid.extract_triangle_mesh(weight_threshold=min_observations - 0.5)
-        if grid_mesh.is_empty() or "positions" not in grid_mesh.vertex:
-            n_vertices = 0
-        else:
-            n_vertices = len(grid_mesh.vertex["positions"])
-        if n_vertices == 0:
+        if "positions" not in grid_mesh.vertex or len(grid_mesh.vertex["positions"]) == 0:
             raise ConfigError(
                 f"TSDF mesh is empty after {self.frames_integrated} frames (min_observations="
                 f"{min_observations}): check the poses, depth_max_m={self.depth_max_m} and "
@@ -451,11 +447,11 @@ def canonical_mesh(mesh):
 
 
 def _order_key(values: np.ndarray) -> np.ndarray:
-    """Unsigned integers in the order of ``values`` (float32 or float64; equal values, -0.0
-    and 0.0 aside, equal keys): the IEEE bit patterns with the sign bit flipped for positive
-    numbers and every bit flipped for negative ones."""
-    bits = values.view(np.uint32 if values.dtype == np.float32 else np.uint64)
-    top = bits.dtype.type(1 << (8 * bits.dtype.itemsize - 1))
+    """uint32 keys in the order of float32 ``values`` (equal values, -0.0 and 0.0 aside,
+    equal keys): the IEEE bit patterns with the sign bit flipped for positive numbers and
+    every bit flipped for negative ones."""
+    bits = values.view(np.uint32)
+    top = np.uint32(1 << 31)
     return np.where(bits & top, ~bits, bits | top)
 
 

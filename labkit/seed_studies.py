@@ -44,6 +44,13 @@ from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import load_config
 from labkit.parallel import resolve_workers
 from labkit.results import check_targets_interval, load_targets
+from labkit.scan_experiments import (
+    DRIFT_KEYS,
+    DRIFT_VARIANTS,
+    FIGURE_VARIANT_KEYS,
+    ROOM_STEP_KEYS,
+    STATIC_MOBILE_KEYS,
+)
 
 __all__ = [
     "Variant",
@@ -126,7 +133,7 @@ STUDIES: dict[str, tuple[Study, ...]] = {
                Variant("24 stops", {"stops": 24}, modes=FULL),
                Variant("24 stops + ICP", {"stops": 24, "icp": True}, prefix="stops24_icp",
                        modes=FULL)),
-              (*_FIGURE_KEYS, "pose_err_believed_mm", "icp_accepted", "icp_rejected"),
+              tuple(k for k in FIGURE_VARIANT_KEYS if k != "time_processing_s"),
               fixed={"mesh": False}),
     ),
     "02_room_scan": (
@@ -139,9 +146,7 @@ STUDIES: dict[str, tuple[Study, ...]] = {
                Variant("20 deg (18 views)", {"step_deg": 20.0}, modes=FULL),
                Variant("30 deg (12 views)", {"step_deg": 30.0}),
                Variant("60 deg (6 views)", {"step_deg": 60.0}, modes=QUICK)),
-              ("completeness_pct", "voxel_gap_pct", "accuracy_mm", "fscore", "points",
-               "time_acquisition_sim_s"),
-              fixed={"mesh": False}),
+              ROOM_STEP_KEYS, fixed={"mesh": False}),
     ),
     "03_mobile_scan": (
         Study("mobile", "mobile-scan", "the mobile scan (2 stops)",
@@ -150,15 +155,11 @@ STUDIES: dict[str, tuple[Study, ...]] = {
               (Variant("static (1 stop)", {"stops": 1}),
                Variant("mobile (2 stops)", {"stops": 2}),
                Variant("mobile (3 stops)", {"stops": 3}, modes=FULL)),
-              ("voxel_gap_pct", "completeness_pct", "points", "accuracy_mm", "seam_mm",
-               "drift_odometry_mm_per_2m", "drift_registered_mm_per_2m"),
-              fixed={"mesh": False}),
+              STATIC_MOBILE_KEYS, fixed={"mesh": False}),
         Study("drift", "mobile-scan", "drift of the long traverse",
-              (Variant("odometry only", {"sector_icp": False, "icp_gate_m": 1e9}),
-               Variant("registered", prefix="long_traverse")),
-              ("drift_odometry_mm_per_2m", "drift_registered_mm_per_2m", "seam_mm",
-               "accuracy_mm", "wall_rms_cloud_mm", "icp_invoked_fraction"),
-              fixed=_drift_base),
+              tuple(Variant(label, over, prefix="long_traverse" if label == "registered" else None)
+                    for label, over in DRIFT_VARIANTS.items()),
+              DRIFT_KEYS, fixed=_drift_base),
     ),
     "04_depth_study": (
         Study("depth", "depth-study", "the five environments (no held-out scenes)",
@@ -233,6 +234,13 @@ class StudiesResult:
     studies: dict[str, Study]
     sweeps: dict[tuple[str, str], sweep.SweepResult]
 
+    def _ordered(self, study: str, wide):
+        """``wide`` (a variant per row, a metric per column) in the study's order of
+        variants and metrics, those it holds."""
+        spec = self.studies[study]
+        labels = [v.label for v in spec.variants if v.label in wide.index]
+        return wide.loc[labels, [m for m in spec.metrics if m in wide.columns]]
+
     def _check(self, study: str) -> Study:
         if study not in self.studies:
             raise ConfigError(
@@ -288,16 +296,12 @@ class StudiesResult:
                 raise ConfigError(f"seed {seed} was not run; the seeds: {self.seeds}")
             long = self.long(study)
             long = long[long["seed"] == seed]
-            wide = long.pivot(index="variant", columns="metric", values="value")
-            spec = self.studies[study]
-            labels = [v.label for v in spec.variants if v.label in wide.index]
-            return wide.loc[labels, [m for m in spec.metrics if m in wide.columns]]
+            return self._ordered(study, long.pivot(index="variant", columns="metric",
+                                                   values="value"))
         summary = self.summary(study)
-        wide = summary.pivot(index="variant", columns="metric", values="mean")
-        spec = self.studies[study]
-        labels = [v.label for v in spec.variants if v.label in wide.index]
-        metrics = [m for m in spec.metrics if m in wide.columns]
-        wide = wide.loc[labels, metrics]
+        wide = self._ordered(study, summary.pivot(index="variant", columns="metric",
+                                                  values="mean"))
+        labels, metrics = list(wide.index), list(wide.columns)
         if len(self.seeds) > 1:
             for edge in ("ci_low", "ci_high"):
                 part = summary.pivot(index="variant", columns="metric", values=edge)
@@ -312,7 +316,6 @@ class StudiesResult:
         """:meth:`table` for reading: a cell per variant and metric, ``mean [ci_low,
         ci_high]`` with two seeds or more, else the value; and the seeds' count ``n``."""
         summary = self.summary(study)
-        spec = self.studies[study]
 
         def cell(r) -> str:
             if not math.isfinite(r["ci_low"]):
@@ -320,10 +323,9 @@ class StudiesResult:
             return f"{r['mean']:.{digits}f} [{r['ci_low']:.{digits}f}, {r['ci_high']:.{digits}f}]"
 
         summary = summary.assign(text=[cell(r) for _, r in summary.iterrows()])
-        wide = summary.pivot(index="variant", columns="metric", values="text")
-        labels = [v.label for v in spec.variants if v.label in wide.index]
-        wide = wide.loc[labels, [m for m in spec.metrics if m in wide.columns]]
-        wide["n"] = summary.groupby("variant")["n"].min().loc[labels]
+        wide = self._ordered(study, summary.pivot(index="variant", columns="metric",
+                                                  values="text"))
+        wide["n"] = summary.groupby("variant")["n"].min().loc[wide.index]
         wide.columns.name = None
         return wide
 

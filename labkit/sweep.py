@@ -62,6 +62,7 @@ from typing import Any
 
 from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import (
+    SCAN_EXPERIMENTS,
     _utc_now,
     atomic_write_text,
     check_out_dir,
@@ -471,8 +472,6 @@ def _cell_log(folder: Path) -> Iterator[None]:
 def _cell_options(experiment: str) -> dict[str, Any]:
     """A cell keeps its numbers: a scan saves no raw frames (a killed cell runs again from
     scratch) and writes no figures, clouds or meshes."""
-    from labkit.experiment import SCAN_EXPERIMENTS
-
     return {"save_frames": False, "figures": False} if experiment in SCAN_EXPERIMENTS else {}
 
 
