@@ -279,11 +279,17 @@ def refine_multiscale(
     max_correction_deg: float | None = None,
     yaw_pivot=None,
     label: str = "",
+    max_source_points: int | None = None,
 ) -> IcpResult:
     """Coarse-to-fine gated ICP: ``levels`` of ``(voxel_m, threshold_m, iterations)``.
 
     Each level down-samples both clouds to ``voxel_m`` (normals re-estimated on the target at
-    2 voxels), starts from the previous level's pose and runs point-to-plane ICP. The gates
+    2 voxels), starts from the previous level's pose and runs point-to-plane ICP. With
+    ``max_source_points`` a level's source keeps every k-th of its down-sampled points, at
+    most that many (deterministic; the points stay on the surface, where a coarser voxel's
+    centroids cut corners): point-to-plane ICP's precision comes from the target's points and
+    normals and improves only as the square root of the source points, its cost grows with
+    them (a 1.25 cm level of a room panorama has about 0.65 M). The gatesThe gates
     (``min_fitness`` at the first level, the correction bounds on the final pose against
     ``init``) work as in :func:`refine`; the fitness and RMSE reported are the finest level's.
     """
@@ -296,6 +302,8 @@ def refine_multiscale(
     results = []
     for i, (voxel, thr, iters) in enumerate(levels):
         src = source.voxel_down_sample(voxel)
+        if max_source_points and len(src.points) > max_source_points:
+            src = src.uniform_down_sample(math.ceil(len(src.points) / max_source_points))
         tgt = target.voxel_down_sample(voxel)
         tgt.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(2 * voxel, 30))
         res = refine(

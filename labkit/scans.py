@@ -1204,25 +1204,36 @@ def register_panoramas(panoramas: Sequence[Panorama], p: MobileScanParams) -> Pa
     return PanoramaRegistration(corrections, final, results, invoked, uncertainty, notes)
 
 
+#: the most source points of one level of the study path's panorama ICP: point-to-plane
+#: precision improves as the square root of them (on a noisy room corner, 10 k points of a
+#: 1.25 cm level came within 0.6 mm and 0.03 deg of 49 k points' pose)
+STUDY_ICP_SOURCE_POINTS = 50_000
+
+
 def panorama_aligner(p: MobileScanParams) -> Callable[..., registration.IcpResult]:
     """The gated ICP that places one panorama's cloud on another's:
     ``align(source, target, init, *, max_correction_m, max_correction_deg, label)``.
 
-    The study's path (``mesh_method="poisson"``): coarse-to-fine ICP (:func:`icp_levels`:
-    both clouds down-sampled again at each level, target normals estimated at each,
-    :func:`labkit.registration.refine_multiscale`). labkit's (``"tsdf"``): the clouds come
-    at ``registration_voxel_m`` with their normals; the source is down-sampled once to
-    ``icp_voxel_m`` and the same thresholds are run on these two clouds, coarse to fine,
-    each level stopping when converged (:func:`labkit.registration.refine_schedule`), none
-    finer than the target's point spacing; the fitness gate is the coarsest level's, as on
-    the study's path.
+    The study's path (``mesh_method="poisson"``): coarse-to-fine ICP (:func:`icp_levels`,
+    :func:`labkit.registration.refine_multiscale`): both clouds down-sampled again at each
+    level, target normals estimated at each, the source thinned to at most
+    :data:`STUDY_ICP_SOURCE_POINTS` points per level (without it the 1.25 cm level of a
+    panorama, 0.65 M source points, was 85 % of the path's ICP time). labkit's (``"tsdf"``):
+    the clouds come at ``registration_voxel_m`` with their normals; the source is
+    down-sampled once to ``icp_voxel_m`` and the same thresholds are run on these two
+    clouds, coarse to fine, each level stopping when converged
+    (:func:`labkit.registration.refine_schedule`), none finer than the target's point
+    spacing; the fitness gate is the coarsest level's, as on the study's path.
     """
     levels = icp_levels(
         p.icp_voxel_m, p.icp_threshold_m, p.icp_iterations, p.icp_fine_levels, p.icp_fine_iterations
     )
     if p.mesh_method != "tsdf":
         return functools.partial(
-            registration.refine_multiscale, levels=levels, min_fitness=p.icp_min_fitness
+            registration.refine_multiscale,
+            levels=levels,
+            min_fitness=p.icp_min_fitness,
+            max_source_points=STUDY_ICP_SOURCE_POINTS,
         )
     schedule = [(max(thr, p.registration_voxel_m), iters) for _, thr, iters in levels]
 

@@ -101,3 +101,14 @@ def test_multiscale_icp_refines_beyond_the_coarse_level(rng):
     )
     assert not bad.accepted and "translation jump" in bad.reason
     np.testing.assert_array_equal(bad.transformation, np.eye(4))
+    # each level's source thinned to 10 k points (the study path's panorama ICP): still
+    # within a millimetre and 0.05 deg of the truth, and finer than the coarse level alone
+    coarse = registration.refine_multiscale(source, target, np.eye(4), levels=levels[:1])
+    thin = registration.refine_multiscale(
+        source, target, np.eye(4), levels=levels, max_source_points=10_000
+    )
+    assert thin.accepted, thin.reason
+    dt1, dr1 = registration.correction_size(true, thin.transformation)
+    dt0, dr0 = registration.correction_size(true, coarse.transformation)
+    assert dt1 < 0.001 and dr1 < 0.05
+    assert dt1 < dt0 and dr1 < dr0
