@@ -170,7 +170,7 @@ def error_grid(rgb, grid: dict, path=None, title: str = "", clip_pct: float = 50
             fontsize=fs,
             color="white",
             weight="bold",
-        )
+        ).set_in_layout(False)  # inside the image: the layout need not measure each label
     fig.colorbar(sc, ax=a0, fraction=0.035, pad=0.01, label="error % (real - corrected) / real")
     a0.set_title(f"{title} error grid (%)", fontsize=10)
     a0.set_axis_off()
