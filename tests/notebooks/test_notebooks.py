@@ -31,16 +31,35 @@ def test_committed_clean_with_parameters_cell(path: Path):
         assert f"{name} =" in src, f"{path.name}: the parameters cell must define {name}"
 
 
+@pytest.fixture(scope="module")
+def quick_runs(request, tmp_path_factory) -> tuple[Path, dict[Path, reproduce.NotebookResult]]:
+    """The notebooks this session's tests select, executed in QUICK mode as `labkit reproduce
+    --quick` runs them: two at a time on a 2-core machine, one thread each (what a notebook
+    computes does not depend on it). Returns the reports folder and each notebook's result."""
+    wanted = [
+        item.callspec.params["path"]
+        for item in request.session.items
+        if getattr(item, "originalname", "") == "test_notebook_executes_quick"
+    ]
+    reports = tmp_path_factory.mktemp("quick_notebooks")
+    results = reproduce._execute_all(
+        wanted, reports, quick=True, seed=0, jobs=reproduce.resolve_jobs()
+    )
+    return reports, dict(zip(wanted, results, strict=True))
+
+
+@pytest.mark.timeout(3600)  # the first of these runs every selected notebook (the fixture)
 @pytest.mark.parametrize("path", NOTEBOOKS, ids=lambda p: p.stem)
-def test_notebook_executes_quick(path: Path, tmp_path: Path):
-    res = reproduce.execute(path, tmp_path / path.name, tmp_path / "figures", quick=True, seed=0)
+def test_notebook_executes_quick(path: Path, quick_runs):
+    reports, results = quick_runs
+    res = results[path]
     if res.status == "skipped":
         if IN_CI:
             pytest.fail(f"{path.name} skipped under CI: {res.message}")
         pytest.skip(res.message)
     if res.status != "ok":
         # the executed copy holds the failing cell's traceback; show it
-        nb = json.loads((tmp_path / path.name).read_text())
+        nb = json.loads((reports / "notebooks" / path.name).read_text())
         tb = [
             "\n".join(o.get("traceback", []))
             for c in nb["cells"]
