@@ -11,6 +11,9 @@ supersampling, ``--cells`` seeds) through :func:`labkit.sweep.run_sweep` on a lo
   seconds a cell took on each (a cell that needs more CPU time beside another one is slowed
   by the machine, caches and memory, not by the scheduler);
 * that the two sweeps gave identical metrics (run times aside);
+* the machine's own ceiling: the same ratio for a pure Python loop (no memory traffic, no
+  library) run once in one process and twice in two; on a VM whose two vCPUs share a physical
+  core (hyper-threads) this is well under 2x, and no sweep engine can beat it;
 * the per-task overhead: the median round trip of a trivial Dask task (submit, run, result)
   on the warm cluster, and what ``labkit run``'s bookkeeping (config, run.json with git state
   and checksums, metrics, targets, tables) adds to a cell beyond the experiment function,
@@ -105,7 +108,34 @@ def _bookkeeping_s(out: Path, args) -> tuple[float, float]:
     return per_cell, per_cell - statistics.mean(inner)
 
 
-def _report(runs: list[dict[int, dict]], per_cell: float, overhead: float, args) -> bool:
+def _spin(n: int) -> int:
+    total = 0
+    for i in range(n):
+        total += i * i
+    return total
+
+
+def _ceiling(n_procs: int, loops: int = 20_000_000) -> float:
+    """Throughput of ``n_procs`` processes over one on a pure Python loop (the machine's
+    parallel ceiling for CPU-bound work), best of two tries."""
+    import multiprocessing
+
+    ratios = []
+    with multiprocessing.get_context("spawn").Pool(n_procs) as pool:
+        pool.map(_spin, [1000] * n_procs)  # started
+        for _ in range(2):
+            t0 = time.perf_counter()
+            _spin(loops)
+            one = time.perf_counter() - t0
+            t0 = time.perf_counter()
+            pool.map(_spin, [loops] * n_procs)
+            ratios.append(n_procs * one / (time.perf_counter() - t0))
+    return max(ratios)
+
+
+def _report(
+    runs: list[dict[int, dict]], per_cell: float, overhead: float, ceiling: float, args
+) -> bool:
     n = args.workers
     print(
         f"{args.cells} {EXPERIMENT} cells (QUICK, {args.views} views, supersample 1), "
@@ -121,6 +151,11 @@ def _report(runs: list[dict[int, dict]], per_cell: float, overhead: float, args)
         print(f"       cores the workers got{cores[1]:11.2f}{cores[n]:12.2f}")
         cpu = {w: r["cpu_s"] / args.cells for w, r in run.items()}
         print(f"       CPU s per cell      {cpu[1]:12.2f}{cpu[n]:12.2f}{cpu[n] / cpu[1]:7.2f}x")
+    print(
+        f"machine ceiling: {n} processes of a pure Python loop run {ceiling:.2f}x the "
+        f"throughput of one (best of two), the sweep's best "
+        f"{max(args.cells / r[n]['wall_s'] / (args.cells / r[1]['wall_s']) for r in runs):.2f}x"
+    )
     trips = [t * 1e3 for run in runs for r in run.values() for t in r["trip_s"]]
     print(
         f"trivial task round trip {statistics.median(trips):.2f} ms median "
@@ -152,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
                 {n: _on_cluster(n, Path(tmp) / f"r{k}w{n}", args) for n in (1, args.workers)}
             )
         per_cell, overhead = _bookkeeping_s(Path(tmp) / "serial", args)
-    return 0 if _report(runs, per_cell, overhead, args) else 1
+    ceiling = _ceiling(args.workers)
+    return 0 if _report(runs, per_cell, overhead, ceiling, args) else 1
 
 
 if __name__ == "__main__":
