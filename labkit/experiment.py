@@ -407,6 +407,26 @@ def git_state(repo: Path = REPO_ROOT) -> dict[str, Any]:
     return {"commit": head or None, "dirty": bool(status.strip())}
 
 
+_CODE_HASH: str | None = None
+
+
+def code_hash() -> str:
+    """SHA-256 of the labkit package's own source (every ``labkit/**/*.py``, by relative path
+    and content; read once per process): two runs with equal hashes ran the same code, with
+    or without git, committed or not. A sweep reuses a cell's earlier run only under it."""
+    global _CODE_HASH
+    if _CODE_HASH is None:
+        import hashlib
+
+        root = Path(__file__).resolve().parent
+        h = hashlib.sha256()
+        for path in sorted(root.rglob("*.py")):
+            h.update(path.relative_to(root).as_posix().encode() + b"\0")
+            h.update(path.read_bytes() + b"\0")
+        _CODE_HASH = h.hexdigest()
+    return _CODE_HASH
+
+
 def package_versions() -> dict[str, str | None]:
     """Installed versions of labkit's main dependencies (read from package metadata: nothing
     is imported); ``None`` where a package is not installed."""
@@ -536,6 +556,7 @@ class RunFolder:
             "seed": seed,
             "labkit_version": package_versions()["labkit"],
             "git": git_state(),
+            "code_sha256": code_hash(),
             "packages": package_versions(),
             "started": None,
             "finished": None,

@@ -38,9 +38,10 @@ Outputs (``out_dir``)
 
 Resuming: a rerun with the same ``out_dir`` skips every cell whose ``run.json`` says ``ok``
 for the same experiment and effective config (:func:`config_hash` of the recorded config,
-seed and ``quick`` included) and reads its ``metrics.json`` back; a cell that was killed,
-failed or has another config is run again from scratch (its previous outputs are removed
-first, as ``labkit run --overwrite`` does).
+seed and ``quick`` included) and the same labkit source
+(:func:`labkit.experiment.code_hash`), and reads its ``metrics.json`` back; a cell that was
+killed, failed, has another config or was run by other code is run again from scratch (its
+previous outputs are removed first, as ``labkit run --overwrite`` does).
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ from labkit.experiment import (
     atomic_write_text,
     check_out_dir,
     check_type,
+    code_hash,
     load_config,
     parse_value,
     resolve,
@@ -494,6 +496,7 @@ def _previous(cell: Cell) -> tuple[CellOutcome | None, bool]:
             record.get("status") == "ok"
             and record.get("experiment") == cell.experiment
             and config_hash(record["experiment"], record["config"]) == cell.config_hash
+            and record.get("code_sha256") == code_hash()  # not a result of older code
         )
         if same:
             metrics = json.loads(metrics_path.read_text())

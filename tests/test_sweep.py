@@ -23,6 +23,7 @@ import pytest
 from labkit import sweep
 from labkit.cli import main
 from labkit.errors import ConfigError
+from labkit.experiment import code_hash
 
 EXPERIMENT = "calibration"
 FIXED = {"supersample": 1, "min_views": 3}
@@ -284,6 +285,15 @@ def test_a_killed_sweep_resumes_and_skips_the_completed_cells(serial, tmp_path):
     pd.testing.assert_frame_equal(_timeless(result.table), _timeless(expected))
     again = _sweep(out, seeds=[0], scheduler="serial")  # complete: nothing runs again
     assert [o.status for o in again.outcomes] == ["skipped", "skipped"]
+    # a cell that older labkit code ran (another source hash in its run.json) runs again
+    stale = folders[CELLS[0]] / "run.json"
+    record = json.loads(stale.read_text())
+    assert record["code_sha256"] == code_hash()
+    stale.write_text(json.dumps({**record, "code_sha256": "0" * 64}))
+    rerun = _sweep(out, seeds=[0], scheduler="serial")
+    assert {o.cell.name: o.status for o in rerun.outcomes} == {
+        CELLS[0]: "ok", CELLS[2]: "skipped"
+    }
     changed = _sweep(
         out,
         seeds=[0],
