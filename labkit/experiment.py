@@ -44,6 +44,7 @@ the rover) back at their start before resuming: the procedure replays the moves.
 from __future__ import annotations
 
 import datetime as _dt
+import functools
 import hashlib
 import importlib
 import json
@@ -407,24 +408,17 @@ def git_state(repo: Path = REPO_ROOT) -> dict[str, Any]:
     return {"commit": head or None, "dirty": bool(status.strip())}
 
 
-_CODE_HASH: str | None = None
-
-
+@functools.cache
 def code_hash() -> str:
     """SHA-256 of the labkit package's own source (every ``labkit/**/*.py``, by relative path
     and content; read once per process): two runs with equal hashes ran the same code, with
     or without git, committed or not. A sweep reuses a cell's earlier run only under it."""
-    global _CODE_HASH
-    if _CODE_HASH is None:
-        import hashlib
-
-        root = Path(__file__).resolve().parent
-        h = hashlib.sha256()
-        for path in sorted(root.rglob("*.py")):
-            h.update(path.relative_to(root).as_posix().encode() + b"\0")
-            h.update(path.read_bytes() + b"\0")
-        _CODE_HASH = h.hexdigest()
-    return _CODE_HASH
+    root = Path(__file__).resolve().parent
+    h = hashlib.sha256()
+    for path in sorted(root.rglob("*.py")):
+        h.update(path.relative_to(root).as_posix().encode() + b"\0")
+        h.update(path.read_bytes() + b"\0")
+    return h.hexdigest()
 
 
 def package_versions() -> dict[str, str | None]:

@@ -289,7 +289,7 @@ def refine_multiscale(
     most that many (deterministic; the points stay on the surface, where a coarser voxel's
     centroids cut corners): point-to-plane ICP's precision comes from the target's points and
     normals and improves only as the square root of the source points, its cost grows with
-    them (a 1.25 cm level of a room panorama has about 0.65 M). The gatesThe gates
+    them (a 1.25 cm level of a room panorama has about 0.65 M). The gates
     (``min_fitness`` at the first level, the correction bounds on the final pose against
     ``init``) work as in :func:`refine`; the fitness and RMSE reported are the finest level's.
     """
