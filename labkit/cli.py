@@ -315,7 +315,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.set_defaults(func=_cmd_train_depth)
     iv = sub.add_parser(
-        "intervals", help="the experiments' targets against the 95 % intervals of sweeps"
+        "intervals", help="the experiments' targets against the 95 %% intervals of sweeps"
     )
     iv.add_argument("sweeps", nargs="+", help="sweep folders (labkit sweep --out)")
     iv.add_argument("--out", help="write the table as CSV here")

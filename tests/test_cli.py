@@ -177,3 +177,14 @@ def test_a_run_started_inside_jupyterlab_gives_its_kernels_no_session(tmp_path, 
     assert res.status == "ok", res.message
     assert json.loads((tmp_path / "fig" / "seen.json").read_text()) == [None, False, False]
     assert os.environ["JPY_SESSION_NAME"].endswith("02_room_scan.ipynb")  # restored here
+
+
+def test_every_command_s_help_renders(capsys):
+    """argparse formats help strings with %: a bare "95 % intervals" crashed `--help`."""
+    parser = cli.build_parser()
+    commands = next(a for a in parser._actions if a.choices and "run" in a.choices).choices
+    for argv in [[], *([name] for name in commands)]:
+        with pytest.raises(SystemExit) as exit_:
+            cli.main([*argv, "--help"])
+        assert exit_.value.code == 0, argv
+        assert "usage:" in capsys.readouterr().out, argv
