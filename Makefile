@@ -28,9 +28,11 @@ sweeps: setup
 	$(PY) -m labkit reproduce --seeds 10
 	$(PY) -m labkit headline reports/figures --readme README.md
 
-## the test suite, ruff included
+## the test suite, ruff included: one pytest-xdist worker per core, a test file's tests on one
+## worker (its module fixtures computed once); PYTEST_JOBS=0 runs them in this process
+PYTEST_JOBS ?= auto
 test: setup lint
-	$(PY) -m pytest -q -ra $(PYTEST_ARGS)
+	$(PY) -m pytest -q -ra -n $(PYTEST_JOBS) --dist loadfile $(PYTEST_ARGS)
 
 lint: setup
 	$(PY) -m ruff check .

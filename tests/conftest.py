@@ -21,6 +21,29 @@ os.environ.setdefault("LABKIT_OFFLINE", "1")  # tests never download
 
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")
 
+# Under pytest-xdist (`make test` runs one worker process per core) every worker keeps Open3D,
+# torch, OpenCV, OpenMP and BLAS on one thread, as `labkit reproduce` does for notebooks side
+# by side: two workers that each spread over both cores take turns and spin in each other's
+# way. Set before any of those libraries is imported; a test that sets its own count keeps it.
+XDIST_WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+if XDIST_WORKER:
+    for _name in ("LABKIT_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(_name, "1")
+
+
+def pytest_sessionstart(session):
+    if XDIST_WORKER:
+        from labkit.parallel import apply_thread_limit
+
+        apply_thread_limit()
+
+
+def pytest_collection_modifyitems(session, config, items):
+    """The QUICK notebooks (the longest file, one module fixture of several minutes) first, so
+    that under pytest-xdist's file-by-file distribution they start at once and the other
+    worker works through the remaining files beside them, not after them."""
+    items.sort(key=lambda item: "tests/notebooks/" not in item.nodeid)
+
 
 def _missing(reason: str):
     if IN_CI:
