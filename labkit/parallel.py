@@ -166,6 +166,8 @@ def apply_thread_limit() -> int | None:
     """Limit this process's Open3D (TBB), torch and OpenCV thread pools to
     ``$LABKIT_THREADS`` threads when it is set (a notebook calls this through
     :func:`labkit.experiment.notebook_parameters`); returns the limit, or None when unset.
+    torch is limited now when imported already, else through ``OMP_NUM_THREADS`` (set to
+    the limit), which it reads when it is imported.
 
     Two notebooks that each run their libraries on both cores of a 2-core machine take
     turns on them and spin in each other's way; on one thread each they share the machine
@@ -185,7 +187,13 @@ def apply_thread_limit() -> int | None:
     import open3d as o3d
 
     o3d.utility.set_max_threads(n)
-    set_library_threads(n)
+    if "torch" in sys.modules:
+        set_library_threads(n)
+    else:
+        # torch is not imported for its thread count (4.4 s of a scan notebook's start on a
+        # 2-core VM): imported later, it takes its intra-op count from OMP_NUM_THREADS
+        os.environ["OMP_NUM_THREADS"] = str(n)
+        set_library_threads(n, names=("cv2",))
     return n
 
 
@@ -209,13 +217,15 @@ def env_count(name: str) -> int | None:
     return n
 
 
-def set_library_threads(n: int, *, imported_only: bool = False) -> dict[str, int]:
-    """Set torch's and OpenCV's thread pools to ``n`` threads (with ``imported_only``, only
-    those this process has imported already); returns their previous counts, for
-    :func:`restore_library_threads`. Open3D's limit is set apart
+def set_library_threads(
+    n: int, *, imported_only: bool = False, names: Sequence[str] = ("torch", "cv2")
+) -> dict[str, int]:
+    """Set torch's and OpenCV's thread pools (``names``) to ``n`` threads (with
+    ``imported_only``, only those this process has imported already); returns their
+    previous counts, for :func:`restore_library_threads`. Open3D's limit is set apart
     (``open3d.utility.set_max_threads``, :mod:`labkit.determinism`)."""
     previous: dict[str, int] = {}
-    for name in ("torch", "cv2"):
+    for name in names:
         if imported_only and name not in sys.modules:
             continue
         try:

@@ -1,6 +1,8 @@
 """labkit.parallel: independent runs on a process pool give the serial run's numbers."""
 
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -88,6 +90,25 @@ def test_labkit_threads_limits_open3d_torch_and_opencv(monkeypatch):
         o3d.utility.set_max_threads(before[0])
         torch.set_num_threads(before[1])
         cv2.setNumThreads(before[2])
+
+
+def test_labkit_threads_reaches_a_torch_imported_later_without_importing_it():
+    """A scan notebook does not pay torch's import (seconds) for its thread count: torch,
+    imported after the limit, starts on it all the same (OMP_NUM_THREADS set to it)."""
+    code = (
+        "import sys\n"
+        "from labkit import parallel\n"
+        "assert parallel.apply_thread_limit() == 1\n"
+        "assert 'torch' not in sys.modules\n"
+        "import torch\n"
+        "print(torch.get_num_threads())\n"
+    )
+    env = {**os.environ, "LABKIT_THREADS": "1", "OMP_NUM_THREADS": "2"}
+    out = subprocess.run(
+        [sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=300
+    )
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "1"
 
 
 def test_side_by_side_kernels_get_one_thread_each_unless_told(monkeypatch):
