@@ -254,6 +254,10 @@ def load_config(
                 f"seed={seed} and --set seed={overrides['seed']} disagree; give one of them"
             )
         config["seed"] = int(seed)
+    if config["seed"] < 0:  # numpy's generators refuse it, deep inside the first draw
+        raise ConfigError(
+            f"{name}: seed={config['seed']}: give a non-negative integer (--seed 0, 1, ...)"
+        )
     return config
 
 
@@ -290,9 +294,10 @@ def notebook_parameters(quick: Any, out_dir: Any, seed: Any, **others: Any) -> t
         raise ConfigError(
             f"notebook parameter OUT_DIR={out_dir!r}: give a folder path, e.g. -p OUT_DIR out"
         )
-    if isinstance(seed, bool) or not isinstance(seed, int):
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise ConfigError(
-            f"notebook parameter SEED={seed!r}: give an integer, e.g. -p SEED 3 (no quotes)"
+            f"notebook parameter SEED={seed!r}: give a non-negative integer, e.g. -p SEED 3 "
+            "(no quotes)"
         )
     rest = []
     for key, value in others.items():

@@ -332,7 +332,16 @@ def _reproduce(
     *, quick: bool, only: list[str] | None, seed: int, reports: Path, jobs: int = 1,
     seeds: int | None = None,
 ) -> list[NotebookResult]:
-    paths = [p for p in notebooks() if not only or any(o in p.stem for o in only)]
+    every = notebooks()
+    if not every:
+        raise ConfigError(f"no notebooks NN_*.ipynb in {NOTEBOOK_DIR}")
+    unmatched = [o for o in only or () if not any(o in p.stem for p in every)]
+    if unmatched:  # before anything is written: the last report stays as it was
+        raise ConfigError(
+            f"--only {' '.join(unmatched)}: no notebook's name contains "
+            f"{' or '.join(map(repr, unmatched))}; notebooks: {', '.join(p.stem for p in every)}"
+        )
+    paths = [p for p in every if not only or any(o in p.stem for o in only)]
     t0 = time.perf_counter()
     print(f"notebooks: {len(paths)}, {jobs} at a time", flush=True)
     results = _execute_all(paths, reports, quick=quick, seed=seed, jobs=jobs, seeds=seeds)

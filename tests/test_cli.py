@@ -188,3 +188,12 @@ def test_every_command_s_help_renders(capsys):
             cli.main([*argv, "--help"])
         assert exit_.value.code == 0, argv
         assert "usage:" in capsys.readouterr().out, argv
+
+
+def test_reproduce_only_with_no_matching_notebook_is_refused_before_any_work(tmp_path):
+    """`--only nosuch` ran 0 of 0 notebooks, exit 0, and replaced the report with an empty
+    one; now it names the notebooks there are, and writes nothing."""
+    with pytest.raises(ConfigError, match=r"--only nosuch: no notebook's name contains "
+                                          r"'nosuch'; notebooks: 00_calibration, "):
+        reproduce.reproduce(quick=True, only=["03_mobile", "nosuch"], reports=tmp_path)
+    assert not any(tmp_path.iterdir())

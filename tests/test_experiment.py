@@ -150,6 +150,8 @@ def test_notebook_seed_out_dir_and_others_are_checked(tmp_path):
         experiment.notebook_parameters(False, "out", "3")
     with pytest.raises(ConfigError, match="SEED=True"):
         experiment.notebook_parameters(False, "out", True)
+    with pytest.raises(ConfigError, match="SEED=-1: give a non-negative integer"):
+        experiment.notebook_parameters(False, "out", -1)
     with pytest.raises(ConfigError, match="OUT_DIR=''"):
         experiment.notebook_parameters(False, "", 0)
     assert experiment.notebook_parameters(False, tmp_path, 0)[1] == str(tmp_path)
@@ -317,3 +319,12 @@ def test_papermill_quick_false_string_becomes_a_real_false(tmp_path):
             language="python",
             progress_bar=False,
         )
+
+
+def test_a_negative_seed_is_refused_with_the_spelling_to_use():
+    """numpy's generators raise deep inside the first draw ("expected non-negative
+    integer"); the config says which seed and what to give instead."""
+    with pytest.raises(ConfigError, match=r"calibration: seed=-1: give a non-negative"):
+        experiment.load_config("calibration", seed=-1)
+    with pytest.raises(ConfigError, match=r"room-scan: seed=-2: give a non-negative"):
+        experiment.load_config("room-scan", quick=True, seed=-2)
