@@ -184,16 +184,15 @@ def apply_thread_limit() -> int | None:
     n = env_count(THREADS_ENV)
     if n is None:
         return None
+    import cv2  # noqa: F401  (cheap to import: limited now, as Open3D)
     import open3d as o3d
 
     o3d.utility.set_max_threads(n)
-    if "torch" in sys.modules:
-        set_library_threads(n)
-    else:
+    if "torch" not in sys.modules:
         # torch is not imported for its thread count (4.4 s of a scan notebook's start on a
         # 2-core VM): imported later, it takes its intra-op count from OMP_NUM_THREADS
         os.environ["OMP_NUM_THREADS"] = str(n)
-        set_library_threads(n, names=("cv2",))
+    set_library_threads(n, imported_only=True)
     return n
 
 
@@ -217,15 +216,13 @@ def env_count(name: str) -> int | None:
     return n
 
 
-def set_library_threads(
-    n: int, *, imported_only: bool = False, names: Sequence[str] = ("torch", "cv2")
-) -> dict[str, int]:
-    """Set torch's and OpenCV's thread pools (``names``) to ``n`` threads (with
-    ``imported_only``, only those this process has imported already); returns their
-    previous counts, for :func:`restore_library_threads`. Open3D's limit is set apart
+def set_library_threads(n: int, *, imported_only: bool = False) -> dict[str, int]:
+    """Set torch's and OpenCV's thread pools to ``n`` threads (with ``imported_only``, only
+    those this process has imported already); returns their previous counts, for
+    :func:`restore_library_threads`. Open3D's limit is set apart
     (``open3d.utility.set_max_threads``, :mod:`labkit.determinism`)."""
     previous: dict[str, int] = {}
-    for name in names:
+    for name in ("torch", "cv2"):
         if imported_only and name not in sys.modules:
             continue
         try:
