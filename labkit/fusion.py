@@ -319,6 +319,13 @@ class TsdfVolume:
         self.frames_integrated = 0
         self.frames_skipped = 0
         self._warned_distortion = False
+        #: voxel blocks of the last integrated frame (what a raycast from near its pose sees)
+        self.last_blocks = None
+
+    @property
+    def grid(self):
+        """The underlying ``open3d.t.geometry.VoxelBlockGrid``."""
+        return self._grid
 
     def integrate(self, frame: Frame, T_world_cam: np.ndarray | None = None) -> bool:
         """Integrate one frame at ``T_world_cam`` (default: the frame's own pose).
@@ -364,6 +371,7 @@ class TsdfVolume:
             )
         else:
             self._grid.integrate(blocks, depth, K, ext, 1.0, self.depth_max_m, self.trunc_voxels)
+        self.last_blocks = blocks
         self.frames_integrated += 1
         return True
 

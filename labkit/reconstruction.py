@@ -61,7 +61,7 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-ODOMETRY_METHODS = ("icp", "hybrid", "given")
+ODOMETRY_METHODS = ("dense", "icp", "hybrid", "given")
 MOTION_MODELS = ("static", "constant_velocity")
 #: settings that are None unless given (then derived from the scene or the camera)
 _DERIVED = ("voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg")
@@ -75,8 +75,14 @@ class ReconstructionParams:
 
     Attributes
     ----------
-    odometry : {"icp", "hybrid", "given"}
-        Frame-to-model point-to-plane ICP (default), Open3D's frame-to-frame hybrid RGB-D
+    odometry : {"dense", "icp", "hybrid", "given"}
+        "dense" (experimental: not yet reliable, see docs/decisions.md): each frame
+        registered against the TSDF model raycast from the last pose
+        (:mod:`labkit.recon.dense`; photometric + geometric when colour is registered,
+        geometric otherwise), a frame it loses tried by the sparse ICP path against the
+        local map, then against the keyframes nearest the last pose, before it is given up.
+        "icp": frame-to-model point-to-plane ICP on a sparse sample against the last
+        keyframes (the fallback of "dense"). "hybrid": Open3D's frame-to-frame hybrid RGB-D
         odometry (photometric + geometric; needs colour registered to depth), or "given":
         each frame's own ``T_world_cam`` (a rig's or a dataset's poses) is used as it is, and
         only keyframes, loop closure and the TSDF run.
@@ -131,6 +137,17 @@ class ReconstructionParams:
     tsdf_min_observations : int
         Voxels seen fewer times are left out of the mesh.
     device : "auto", "cpu" or "cuda:0" for the TSDF volume.
+    dense_iterations : iterations per pyramid level of dense tracking, coarse to fine.
+    dense_depth_diff : float
+        Largest depth difference of a dense correspondence, as a fraction of the scene depth
+        (0.04: 7.6 cm at 1.9 m, Open3D's 7 cm default at Kinect range).
+    dense_downsample : int
+        Pixel stride of the dense tracking images; 0: 2 for frames wider than 400 pixels.
+    dense_voxel_px : float
+        With "dense" and no ``tsdf_voxel_m``: the TSDF voxel is this many pixel footprints
+        at the scene's median depth (``dense_voxel_px * depth / fx``; 2: a Kinect at 1.9 m
+        gets 6.5 mm, a close-range camera at 0.41 m 1.3 mm), never coarser than half the ICP
+        voxel. Finer voxels than about two pixels get under one depth sample per frame.
     """
 
     odometry: str = "icp"
@@ -161,6 +178,10 @@ class ReconstructionParams:
     tsdf_trunc_voxels: float = 4.0
     tsdf_min_observations: int = 1
     device: str = "auto"
+    dense_iterations: tuple[int, ...] = (6, 3, 1)
+    dense_depth_diff: float = 0.04
+    dense_downsample: int = 0
+    dense_voxel_px: float = 2.0
 
     def __post_init__(self) -> None:
         if self.odometry not in ODOMETRY_METHODS:
@@ -173,7 +194,7 @@ class ReconstructionParams:
             "icp_points normals_radius_voxels normals_max_nn max_step_deg local_map_keyframes "
             "keyframe_step loop_radius loop_max_candidates "
             "loop_max_correction loop_max_correction_deg depth_max_m tsdf_trunc_voxels "
-            "tsdf_min_observations"
+            "tsdf_min_observations dense_depth_diff dense_voxel_px"
         ).split()
         for name in positive:
             value = getattr(self, name)
@@ -198,6 +219,17 @@ class ReconstructionParams:
                 "iterations >= 1), coarse to fine"
             )
         object.__setattr__(self, "icp_schedule", sched)
+        iters = tuple(int(n) for n in self.dense_iterations)
+        if not iters or any(n < 1 for n in iters):
+            raise ConfigError(
+                f"dense_iterations={self.dense_iterations!r}: iterations per pyramid level, "
+                "coarse to fine, each >= 1 (e.g. [6, 3, 1])"
+            )
+        object.__setattr__(self, "dense_iterations", iters)
+        if not isinstance(self.dense_downsample, int) or self.dense_downsample < 0:
+            raise ConfigError(
+                f"dense_downsample={self.dense_downsample!r}: a pixel stride >= 1, or 0 (auto)"
+            )
         if not isinstance(self.loop_min_gap, int) or self.loop_min_gap < 1:
             raise ConfigError(f"loop_min_gap={self.loop_min_gap!r}: an integer >= 1")
 
@@ -214,6 +246,8 @@ class ReconstructionParams:
                 values[key] = None
         if "icp_schedule" in values:
             values["icp_schedule"] = tuple(tuple(level) for level in values["icp_schedule"])
+        if "dense_iterations" in values:
+            values["dense_iterations"] = tuple(values["dense_iterations"])
         return cls(**values)
 
 
@@ -417,7 +451,12 @@ class OdometryResult:
     keyframe_of : (N,) int, index into ``keyframes`` of the keyframe each frame follows
     voxel_m, scene_depth_m : the derived scale
     fov_deg : the camera's smaller field of view (degrees), which angular settings follow
-    time_s : seconds in odometry (preparation + registration)
+    time_s : seconds in odometry (preparation + registration; with "dense" the model's
+        integration too, ``time_tsdf_s`` of it)
+    states : per frame "ok", "recovered" (dense lost it, sparse ICP took it), "relocalised"
+        (taken against an older keyframe) or "lost"
+    frame_times_s : (N,) seconds each frame took to track (and, dense, to fuse)
+    volume : the dense tracker's model (a labkit.fusion.TsdfVolume), None otherwise
     """
 
     poses: np.ndarray
@@ -431,10 +470,19 @@ class OdometryResult:
     time_s: float
     fov_deg: float = 60.0
     intrinsics: Intrinsics | None = None
+    states: list[str] = dataclasses.field(default_factory=list)
+    frame_times_s: np.ndarray | None = None
+    volume: Any = None
+    time_tsdf_s: float = 0.0
 
     @property
     def lost_frames(self) -> int:
         return int((~self.tracked[1:]).sum())
+
+    def count(self, state: str) -> int:
+        """Frames whose tracking state was ``state`` ("ok", "recovered", "relocalised",
+        "lost")."""
+        return sum(s == state for s in self.states)
 
 
 def _needs_keyframe(T_kf: np.ndarray, T: np.ndarray, step_m: float, step_deg: float) -> bool:
@@ -453,6 +501,7 @@ class _Tracker:
         T0,
         fov_deg: float,
         intrinsics: Intrinsics,
+        use_color: bool = False,
     ):
         self.p = params
         self.intrinsics = intrinsics
@@ -468,6 +517,29 @@ class _Tracker:
         self.T0 = np.eye(4) if T0 is None else np.asarray(T0, np.float64)
         self.max_step_m = params.max_step_m or 0.25 * depth
         self._hybrid_prev = None
+        self.states: list[str] = []
+        self.frame_times: list[float] = []
+        self.state = "ok"
+        self.time_tsdf = 0.0
+        self.volume = None
+        self.dense = None
+        if params.odometry == "dense":
+            from labkit.recon.dense import DenseTracker
+
+            self.volume = _volume(params, tsdf_voxel(params, voxel, depth, intrinsics.fx))
+            self.dense = DenseTracker(
+                self.volume,
+                intrinsics,
+                depth_min_m=params.depth_min_m,
+                depth_max_m=params.depth_max_m,
+                depth_diff_m=params.dense_depth_diff * depth,
+                iterations=params.dense_iterations,
+                downsample=params.dense_downsample or None,
+                min_fitness=params.min_fitness,
+                max_step_m=self.max_step_m,
+                max_step_deg=params.max_step_deg,
+                use_color=use_color,
+            )
 
     def _predict(self, model: str) -> np.ndarray:
         """The initial guess: the last pose ("static"), or the last motion repeated
@@ -538,27 +610,77 @@ class _Tracker:
             return IcpResult(T_pred, T, 0.0, float("inf"), False, "hybrid odometry failed")
         return IcpResult(T, T, 1.0, 0.0, True)
 
-    def step(self, frame: Frame, prepared: PreparedFrame) -> np.ndarray:
+    def _dense_step(self, frame: Frame, prepared: _Lazy, T_pred: np.ndarray) -> IcpResult:
+        """Dense tracking; a frame it loses goes to the sparse path (local map), then to
+        re-localisation against the keyframes nearest the last pose."""
+        d = self.dense.track(frame, self.poses[-1], T_pred)
+        if d.accepted:
+            self.state = "ok"
+            return IcpResult(d.T_world_cam, d.T_world_cam, d.fitness, d.rmse_m, True)
+        log.info("dense tracking lost frame %d (%s): trying sparse ICP", prepared.index, d.reason)
+        res = self._icp(prepared(), T_pred)
+        if res.accepted:
+            self.state = "recovered"
+            return res
+        reloc = self._relocalise(prepared(), T_pred)
+        if reloc is not None:
+            self.state = "relocalised"
+            return reloc
+        self.state = "lost"
+        return dataclasses.replace(res, reason=f"{d.reason}; sparse ICP: {res.reason}")
+
+    def _relocalise(self, prepared: PreparedFrame, T_pred: np.ndarray) -> IcpResult | None:
+        """ICP against each of the three keyframes nearest the last pose (not in the local
+        map), from the prediction; the first accepted result."""
+        recent = {kf.index for kf in self.keyframes[-self.p.local_map_keyframes :]}
+        older = [kf for kf in self.keyframes if kf.index not in recent]
+        if not older:
+            return None
+        centre = self.poses[-1][:3, 3]
+        older.sort(key=lambda kf: float(np.linalg.norm(kf.T_world_cam[:3, 3] - centre)))
+        for kf in older[:3]:
+            res = refine_schedule(
+                prepared.cloud,
+                copy_cloud(kf.cloud).transform(kf.T_world_cam),
+                T_pred,
+                schedule=[(m * self.voxel, it) for m, it in self.p.icp_schedule],
+                min_fitness=self.p.min_fitness,
+                max_correction_m=self.max_step_m,
+                max_correction_deg=self.p.max_step_deg,
+                label=f"frame {prepared.index} against keyframe {kf.index}",
+            )
+            if res.accepted:
+                return res
+        return None
+
+    def step(self, frame: Frame, prepared: _Lazy) -> np.ndarray:
+        """Track one frame; ``prepared()`` gives its sparse cloud (computed on first use:
+        dense tracking needs it only for keyframes and for a lost frame)."""
+        t_start = time.perf_counter()
         T_pred = self._predict(self.p.motion_model)
         if self.p.odometry == "given" and not self.keyframes:
             T_pred = np.asarray(frame.T_world_cam, dtype=np.float64)
+        self.state = "ok"
         if not self.keyframes:
             res = IcpResult(T_pred, T_pred, 1.0, 0.0, True)
+        elif self.p.odometry == "dense":
+            res = self._dense_step(frame, prepared, T_pred)
         elif self.p.odometry == "hybrid":
             res = self._hybrid_step(frame, T_pred)
         elif self.p.odometry == "given":
             T_given = np.asarray(frame.T_world_cam, dtype=np.float64)
             res = IcpResult(T_given, T_given, 1.0, 0.0, True)
         else:
-            res = self._icp(prepared, T_pred)
+            res = self._icp(prepared(), T_pred)
             other = "constant_velocity" if self.p.motion_model == "static" else "static"
             T_alt = self._predict(other)
             if not res.accepted and not np.array_equal(T_pred, T_alt):
                 # try the other motion model before giving the frame up
-                retry = self._icp(prepared, T_alt)
+                retry = self._icp(prepared(), T_alt)
                 if retry.accepted or retry.fitness > res.fitness:
                     res = retry
         if not res.accepted:
+            self.state = "lost"
             log.warning("tracking lost at frame %d: %s", prepared.index, res.reason)
         if self.p.odometry == "hybrid" and not self.keyframes:
             self._hybrid_step(frame, T_pred)
@@ -566,15 +688,61 @@ class _Tracker:
         T = res.transformation if res.accepted or not self.poses else self.poses[-1]
         self.poses.append(T)
         self.stats.append((res.accepted, res.fitness, res.inlier_rmse))
+        self.states.append(self.state)
         if not self.keyframes or _needs_keyframe(
             self.keyframes[-1].T_world_cam,
             T,
             self.p.keyframe_step * self.depth,
             self.kf_step_deg,
         ):
-            self._add_keyframe(prepared, T)
+            self._add_keyframe(prepared(), T)
         self.kf_of.append(len(self.keyframes) - 1)
+        if self.volume is not None and res.accepted:
+            tc = time.perf_counter()
+            self.volume.integrate(frame, T)
+            self.time_tsdf += time.perf_counter() - tc
+        self.frame_times.append(time.perf_counter() - t_start)
         return T
+
+
+class _Lazy:
+    """A frame's sparse cloud (:func:`prepare_frame`), computed on the first call."""
+
+    def __init__(self, frame: Frame, voxel_m: float, index: int, p: ReconstructionParams):
+        self.frame, self.voxel_m, self.index, self.p = frame, voxel_m, index, p
+        self._value: PreparedFrame | None = None
+
+    def __call__(self) -> PreparedFrame:
+        if self._value is None:
+            self._value = prepare_frame(
+                self.frame,
+                self.voxel_m,
+                index=self.index,
+                depth_min_m=self.p.depth_min_m,
+                depth_max_m=self.p.depth_max_m,
+                normals_radius_voxels=self.p.normals_radius_voxels,
+                normals_max_nn=self.p.normals_max_nn,
+            )
+        return self._value
+
+
+def copy_cloud(cloud):
+    """A deep copy of a legacy Open3D point cloud."""
+    import copy
+
+    return copy.deepcopy(cloud)
+
+
+def tsdf_voxel(p: ReconstructionParams, icp_voxel_m: float, depth_m: float, fx: float) -> float:
+    """The TSDF voxel: ``tsdf_voxel_m`` when given; with dense odometry
+    ``dense_voxel_px`` pixel footprints at the scene depth (at most half the ICP voxel);
+    otherwise half the ICP voxel."""
+    if p.tsdf_voxel_m:
+        return float(p.tsdf_voxel_m)
+    half = 0.5 * icp_voxel_m
+    if p.odometry == "dense":
+        return float(min(half, p.dense_voxel_px * depth_m / fx))
+    return half
 
 
 def _progress(iterable, total: int | None, desc: str, enabled: bool | None):
@@ -590,6 +758,7 @@ def run_odometry(
     on_scale: Callable[[float, float], None] | None = None,
     progress: bool | None = None,
     total: int | None = None,
+    live=None,
 ) -> OdometryResult:
     """Frame-to-model odometry over ``frames`` (see the module docstring).
 
@@ -604,6 +773,8 @@ def run_odometry(
         set the scale.
     progress : show a progress bar (default: only on a terminal)
     total : number of frames, for the progress bar (``len(frames)`` when it has one)
+    live : a :class:`labkit.recon.live.LiveView` (or anything with its ``update``), fed after
+        every frame; its time is left out of ``time_s``
     """
     p = params or ReconstructionParams()
     t0 = time.perf_counter()
@@ -618,26 +789,29 @@ def run_odometry(
                     "odometry='hybrid' needs colour registered to depth; this sequence has "
                     "none (or it is not registered): use odometry='icp'"
                 )
+            if p.odometry == "dense":
+                log.warning(
+                    "odometry='dense' is experimental: on the shared 7-Scenes redkitchen frames "
+                    "it lost track after 32 frames and on the twin's arc it ended 5.9 cm off, "
+                    "where the default odometry='icp' stays within 1 cm"
+                )
             depth = scene_depth(frame, p.depth_max_m)
             voxel = p.voxel_m or choose_voxel(frame, p.icp_points, depth_max_m=p.depth_max_m)
             fov = min(frame.intrinsics.hfov_deg, frame.intrinsics.vfov_deg)
-            tracker = _Tracker(p, voxel, depth, T0, fov, frame.intrinsics)
+            tracker = _Tracker(
+                p, voxel, depth, T0, fov, frame.intrinsics, use_color=frame.rgb is not None
+            )
             log.info("odometry: scene depth %.3f m, ICP voxel %.4f m", depth, voxel)
             if on_scale is not None:
                 on_scale(voxel, depth)
-        prepared = prepare_frame(
-            frame,
-            tracker.voxel,
-            index=i,
-            depth_min_m=p.depth_min_m,
-            depth_max_m=p.depth_max_m,
-            normals_radius_voxels=p.normals_radius_voxels,
-            normals_max_nn=p.normals_max_nn,
-        )
-        T = tracker.step(frame, prepared)
+        T = tracker.step(frame, _Lazy(frame, tracker.voxel, i, p))
         if on_frame is not None and tracker.stats[-1][0]:
             tc = time.perf_counter()
             on_frame(frame, T)
+            t_cb += time.perf_counter() - tc
+        if live is not None:
+            tc = time.perf_counter()
+            live.update(i, frame, tracker)
             t_cb += time.perf_counter() - tc
     if tracker is None:
         raise ConfigError("run_odometry: the sequence has no frames")
@@ -654,6 +828,10 @@ def run_odometry(
         time_s=time.perf_counter() - t0 - t_cb,
         fov_deg=tracker.fov_deg,
         intrinsics=tracker.intrinsics,
+        states=list(tracker.states),
+        frame_times_s=np.array(tracker.frame_times),
+        volume=tracker.volume,
+        time_tsdf_s=tracker.time_tsdf,
     )
 
 
@@ -789,9 +967,9 @@ def optimize_trajectory(
 # --------------------------------------------------------------------------------------------
 
 
-def _volume(params: ReconstructionParams, voxel_m: float):
+def _volume(params: ReconstructionParams, tsdf_voxel_m: float):
     return TsdfVolume(
-        params.tsdf_voxel_m or 0.5 * voxel_m,
+        tsdf_voxel_m,
         trunc_voxels=params.tsdf_trunc_voxels,
         depth_max_m=params.depth_max_m,
         device=params.device,
@@ -806,12 +984,13 @@ def integrate(
     voxel_m: float,
     use: np.ndarray | None = None,
     progress: bool | None = None,
+    tsdf_voxel_m: float | None = None,
 ):
     """A :class:`labkit.fusion.TsdfVolume` of ``frames`` at ``poses`` (frame for frame);
-    ``voxel_m`` is the ICP voxel (the TSDF voxel defaults to half of it); ``use`` (N,) bool
-    leaves frames out (the lost ones)."""
+    ``voxel_m`` is the ICP voxel (the TSDF voxel, unless ``tsdf_voxel_m`` or the params
+    give it, is half of it); ``use`` (N,) bool leaves frames out (the lost ones)."""
     p = params or ReconstructionParams()
-    vol = _volume(p, voxel_m)
+    vol = _volume(p, tsdf_voxel_m or p.tsdf_voxel_m or 0.5 * voxel_m)
     keep = np.ones(len(poses), bool) if use is None else np.asarray(use, bool)
     seen = 0
     for frame, T in zip(_progress(frames, len(poses), "TSDF", progress), poses, strict=False):
@@ -835,6 +1014,7 @@ class Reconstruction:
     volume : labkit.fusion.TsdfVolume
     timings : seconds per stage (``odometry``, ``loop_closure``, ``tsdf``, ``total``)
     reintegrated : whether the TSDF was rebuilt after the pose graph moved frames
+    loop_check : the model-residual check of the closure (``kept`` False: it was undone)
     """
 
     poses: np.ndarray
@@ -844,6 +1024,7 @@ class Reconstruction:
     timings: dict[str, float]
     reintegrated: bool
     params: ReconstructionParams
+    loop_check: Any = None  # labkit.recon.loopcheck.LoopCheck when loop edges were accepted
 
     @property
     def accepted_loops(self) -> list[LoopEdge]:
@@ -873,7 +1054,50 @@ class Reconstruction:
             "time_total_s": total,
             "time_per_frame_s": total / n,
             "frames_per_second": n / total if total > 0 else float("nan"),
+            **_tracking_summary(self.odometry),
+            **_loop_summary(self.loop_check),
         }
+
+
+def _check_closure(odo: OdometryResult, edges: Sequence[LoopEdge], poses, p):
+    """:func:`labkit.recon.loopcheck.check_loop_closure` on the keyframes."""
+    from labkit.recon.loopcheck import check_loop_closure
+
+    kfs = odo.keyframes
+    accepted = [(e.i, e.j) for e in edges if e.accepted]
+    return check_loop_closure(
+        [kf.cloud for kf in kfs],
+        [kf.T_world_cam for kf in kfs],
+        [poses[kf.index] for kf in kfs],
+        accepted,
+        trunc_m=p.icp_schedule[-1][0] * odo.voxel_m,  # the finest ICP threshold
+        radius_m=p.loop_radius * odo.scene_depth_m,
+        max_angle_deg=p.loop_max_angle_deg or 0.5 * odo.fov_deg,
+    )
+
+
+def _loop_summary(check) -> dict[str, Any]:
+    if check is None or check.pairs == 0:
+        return {}
+    return {
+        "loop_closure_kept": bool(check.kept),
+        "loop_residual_odometry_m": check.residual_odometry_m,
+        "loop_residual_optimised_m": check.residual_optimised_m,
+        "loop_check_pairs": check.pairs,
+    }
+
+
+def _tracking_summary(odo: OdometryResult) -> dict[str, Any]:
+    """Frames per tracking state and the time per frame of the first and last 10 %."""
+    out: dict[str, Any] = {
+        f"frames_{state}": odo.count(state) for state in ("recovered", "relocalised")
+    }
+    t = odo.frame_times_s
+    if t is not None and len(t) >= 10:
+        k = max(1, len(t) // 10)
+        out["time_per_frame_first10_s"] = float(np.mean(t[1 : k + 1]))  # frame 0 sets up
+        out["time_per_frame_last10_s"] = float(np.mean(t[-k:]))
+    return out
 
 
 def reconstruct(
@@ -881,6 +1105,7 @@ def reconstruct(
     params: ReconstructionParams | None = None,
     *,
     progress: bool | None = None,
+    live=None,
 ) -> Reconstruction:
     """Odometry with streaming TSDF, loop closure and pose graph on a sequence of frames.
 
@@ -895,17 +1120,25 @@ def reconstruct(
     t_tsdf = [0.0]
 
     def on_scale(voxel_m: float, depth_m: float) -> None:
-        state["volume"] = _volume(p, voxel_m)
+        state["volume"] = _volume(p, p.tsdf_voxel_m or 0.5 * voxel_m)
 
     def on_frame(frame: Frame, T: np.ndarray) -> None:
         tc = time.perf_counter()
         state["volume"].integrate(frame, T)
         t_tsdf[0] += time.perf_counter() - tc
 
-    odo = run_odometry(sequence, p, on_frame=on_frame, on_scale=on_scale, progress=progress)
+    if p.odometry == "dense":  # the tracker fuses into its own model
+        odo = run_odometry(sequence, p, progress=progress, live=live)
+        state["volume"] = odo.volume
+        t_tsdf[0] = odo.time_tsdf_s
+    else:
+        odo = run_odometry(
+            sequence, p, on_frame=on_frame, on_scale=on_scale, progress=progress, live=live
+        )
     t1 = time.perf_counter()
     edges: list[LoopEdge] = []
     poses = odo.poses
+    check = None
     if p.loop_closure:
         edges = detect_loop_closures(
             odo.keyframes,
@@ -916,13 +1149,17 @@ def reconstruct(
             intrinsics=odo.intrinsics,
         )
         poses = optimize_trajectory(odo, edges)
+        check = _check_closure(odo, edges, poses, p)
+        if not check.kept:
+            poses = odo.poses.copy()
     t2 = time.perf_counter()
     volume = state["volume"]
     moved = max(correction_size(a, b)[0] for a, b in zip(odo.poses, poses, strict=True))
     reintegrated = moved > 0.5 * volume.voxel_m
     if reintegrated:
         volume = integrate(
-            sequence, poses, p, voxel_m=odo.voxel_m, use=odo.tracked, progress=progress
+            sequence, poses, p, voxel_m=odo.voxel_m, use=odo.tracked, progress=progress,
+            tsdf_voxel_m=volume.voxel_m,
         )
         t_tsdf[0] += time.perf_counter() - t2
     t3 = time.perf_counter()
@@ -932,4 +1169,4 @@ def reconstruct(
         "tsdf": t_tsdf[0],
         "total": t3 - t0,
     }
-    return Reconstruction(poses, odo, edges, volume, timings, reintegrated, p)
+    return Reconstruction(poses, odo, edges, volume, timings, reintegrated, p, check)

@@ -1,0 +1,123 @@
+"""Dense frame-to-model tracking: the raycast it registers against, and tracking on the twin."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+o3d = pytest.importorskip("open3d")
+
+from labkit import reconstruction as R  # noqa: E402
+from labkit import sim  # noqa: E402
+from labkit.camera import Intrinsics  # noqa: E402
+from labkit.fusion import TsdfVolume  # noqa: E402
+from labkit.metrics import trajectory_errors  # noqa: E402
+from labkit.recon.dense import DenseTracker, prime_raycast, raycast_offset_voxels  # noqa: E402
+
+
+def _frames(poses, width=320, height=240):
+    from labkit.sim.sensor import DepthSensorConfig
+
+    scene = sim.room(seed=0)
+    intr = Intrinsics(640, 480, 390.431, 390.431, 319.5, 239.5).scaled(width, height)
+    cfg = DepthSensorConfig(intrinsics=intr)
+    return [
+        sim.render_frame(scene, T, i, depth_config=cfg).to_frame() for i, T in enumerate(poses)
+    ]
+
+
+def _arc(n, step_deg, radius=0.15, height=1.3):
+    out = []
+    for i in range(n):
+        a = math.radians(step_deg * i)
+        eye = np.array([radius * math.cos(a), radius * math.sin(a), height])
+        out.append(sim.look_at(eye, eye + [math.cos(a), math.sin(a), -0.15]))
+    return np.array(out)
+
+
+@pytest.fixture(scope="module")
+def arc_frames():
+    return _frames(_arc(16, 3.0))
+
+
+def _tracker(frame, voxel=0.01):
+    vol = TsdfVolume(voxel, depth_max_m=4.0, device="cpu")
+    return vol, DenseTracker(
+        vol, frame.intrinsics, depth_min_m=0.1, depth_max_m=4.0, depth_diff_m=0.08
+    )
+
+
+def test_the_raycast_lies_on_the_fused_depth_without_open3ds_half_voxel_bias(arc_frames):
+    f = arc_frames[0]
+    vol, tr = _tracker(f, voxel=0.02)
+    vol.integrate(f, f.T_world_cam)
+    depth, _ = tr.raycast(f.T_world_cam, downsample=1)
+    both = (depth > 0) & (f.depth > 0)
+    assert both.mean() > 0.5
+    bias = float(np.median(depth[both] - f.depth[both]))
+    # Open3D 0.20 renders about 0.8 voxel (16 mm at 2 cm) behind the surface unshifted;
+    # with the measured shift the median lies within a quarter voxel
+    assert abs(bias) < 0.25 * vol.voxel_m, bias
+    assert raycast_offset_voxels() in (0.0, 0.5)
+
+
+def test_a_primed_grid_renders_the_same_depth_on_the_first_raycast_as_on_the_second(arc_frames):
+    vol = TsdfVolume(0.01, depth_max_m=4.0, device="cpu")
+    prime_raycast(vol.grid)
+    for f in arc_frames[:6]:
+        vol.integrate(f, f.T_world_cam)
+    _, tr = None, DenseTracker(
+        vol, arc_frames[0].intrinsics, depth_min_m=0.1, depth_max_m=4.0, depth_diff_m=0.08
+    )
+    first, _ = tr.raycast(arc_frames[5].T_world_cam)
+    second, _ = tr.raycast(arc_frames[5].T_world_cam)
+    np.testing.assert_array_equal(first, second)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="dense tracking is not yet reliable: on this 16-frame arc (3 deg a frame) it ends "
+    "5.9 cm off (sparse ICP: under 1 cm); frame-to-frame fitness on the twin is 0.70, "
+    "against the raycast model 0.39 (see docs/decisions.md, 'Dense tracking')",
+)
+def test_dense_tracking_follows_the_twins_arc(arc_frames):
+    gt = np.array([f.T_world_cam for f in arc_frames])
+    p = R.ReconstructionParams(odometry="dense", loop_closure=False)
+    odo = R.run_odometry(arc_frames, p, T0=gt[0], progress=False)
+    assert odo.count("ok") == len(arc_frames)  # frame 0 counts as ok
+    e = trajectory_errors(odo.poses, gt)
+    assert e["ate_rmse_m"] < 0.01, e
+    assert odo.volume is not None and odo.volume.frames_integrated == len(arc_frames)
+    # the TSDF voxel follows the sensor: 2 pixel footprints at the scene depth
+    assert odo.volume.voxel_m == pytest.approx(
+        min(0.5 * odo.voxel_m, 2.0 * odo.scene_depth_m / arc_frames[0].intrinsics.fx)
+    )
+
+
+def test_a_frame_dense_tracking_cannot_take_goes_to_the_sparse_path(arc_frames):
+    # a frame of the figurine scene in the middle of the room's arc: nothing in the model
+    # matches it; dense fails, the sparse fallback fails, the frame is lost and not fused
+    from labkit.sim.sensor import DepthSensorConfig
+
+    intr = arc_frames[0].intrinsics
+    other = sim.render_frame(
+        sim.figurine(seed=0), sim.look_at((0.45, 0.0, 0.3), (0.0, 0.0, 0.08)), 99,
+        depth_config=DepthSensorConfig(intrinsics=intr),
+    ).to_frame()
+    frames = list(arc_frames[:5]) + [other] + list(arc_frames[5:8])
+    p = R.ReconstructionParams(odometry="dense", loop_closure=False)
+    odo = R.run_odometry(frames, p, T0=frames[0].T_world_cam, progress=False)
+    assert odo.states[5] == "lost" and not odo.tracked[5]
+    assert odo.volume.frames_integrated == len(frames) - 1
+    assert all(s in ("ok", "recovered", "relocalised") for s in odo.states[6:])
+
+
+def test_dense_settings_are_checked():
+    from labkit.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="dense_iterations"):
+        R.ReconstructionParams(dense_iterations=())
+    with pytest.raises(ConfigError, match="dense_downsample"):
+        R.ReconstructionParams(dense_downsample=-1)
