@@ -104,6 +104,16 @@ DATASETS: dict[str, Dataset] = {
             "https://github.com/andyzeng/tsdf-fusion (old-version/data/sample)",
             "BSD-2-Clause",
         ),
+        Dataset(
+            "sevenscenes_redkitchen",
+            "200 hand-held Kinect v1 frames (500-699) of 7-Scenes redkitchen sequence 1, "
+            "3DMatch / tsdf-fusion layout, KinectFusion poses; depth in millimetres, 65535 = "
+            "no depth, colour not registered to depth",
+            "camera-intrinsics.txt",
+            "https://www.microsoft.com/en-us/research/project/rgb-d-dataset-7-scenes/ "
+            "(packaged by andyzeng/tsdf-fusion-python, data/)",
+            "7-Scenes: Microsoft Research, non-commercial research use",
+        ),
     ]
 }
 

@@ -1025,7 +1025,21 @@ def _frames_intrinsics(folder: Path) -> tuple[Callable[[int, int], Intrinsics] |
 
 def _is_7scenes(folder: Path) -> bool:
     s = str(folder.resolve()).lower()
-    return "7-scenes" in s or "7scenes" in s or "7_scenes" in s
+    names = ("7-scenes", "7scenes", "7_scenes", "sevenscenes", "seven-scenes", "seven_scenes")
+    return any(n in s for n in names)
+
+
+def _7scenes_packaging(first: _Item) -> bool:
+    """7-Scenes as 3DMatch / tsdf-fusion package it, whatever the folder is called: JPEG
+    colour beside 16-bit depth that marks "no depth" with 65535 (a Kinect frame always has
+    some). Decided on the folder's first frame, so a slice of a recording gets the same
+    answer as the whole of it."""
+    import cv2
+
+    if first.color_file is None or first.color_file.suffix.lower() not in (".jpg", ".jpeg"):
+        return False
+    raw = cv2.imread(str(first.depth_file), cv2.IMREAD_UNCHANGED)
+    return raw is not None and raw.dtype == np.uint16 and bool(np.any(raw == 65535))
 
 
 def _frames_poses(items: list[_Item], folder: Path, notes: list[str]):
@@ -1061,7 +1075,7 @@ def _read_frames(folder: Path) -> _Layout:
     notes: list[str] = []
     gt, valid = _frames_poses(items, folder, notes)
     intr, hint = _frames_intrinsics(folder)
-    seven = _is_7scenes(folder)
+    seven = _is_7scenes(folder) or _7scenes_packaging(items[0])
     return _Layout(
         "frames",
         folder,
@@ -1073,7 +1087,8 @@ def _read_frames(folder: Path) -> _Layout:
         gt_valid=valid,
         registered=not seven,
         registration_reason=(
-            "7-Scenes: colour and depth come from two uncalibrated cameras"
+            "7-Scenes (by its name, or JPEG colour beside depth with 65535 = no depth): colour "
+            "and depth come from two uncalibrated cameras"
             if seven
             # The edge-alignment detector (check_color_registration) is not reliable on real
             # frames: on shelf_bin, registered to about 2 px by inspection, it reports 3-7 px

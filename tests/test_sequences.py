@@ -428,3 +428,32 @@ def test_rgbd_match_must_pair_in_order(tmp_path):
     (folder / "rgbd.match").unlink()  # without it, files pair by number
     seq = S.open_sequence(folder)
     assert [f.meta["color_file"][-9:] for f in seq] == ["00000.png", "00001.png", "00002.png"]
+
+
+def test_jpeg_and_65535_packaging_is_unregistered_whatever_the_folder_name_and_slice(tmp_path):
+    import cv2
+
+    folder = S.write_sequence(tmp_path / "kitchen_take2", _frames(3), "frames")
+    for k in range(3):  # JPEG colour and the 65535 sentinel, as 7-Scenes ships them
+        png = folder / f"frame-{k:06d}.color.png"
+        cv2.imwrite(str(folder / f"frame-{k:06d}.color.jpg"), cv2.imread(str(png)))
+        png.unlink()
+        d = folder / f"frame-{k:06d}.depth.png"
+        raw = cv2.imread(str(d), cv2.IMREAD_UNCHANGED)
+        raw[:5] = 65535
+        cv2.imwrite(str(d), raw)
+    for max_frames in (None, 1, 2):
+        seq = S.open_sequence(folder, max_frames=max_frames)
+        assert not seq.color_registered and "65535" in seq.color_registration
+        assert seq[0].rgb is None
+    # the same frames with PNG colour and 0 = no depth stay registered (shelf-bin style)
+    plain = S.write_sequence(tmp_path / "bin", _frames(2), "frames")
+    plain_seq = S.open_sequence(plain)
+    assert plain_seq.color_registered, plain_seq.color_registration
+
+
+def test_the_shared_7scenes_frames_are_unregistered_at_any_length():
+    folder = require_dataset("sevenscenes_redkitchen")
+    for n in (5, 100, None):
+        seq = S.open_sequence(folder, max_frames=n)
+        assert not seq.color_registered
