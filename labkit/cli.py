@@ -186,6 +186,7 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
         quick=args.quick,
         overrides=_overrides(args.set),
         overwrite=args.overwrite,
+        live=args.live,
     )
     keys = [
         "sequence_format", "frames", "keyframes", "loop_edges", "lost_frames", "mesh_vertices",
@@ -352,6 +353,11 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="a reconstruction setting (TOML syntax), e.g. loop_closure=false; repeatable",
+    )
+    c.add_argument(
+        "--live",
+        action="store_true",
+        help="show the model while it fuses: OUT/live.png rewritten up to 5 times a second",
     )
     c.set_defaults(func=_cmd_reconstruct)
     return p

@@ -129,11 +129,13 @@ def run(
     overrides: dict[str, Any] | None = None,
     progress: bool | None = None,
     overwrite: bool = False,
+    live: bool = False,
 ) -> dict[str, Any]:
     """Open ``source`` with :func:`labkit.sequences.open_sequence`, reconstruct it and write
     the run folder ``out_dir`` (owned by the run: ``run.json``, see
     :class:`labkit.experiment.RunFolder`; a folder holding a previous run is refused unless
-    ``overwrite``); returns the metrics."""
+    ``overwrite``); returns the metrics. ``live``: a :class:`labkit.recon.live.LiveView`
+    while it fuses, rewriting ``live.png`` in the folder (and a widget in Jupyter)."""
     t0 = time.perf_counter()
     seq_cfg, params = load_settings(overrides, quick=quick)
     out = Path(out_dir)
@@ -143,6 +145,7 @@ def run(
         "depth_scale": depth_scale,
         "intrinsics": None if intrinsics is None else str(intrinsics),
         "quick": bool(quick),
+        "live": bool(live),
         **seq_cfg,
         **dataclasses.asdict(params),
     }
@@ -155,8 +158,16 @@ def run(
             stride=seq_cfg["stride"],
             max_frames=seq_cfg["max_frames"] or None,
         )
-        rec = reconstruct(seq, params, progress=progress)
+        view = None
+        if live:
+            from labkit.recon.live import LiveView
+
+            view = LiveView(out / "live.png")
+        rec = reconstruct(seq, params, progress=progress, live=view)
         metrics = write_outputs(rec, seq, out)
+        if view is not None:
+            metrics.update(view.summary())
+            metrics["time_live_s"] = rec.timings["live"]
         metrics.update(
             {
                 "source": str(source),

@@ -1113,10 +1113,15 @@ def reconstruct(
     pose graph then moves some frame by more than half a TSDF voxel, the volume is rebuilt
     from the optimised poses in a second pass over ``sequence`` (which must then be
     iterable twice, as every :class:`labkit.sequences.Sequence` is).
+
+    ``live`` (a :class:`labkit.recon.live.LiveView`) is fed every frame while it fuses and
+    shown the accepted loop edges at the end; its drawing time is in ``timings["live"]``
+    (and in ``total``).
     """
     p = params or ReconstructionParams()
     t0 = time.perf_counter()
     state: dict[str, Any] = {}
+    live_t0 = 0.0 if live is None else live.time_s
     t_tsdf = [0.0]
 
     def on_scale(voxel_m: float, depth_m: float) -> None:
@@ -1153,6 +1158,11 @@ def reconstruct(
         if not check.kept:
             poses = odo.poses.copy()
     t2 = time.perf_counter()
+    if live is not None:
+        live.loop_edges = [(e.i, e.j) for e in edges if e.accepted] if (
+            check is None or check.kept
+        ) else []
+        live.close()
     volume = state["volume"]
     moved = max(correction_size(a, b)[0] for a, b in zip(odo.poses, poses, strict=True))
     reintegrated = moved > 0.5 * volume.voxel_m
@@ -1168,5 +1178,6 @@ def reconstruct(
         "loop_closure": t2 - t1,
         "tsdf": t_tsdf[0],
         "total": t3 - t0,
+        "live": 0.0 if live is None else live.time_s - live_t0,
     }
     return Reconstruction(poses, odo, edges, volume, timings, reintegrated, p, check)
