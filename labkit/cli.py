@@ -36,6 +36,7 @@ import argparse
 import sys
 from pathlib import Path
 
+from labkit.atomic import atomic_path, atomic_write_text
 from labkit.errors import LabkitError
 from labkit.experiment import parse_value, run_experiment
 from labkit.reproduce import reproduce
@@ -70,7 +71,7 @@ def _cmd_headline(args: argparse.Namespace) -> int:
             raise ConfigError(f"{path}: no {begin} ... {end} markers to put the table between")
         head, rest = text.split(begin, 1)
         _, tail = rest.split(end, 1)
-        path.write_text(f"{head}{begin}\n{table}{end}{tail}", encoding="utf-8")
+        atomic_write_text(path, f"{head}{begin}\n{table}{end}{tail}")
         print(f"wrote the table into {path}")
     print(table, end="")
     return 0
@@ -83,7 +84,8 @@ def _cmd_intervals(args: argparse.Namespace) -> int:
     table = target_intervals(args.sweeps)
     if args.out:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        table.to_csv(args.out, index=False)
+        with atomic_path(args.out) as tmp:
+            table.to_csv(tmp, index=False)
     print(markdown_table(table.set_index(["experiment", "target"]).drop(columns="source"), 2))
     return 0
 

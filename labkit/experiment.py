@@ -48,13 +48,22 @@ import functools
 import hashlib
 import importlib
 import json
+import logging
 import math
 import os
+import socket
 import subprocess
 import time
 from pathlib import Path
 from typing import Any
 
+from labkit.atomic import (
+    atomic_path,
+    atomic_write_text,
+    check_not_link,
+    is_temporary,
+    set_journal,
+)
 from labkit.errors import ConfigError
 from labkit.results import check_targets, load_targets, metrics_rows, write_table
 
@@ -79,6 +88,9 @@ EXPERIMENTS: dict[str, str] = {
 #: experiments that keep their raw frames in ``DIR/frames`` and can be resumed from them:
 #: their functions take ``save_frames=`` and ``resume=`` keywords
 SCAN_EXPERIMENTS = ("figure-scan", "room-scan", "mobile-scan")
+
+
+log = logging.getLogger(__name__)
 
 
 def parse_value(text: str) -> Any:
@@ -327,44 +339,6 @@ def _check_flat(metrics: dict[str, Any]) -> None:
         raise ConfigError(f"metrics[{key!r}] is {type(value).__name__}: metrics.json is flat")
 
 
-def atomic_write_text(path: Path | str, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file in the same folder: written,
-    flushed, fsync'ed, then renamed over ``path`` (:func:`os.replace`). A failure at any point
-    leaves the previous ``path`` as it was and no temporary file behind.
-
-    Raises
-    ------
-    ConfigError
-        When the folder cannot be written (disk full, read-only), naming the path.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except OSError as exc:
-        tmp.unlink(missing_ok=True)
-        raise ConfigError(
-            f"could not write {path} ({exc.strerror or exc}); free space or fix permissions "
-            "there, the previous file is unchanged"
-        ) from exc
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    try:  # the rename itself survives a power cut once the folder is synced
-        fd = os.open(path.parent, os.O_RDONLY)
-        try:
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-    except OSError:  # pragma: no cover - folders cannot be opened on some systems
-        pass
-    return path
-
-
 def write_metrics(out_dir: Path, metrics: dict[str, Any]) -> Path:
     """Write a flat ``metrics.json`` (numbers, strings, booleans) atomically; returns its path."""
     clean = {k: (v.item() if hasattr(v, "item") else v) for k, v in metrics.items()}
@@ -497,6 +471,74 @@ def check_out_dir(out_dir: Path | str, *, flag: str = "--out") -> Path:
     return out
 
 
+def _read_record(path: Path) -> dict[str, Any]:
+    """A previous ``run.json`` as a dict ({} when missing or unreadable)."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {}
+    return data if isinstance(data, dict) else {}
+
+
+def _journal_entries(path: Path) -> list[str]:
+    try:
+        return [line for line in path.read_text(encoding="utf-8").splitlines() if line]
+    except OSError:
+        return []
+
+
+def _journal_is(recorder) -> bool:
+    from labkit import atomic
+
+    return atomic._journal == recorder
+
+
+def _pid_alive(pid: Any) -> bool:
+    if not isinstance(pid, int) or pid <= 0:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def _owner_note(previous: dict[str, Any]) -> str:
+    """How the previous run ended, for a refusal: finished, failed, still going, or died."""
+    status = previous.get("status")
+    if status != "running":
+        return f" (status {status})" if status else ""
+    pid, host = previous.get("pid"), previous.get("host")
+    if host == socket.gethostname() and _pid_alive(pid):
+        return f", still running as pid {pid} on {host}"
+    if host == socket.gethostname():
+        return (
+            f"; the run of {previous.get('started')} died (pid {pid} is gone): --overwrite "
+            "replaces it, --resume continues it"
+        )
+    return f", started {previous.get('started')} by pid {pid} on {host or 'an unknown host'}"
+
+
+def _refuse_live_owner(out: Path, previous: dict[str, Any]) -> None:
+    """--overwrite of a folder whose run is still going on this machine is refused."""
+    if previous.get("status") == "running" and previous.get("host") == socket.gethostname():
+        pid = previous.get("pid")
+        if _pid_alive(pid) and pid != os.getpid():
+            raise ConfigError(
+                f"--out {out}: the run there is still going (pid {pid} on "
+                f"{previous.get('host')}); wait for it, stop it, or give another folder"
+            )
+
+
+def _failed_before_writing(out: Path, previous: dict[str, Any]) -> bool:
+    """Whether the folder holds only a failed run's ``run.json`` (no output of it left)."""
+    if previous.get("status") != "failed" or previous.get("outputs"):
+        return False
+    return not (out / "metrics.json").exists()
+
+
 class RunFolder:
     """A run folder owned by one run, as a context manager that keeps ``run.json``.
 
@@ -537,6 +579,7 @@ class RunFolder:
         *,
         overwrite: bool = False,
         resume: bool = False,
+        outputs: tuple[str, ...] = (),
     ) -> None:
         if resume and overwrite:
             raise ConfigError(
@@ -544,6 +587,7 @@ class RunFolder:
                 "--overwrite deletes it first; give one of them"
             )
         self.out = Path(out_dir)
+        self.outputs = tuple(outputs)
         self.overwrite = overwrite
         self.resume = resume
         self.record: dict[str, Any] = {
@@ -561,28 +605,67 @@ class RunFolder:
             "finished": None,
             "preexisting": [],
             "outputs": [],
+            "foreign": [],
             "attempts": [],
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
         }
         self._before: dict[str, tuple[int, int]] = {}
+        self._written: set[str] = set()
+        self._previous_journal = None
 
     def prepare(self) -> RunFolder:
         """Check and claim the folder (see the class); call before any work."""
         out = check_out_dir(self.out)
+        for name in (self.RUN_JSON, "metrics.json", *self.outputs):
+            check_not_link(out / name)  # refused before any work, naming the link
         if self.resume:
             return self._prepare_resume()
         used = [n for n in (self.RUN_JSON, "metrics.json") if (out / n).is_file()]
-        if used and not self.overwrite:
+        previous = _read_record(out / self.RUN_JSON)
+        if used and not self.overwrite and _failed_before_writing(out, previous):
+            log.info("%s: the previous run failed before writing anything; reused", out)
+            self.record["replaced_failed_run"] = previous.get("started")
+            self._remove_previous_outputs()
+        elif used and not self.overwrite:
             raise ConfigError(
-                f"--out {out}: already holds a run ({', '.join(used)}); give another folder "
-                "or --overwrite to replace that run (its listed outputs are deleted first)"
+                f"--out {out}: already holds a run ({', '.join(used)}){_owner_note(previous)}; "
+                "give another folder or --overwrite to replace that run (its listed outputs "
+                "are deleted first)"
             )
-        if used:
+        elif used:
+            _refuse_live_owner(out, previous)
             self._remove_previous_outputs()
         self._before = _snapshot(out)
         self.record["preexisting"] = sorted(self._before)
         self.record["started"] = _utc_now()
+        self._open_journal()
         self._write()
         return self
+
+    # -- the journal of outputs: each file the run writes, appended as it is written ------
+
+    JOURNAL = ".labkit-journal"
+
+    def _open_journal(self) -> None:
+        (self.out / self.JOURNAL).unlink(missing_ok=True)
+        self._written = set()
+        self._previous_journal = set_journal(self._record_output)
+
+    def _record_output(self, path: Path) -> None:
+        try:
+            rel = Path(path).resolve().relative_to(self.out.resolve()).as_posix()
+        except ValueError:  # written outside the folder: not the run folder's
+            if self._previous_journal is not None:
+                self._previous_journal(path)
+            return
+        if rel in self._written or rel == self.RUN_JSON:
+            return
+        self._written.add(rel)
+        with open(self.out / self.JOURNAL, "a", encoding="utf-8") as fh:
+            fh.write(rel + "\n")
+            fh.flush()
+            os.fsync(fh.fileno())
 
     def _previous_record(self) -> dict[str, Any]:
         """The ``run.json`` of the run to resume (refused when missing or unreadable)."""
@@ -634,6 +717,11 @@ class RunFolder:
         self.record.update(
             preexisting=sorted(kept), attempts=attempts, started=_utc_now(), resumed=True
         )
+        # the earlier attempt's files are this run's: its journal (killed) or its outputs
+        earlier = _journal_entries(self.out / self.JOURNAL)
+        earlier += [o["path"] for o in previous.get("outputs") or [] if "path" in o]
+        self._written = set(earlier)
+        self._previous_journal = set_journal(self._record_output)
         self._write()
         return self
 
@@ -644,9 +732,12 @@ class RunFolder:
         try:
             previous = json.loads(path.read_text())
             listed = [o["path"] for o in previous.get("outputs", [])]
-            if previous.get("status") == "running":  # killed: its outputs were never listed
-                kept = set(previous["preexisting"])
-                listed = [r for r in _snapshot(self.out) if r not in kept]
+            if previous.get("status") == "running":  # killed: its journal says what it wrote
+                listed = _journal_entries(self.out / self.JOURNAL)
+                listed += [  # and the temporary files it left under its own pid
+                    rel for rel in _snapshot(self.out)
+                    if is_temporary(Path(rel).name) and f".{previous.get('pid')}.tmp" in rel
+                ]
         except (ValueError, TypeError, KeyError, AttributeError) as exc:
             raise ConfigError(
                 f"{path}: unreadable ({exc}); cannot tell which files the previous run wrote: "
@@ -665,15 +756,21 @@ class RunFolder:
         if error is not None:
             self.record["error"] = f"{type(error).__name__}: {error}"
         self.record["finished"] = _utc_now()
+        if self._previous_journal is not None or _journal_is(self._record_output):
+            set_journal(self._previous_journal)
         after = _snapshot(self.out)
-        outputs = []
+        outputs, foreign = [], []
         for rel in sorted(after):
-            if rel == self.RUN_JSON or after[rel] == self._before.get(rel):
+            if rel in (self.RUN_JSON, self.JOURNAL) or after[rel] == self._before.get(rel):
                 continue
             path = self.out / rel
-            outputs.append({"path": rel, "bytes": path.stat().st_size, "sha256": sha256(path)})
+            entry = {"path": rel, "bytes": path.stat().st_size, "sha256": sha256(path)}
+            # the run owns what it wrote (its journal), never a file someone else put there
+            (outputs if rel in self._written else foreign).append(entry)
         self.record["outputs"] = outputs
+        self.record["foreign"] = [e["path"] for e in foreign]
         self._write()
+        (self.out / self.JOURNAL).unlink(missing_ok=True)
 
     def _write(self) -> None:
         text = json.dumps(self.record, indent=2, default=str) + "\n"
@@ -749,7 +846,8 @@ def write_targets(out_dir: Path, name: str, metrics: dict[str, Any]) -> Path | N
     if not targets:
         return None
     path = Path(out_dir) / "targets.csv"
-    check_targets(metrics, targets).to_csv(path)
+    with atomic_path(path) as tmp:
+        check_targets(metrics, targets).to_csv(tmp)
     return path
 
 

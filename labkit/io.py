@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from labkit.atomic import atomic_path, atomic_write_text, record_output
 from labkit.camera import Frame, Intrinsics, orthonormalize_poses
 from labkit.errors import (
     CaptureWriteError,
@@ -221,8 +222,9 @@ def write_depth_png(path: PathLike, depth_m: np.ndarray, depth_scale: float = 10
     raw = _depth_raw(depth_m, depth_scale)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(p), raw):
-        raise DataFormatError(f"{p}: OpenCV could not write a 16-bit PNG there")
+    with atomic_path(p) as tmp:
+        if not cv2.imwrite(str(tmp), raw):
+            raise DataFormatError(f"{p}: OpenCV could not write a 16-bit PNG there")
     return p
 
 
@@ -278,8 +280,9 @@ def write_color(path: PathLike, rgb: np.ndarray) -> Path:
         raise ConfigError(f"rgb is {rgb.dtype} {rgb.shape}: expected uint8 (H, W, 3)")
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    if not cv2.imwrite(str(p), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
-        raise DataFormatError(f"{p}: OpenCV could not write an image there")
+    with atomic_path(p) as tmp:
+        if not cv2.imwrite(str(tmp), cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR)):
+            raise DataFormatError(f"{p}: OpenCV could not write an image there")
     return p
 
 
@@ -296,7 +299,8 @@ def save_calibration(path: PathLike, intrinsics: Intrinsics, **extra: Any) -> Pa
     mtx, dist = intrinsics.to_opencv()
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(p, mtx=mtx, dist=dist, image_size=np.array(intrinsics.size), **extra)
+    with atomic_path(p) as tmp:
+        np.savez(tmp, mtx=mtx, dist=dist, image_size=np.array(intrinsics.size), **extra)
     return p
 
 
@@ -391,7 +395,7 @@ def write_open3d_intrinsics(path: PathLike, intrinsics: Intrinsics) -> Path:
         "height": intrinsics.height,
         "intrinsic_matrix": [float(v) for v in intrinsics.K.T.ravel()],
     }
-    p.write_text(json.dumps(d, indent=1) + "\n")
+    atomic_write_text(p, json.dumps(d, indent=1) + "\n")
     return p
 
 
@@ -437,7 +441,9 @@ def write_k_matrix(path: PathLike, intrinsics: Intrinsics) -> Path:
         )
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in intrinsics.K) + "\n")
+    atomic_write_text(
+        p, "\n".join(" ".join(repr(float(v)) for v in row) for row in intrinsics.K) + "\n"
+    )
     return p
 
 
@@ -723,8 +729,9 @@ def write_mesh(path: PathLike, mesh, *, stl_scale: float = 1000.0) -> Path:
         out.scale(stl_scale, center=(0.0, 0.0, 0.0))
         out.compute_triangle_normals()
         out.compute_vertex_normals()
-    if not o3d.io.write_triangle_mesh(str(p), out):
-        raise DataFormatError(f"{p}: Open3D could not write the mesh")
+    with atomic_path(p) as tmp:
+        if not o3d.io.write_triangle_mesh(str(tmp), out):
+            raise DataFormatError(f"{p}: Open3D could not write the mesh")
     return p
 
 
@@ -751,8 +758,9 @@ def write_point_cloud(path: PathLike, pcd) -> Path:
 
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    if not o3d.io.write_point_cloud(str(p), pcd):
-        raise DataFormatError(f"{p}: Open3D could not write the point cloud")
+    with atomic_path(p) as tmp:
+        if not o3d.io.write_point_cloud(str(tmp), pcd):
+            raise DataFormatError(f"{p}: Open3D could not write the point cloud")
     return p
 
 
@@ -854,7 +862,7 @@ def write_tum_trajectory(path: PathLike, timestamps: Sequence[float], poses: np.
     for t, T, qq in zip(ts, poses, q, strict=True):
         vals = [t, *T[:3, 3], *qq]
         lines.append(" ".join(repr(float(v)) for v in vals))
-    p.write_text("\n".join(lines) + "\n")
+    atomic_write_text(p, "\n".join(lines) + "\n")
     return p
 
 
@@ -939,7 +947,7 @@ def write_redwood_log(
         out.extend(" ".join(repr(float(v)) for v in row) for row in T)
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    p.write_text("\n".join(out) + "\n")
+    atomic_write_text(p, "\n".join(out) + "\n")
     return p
 
 
@@ -1349,6 +1357,7 @@ class CaptureWriter:
                 os.close(fd)
             os.replace(tmp, self.manifest_path)
             _fsync_dir(self.folder)
+            record_output(self.manifest_path)
             self._open_manifest()
         except OSError as exc:
             raise self._error(self.manifest_path, exc, "cannot start the capture") from exc
@@ -1477,6 +1486,7 @@ class CaptureWriter:
             _fsync_dir(path.parent)
         except OSError as exc:
             raise self._error(path, exc) from exc
+        record_output(path)  # a frame is listed in the manifest only after this
 
     def _append(self, line: bytes) -> None:
         fd = self._manifest_fd

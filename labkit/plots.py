@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
+from labkit.atomic import atomic_path
 from labkit.errors import ConfigError
 from labkit.metrics import align_umeyama
 
@@ -100,7 +101,8 @@ def _finish(plotter, path: str | Path, interactive: bool | None) -> Path:
     """Write the PNG; then show the interactive view (:func:`interactive_3d`) or close."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    plotter.screenshot(str(p))
+    with atomic_path(p) as tmp:
+        plotter.screenshot(str(tmp))
     if interactive:
         show_interactive(plotter)
     else:
@@ -121,7 +123,8 @@ def save(fig, path: str | Path | None, dpi: int = 120):
     if path is not None:
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(p, dpi=dpi, bbox_inches="tight")
+        with atomic_path(p) as tmp:
+            fig.savefig(tmp, dpi=dpi, bbox_inches="tight")
     return fig
 
 

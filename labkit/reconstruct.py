@@ -34,6 +34,11 @@ from labkit.sequences import open_sequence
 
 __all__ = ["SEQUENCE_KEYS", "load_settings", "write_outputs", "run"]
 
+#: the files a reconstruct run writes (besides run.json and metrics.json)
+OUTPUTS = (
+    "trajectory.txt", "trajectory_odometry.txt", "mesh.ply", "cloud.ply", "trajectory.png"
+)
+
 #: keys of reconstruct.toml that describe how the sequence is read (the rest are params)
 SEQUENCE_KEYS = {"stride": 1, "max_frames": 0}
 
@@ -149,7 +154,8 @@ def run(
         **seq_cfg,
         **dataclasses.asdict(params),
     }
-    with RunFolder(out, "reconstruct", config, overrides, None, overwrite=overwrite):
+    names = (*OUTPUTS, *(("live.png",) if live else ()))
+    with RunFolder(out, "reconstruct", config, overrides, None, overwrite=overwrite, outputs=names):
         seq = open_sequence(
             source,
             format=format,

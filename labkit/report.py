@@ -17,6 +17,8 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from labkit.atomic import atomic_write_text
+
 __all__ = ["write_report", "notebook_html", "INDEX"]
 
 #: the report's file name inside the reports folder
@@ -49,7 +51,7 @@ def notebook_html(executed: Path, out: Path) -> Path | None:
     except Exception:  # noqa: BLE001 - a broken notebook is reported, not fatal
         return None
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.write_text(body, encoding="utf-8")
+    atomic_write_text(out, body)
     return out
 
 
@@ -188,7 +190,5 @@ def write_report(
     page += [_section(r, reports) for r in results]
     page.append("</body></html>")
     index = reports / INDEX
-    tmp = index.with_suffix(".html.tmp")
-    tmp.write_text("\n".join(page) + "\n", encoding="utf-8")
-    tmp.replace(index)
+    atomic_write_text(index, "\n".join(page) + "\n")
     return index

@@ -33,6 +33,7 @@ import os
 import time
 from pathlib import Path
 
+from labkit.atomic import atomic_write_text
 from labkit.errors import ConfigError
 from labkit.experiment import REPO_ROOT
 
@@ -347,8 +348,9 @@ def _reproduce(
     results = _execute_all(paths, reports, quick=quick, seed=seed, jobs=jobs, seeds=seeds)
     wall = time.perf_counter() - t0
     print(f"all notebooks: {wall:.1f} s ({jobs} at a time)", flush=True)
-    (reports / "summary.json").write_text(
-        json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n"
+    atomic_write_text(
+        reports / "summary.json",
+        json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n",
     )
     from labkit.report import write_report
 

@@ -29,6 +29,7 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from labkit.atomic import atomic_path
 from labkit.errors import ConfigError
 
 try:
@@ -143,13 +144,15 @@ def write_table(table, out_dir: Path | str, name: str = "results") -> list[Path]
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     paths = [out_dir / f"{name}.csv"]
-    table.to_csv(paths[0], index=False)
+    with atomic_path(paths[0]) as tmp:
+        table.to_csv(tmp, index=False)
     try:
         import pyarrow  # noqa: F401
     except ImportError:
         return paths
     paths.append(out_dir / f"{name}.parquet")
-    table.to_parquet(paths[1], index=False)
+    with atomic_path(paths[1]) as tmp:
+        table.to_parquet(tmp, index=False)
     return paths
 
 

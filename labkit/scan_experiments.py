@@ -18,6 +18,7 @@ from typing import Any
 import numpy as np
 
 from labkit import io, metrics, plots, results, scans
+from labkit.atomic import atomic_write_text
 from labkit.camera import Frame, realsense_preset
 from labkit.devices import open_camera, open_rover, open_servo
 from labkit.devices.sim import SimRig
@@ -628,7 +629,7 @@ def finish_run(
         raise ConfigError(f"finish_run: {experiment!r} is not a scan experiment")
     if figures:  # False: the numbers only (a sweep's cell)
         _write_outputs(result, out_dir, name, view)
-    (out_dir / "scan_log.json").write_text(json.dumps(result.log, indent=1))
+    atomic_write_text(out_dir / "scan_log.json", json.dumps(result.log, indent=1))
     measured = {k: v for k, v in m.items() if k not in ("step_deg",)}
     results.write_table(metrics_table(measured, label), out_dir)
     return m

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 from labkit import sweep
+from labkit.atomic import atomic_path
 from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import load_config
 from labkit.parallel import resolve_workers
@@ -376,12 +377,15 @@ class StudiesResult:
         paths = []
         for name in self.studies:
             paths.append(out / f"{name}_over_seeds.csv")
-            self.summary(name).to_csv(paths[-1], index=False)
+            with atomic_path(paths[-1]) as tmp:
+                self.summary(name).to_csv(tmp, index=False)
         if len(self.seeds) > 1:
             paths.append(out / "headline_over_seeds.csv")
-            self.headline().to_csv(paths[-1], index=False)
+            with atomic_path(paths[-1]) as tmp:
+                self.headline().to_csv(tmp, index=False)
             paths.append(out / "targets_over_seeds.csv")
-            self.targets().to_csv(paths[-1])
+            with atomic_path(paths[-1]) as tmp:
+                self.targets().to_csv(tmp)
         return paths
 
 

@@ -8,6 +8,7 @@ import os
 import pytest
 
 from labkit import cli, experiment
+from labkit.atomic import atomic_write_bytes, atomic_write_text
 from labkit.errors import ConfigError
 
 DEMO_TOML = """
@@ -44,9 +45,10 @@ def demo(tmp_path, monkeypatch):
         calls.append(config)
         if config["name"] == "boom":
             raise RuntimeError("the servo cable came loose")
-        (out_dir / "cloud.ply").write_bytes(b"ply\n" + bytes(range(256)))
+        # as labkit's experiments write: through labkit.atomic, which the run folder journals
+        atomic_write_bytes(out_dir / "cloud.ply", b"ply\n" + bytes(range(256)))
         if config["extra"]:
-            (out_dir / "extra.txt").write_text("only the first run writes me\n")
+            atomic_write_text(out_dir / "extra.txt", "only the first run writes me\n")
         return {"points": 256}
 
     monkeypatch.setattr(experiment, "resolve", lambda name: run)
@@ -267,19 +269,63 @@ def test_metrics_json_is_replaced_atomically(tmp_path, monkeypatch):
     assert sorted(os.listdir(tmp_path)) == ["metrics.json"]  # no temporary file left
 
 
-def test_overwrite_of_a_killed_run_removes_what_it_wrote(demo, tmp_path, monkeypatch):
-    """A run killed mid-way leaves run.json at "running" without outputs; --overwrite then
-    removes every file that was not there before that run (a truncated PNG, say)."""
+def test_overwrite_of_a_killed_run_removes_what_it_wrote_and_nothing_else(demo, tmp_path):
+    """A run killed mid-way leaves run.json at "running" and its journal of outputs;
+    --overwrite removes exactly the files it wrote and the temporary file it left under its
+    pid, never a file that someone else put there (before, during or after the run)."""
+    import os
+
+    from labkit import atomic
+
     out = tmp_path / "run"
     out.mkdir()
     (out / "notes.txt").write_text("there before the run\n")
     folder = experiment.RunFolder(out, "demo", {}, overwrite=False).prepare()
-    (out / "half.png").write_bytes(b"\x89PNG trunc")  # then kill -9: finish() never ran
+    atomic.atomic_write_text(out / "done.csv", "a,b\n1,2\n")  # a whole output, journaled
+    (out / f".half.{os.getpid()}.tmp.png").write_bytes(b"\x89PNG trunc")  # killed mid-write
+    (out / "MY_NOTES.txt").write_text("the user's, written while the run went\n")
+    (out / "mysub").mkdir()
+    (out / "mysub" / "keep.txt").write_text("the user's too\n")
+    atomic.set_journal(None)  # kill -9: finish() never ran
     assert folder.record["status"] == "running"
+    record = json.loads((out / "run.json").read_text())
+    assert record["pid"] == os.getpid() and record["host"]
     with pytest.raises(ConfigError, match="--overwrite"):
         experiment.run_experiment("demo", out)
     experiment.run_experiment("demo", out, overwrite=True)
-    assert not (out / "half.png").exists() and (out / "notes.txt").is_file()
+    assert not (out / "done.csv").exists() and not list(out.glob(".half.*"))
+    for kept in ("notes.txt", "MY_NOTES.txt", "mysub/keep.txt"):
+        assert (out / kept).is_file(), kept
+    record = json.loads((out / "run.json").read_text())
+    assert {o["path"] for o in record["outputs"]} == {"cloud.ply", "metrics.json", *TABLES}
+    assert not (out / ".labkit-journal").exists()
+
+
+def test_a_file_written_beside_a_running_run_is_not_claimed(demo, tmp_path, monkeypatch):
+    out = tmp_path / "run"
+    real = experiment.resolve("demo")
+
+    def run_and_a_user_file(config, out_dir):
+        (out_dir / "user.txt").write_text("mine\n")  # another process's file, during the run
+        return real(config, out_dir)
+
+    monkeypatch.setattr(experiment, "resolve", lambda name: run_and_a_user_file)
+    experiment.run_experiment("demo", out)
+    record = json.loads((out / "run.json").read_text())
+    assert "user.txt" not in {o["path"] for o in record["outputs"]}
+    assert record["foreign"] == ["user.txt"]
+    experiment.run_experiment("demo", out, overwrite=True)
+    assert (out / "user.txt").is_file()
+
+
+def test_a_folder_with_only_a_failed_runs_record_is_reused_with_a_note(demo, tmp_path):
+    out = tmp_path / "run"
+    with pytest.raises(RuntimeError, match="servo cable"):
+        experiment.run_experiment("demo", out, overrides={"name": "boom"})
+    assert json.loads((out / "run.json").read_text())["status"] == "failed"
+    experiment.run_experiment("demo", out)  # the fix: the same command, no --overwrite
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "ok" and record["replaced_failed_run"]
 
 
 def test_papermill_quick_false_string_becomes_a_real_false(tmp_path):

@@ -79,6 +79,7 @@ from typing import Any
 import numpy as np
 
 from labkit import datasets, results, sequences
+from labkit.atomic import atomic_path
 from labkit.depth import align as al
 from labkit.depth import metrics as mt
 from labkit.errors import ConfigError, DatasetNotFoundError, LabkitWarning
@@ -775,8 +776,10 @@ def run(
     wins = win_table(per_image, rendered)
     headline = _headline(config, models)
     results.write_table(per_image, out_dir, "per_image")
-    summary.to_csv(out_dir / "summary.csv", index=False)
-    wins.to_csv(out_dir / "wins.csv", index=False)
+    with atomic_path(out_dir / "summary.csv") as tmp:
+        summary.to_csv(tmp, index=False)
+    with atomic_path(out_dir / "wins.csv") as tmp:
+        wins.to_csv(tmp, index=False)
     figures = _figures(summary, panels, config, out_dir, headline)
     metrics = flat_metrics(summary, wins, headline)
     n_images = per_image.groupby(["dataset", "image"]).ngroups

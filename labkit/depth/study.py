@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from labkit import datasets, results
+from labkit.atomic import atomic_path
 from labkit.camera import backproject, pixel_rays, realsense_preset
 from labkit.depth import align as al
 from labkit.depth import metrics as mt
@@ -919,7 +920,8 @@ def write_tables(res: StudyResult) -> list[Path]:
         ("tum", res.tum),
     ):
         if df is not None and len(df):
-            df.to_csv(out / f"{name}.csv", index=False)
+            with atomic_path(out / f"{name}.csv") as tmp:
+                df.to_csv(tmp, index=False)
             paths.append(out / f"{name}.csv")
     return paths
 

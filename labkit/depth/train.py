@@ -46,6 +46,7 @@ from typing import Any
 
 import numpy as np
 
+from labkit.atomic import atomic_path, atomic_write_text
 from labkit.camera import realsense_preset
 from labkit.depth.align import align_lsq_depth, align_lsq_disparity
 from labkit.depth.metrics import depth_metrics
@@ -246,7 +247,8 @@ def render_dataset(
     }
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
-        np.savez(path, **data)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **data)
     return data
 
 
@@ -819,11 +821,12 @@ def train_member(
     model_dir = Path(model_dir)
     model_dir.mkdir(parents=True, exist_ok=True)
     wpath = model_dir / f"{name}.pt"
-    torch.save({"config": opts.spec, "state_dict": net.state_dict()}, wpath)
+    with atomic_path(wpath) as tmp:
+        torch.save({"config": opts.spec, "state_dict": net.state_dict()}, tmp)
     run = {"n_frames": len(train_data["rgb"]), "curve": curve, "heldout": heldout,
            "by_kind": by_kind, "train_time": train_time, "render_time": t_render}
     card = _model_card(opts, config, model, wpath, run)
-    (model_dir / f"{name}.json").write_text(json.dumps(card, indent=1) + "\n")
+    atomic_write_text(model_dir / f"{name}.json", json.dumps(card, indent=1) + "\n")
     if verbose:
         print(
             f"{name}: {card['n_params']} params, {card['weights_size_mb']} MB, "

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from labkit.atomic import atomic_write_bytes
 from labkit.camera import invert
 
 __all__ = ["LiveView", "in_notebook", "project_points", "shade"]
@@ -230,9 +231,7 @@ class LiveView:
         data = png.tobytes()
         if self.path is not None:
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, self.path)
+            atomic_write_bytes(self.path, data)
         if self._widget is not None:
             self._widget.value = data
         self.updates += 1
