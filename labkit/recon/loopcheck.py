@@ -121,8 +121,8 @@ def check_loop_closure(
     reason = ""
     if not kept:
         reason = (
-            f"the loop closure raised the keyframes' residual from {1000 * r_odo:.2f} to "
-            f"{1000 * r_opt:.2f} mm over keyframes {lo}-{hi} ({len(pairs)} overlapping pairs): "
+            f"the loop closure raised the keyframes' residual from {1000 * r_odo:.3f} to "
+            f"{1000 * r_opt:.3f} mm over keyframes {lo}-{hi} ({len(pairs)} overlapping pairs): "
             "undone, the odometry's trajectory kept"
         )
         log.warning(reason)
