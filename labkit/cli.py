@@ -138,6 +138,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
         workers=args.workers,
         out_dir=out,
         overrides=_overrides(args.set),
+        wait_workers_s=args.wait_workers,
     )
     counts = ", ".join(f"{result.count(s)} {s}" for s in ("ok", "skipped", "failed"))
     print(f"{len(result.outcomes)} cells: {counts}")
@@ -231,6 +232,13 @@ def _add_sweep_parser(sub) -> None:
         metavar="ADDRESS",
         help="a running Dask scheduler, e.g. tcp://host:8786 (its workers must see --out at "
         "the same path)",
+    )
+    w.add_argument(
+        "--wait-workers",
+        type=float,
+        default=30.0,
+        metavar="S",
+        help="with --scheduler: seconds to wait for its first worker before failing (30)",
     )
     w.add_argument(
         "--set",

@@ -180,8 +180,9 @@ def read_depth(
     raw_median = float(np.median(raw[valid])) if np.any(valid) else 0.0
     if depth_scale is None:
         raise ConfigError(
-            f"{p}: depth_scale is required (units per metre): pass depth_scale=1000 for "
-            f"RealSense/Redwood or depth_scale=5000 for TUM/ICL-NUIM. Here: "
+            f"{p}: depth_scale is required (units per metre): give --depth-scale 1000 "
+            f"(depth_scale=1000 in Python) for RealSense/Redwood or --depth-scale 5000 "
+            f"(depth_scale=5000) for TUM/ICL-NUIM. Here: "
             f"{_convention_hint(raw_median)}"
         )
     if not (depth_scale > 0 and np.isfinite(depth_scale)):

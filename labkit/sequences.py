@@ -635,12 +635,13 @@ def _detect(p: Path) -> tuple[str, str]:
     if not ev:
         raise DataFormatError(
             f"{p}: no known RGB-D layout. Each format needs - {needs}. "
-            "Fix: point at such a folder, or pass format= one of " + ", ".join(FORMATS)
+            "Fix: point at such a folder, or give --format (format= in Python), one of "
+            + ", ".join(FORMATS)
         )
     found = "; ".join(f"{k} ({v})" for k, v in ev.items())
     raise DataFormatError(
-        f"{p}: ambiguous layout, it looks like {found}. Fix: pass format= one of "
-        f"{', '.join(ev)}. Each format needs - {needs}"
+        f"{p}: ambiguous layout, it looks like {found}. Fix: give --format (format= in "
+        f"Python), one of {', '.join(ev)}. Each format needs - {needs}"
     )
 
 
@@ -959,7 +960,7 @@ def _redwood_intrinsics(folder: Path, notes: list[str]) -> Callable[[int, int], 
         if len(cams) > 1:
             raise DataFormatError(
                 f"{folder}: several camera JSON files ({', '.join(c.name for c in cams)}). "
-                "Fix: pass intrinsics= the right one"
+                "Fix: give --intrinsics FILE (intrinsics= in Python) with the right one"
             )
         warnings.warn(
             f"{folder}: no camera*.json; using the PrimeSense default (fx=fy=525, cx=319.5, "

@@ -275,7 +275,18 @@ def parse_grid(items: Iterable[str]) -> dict[str, list]:
             )
         if key in grid:
             raise ConfigError(f"--grid {key}=... is given twice; give all its values in one")
-        grid[key] = [parse_value(v) for v in values]
+        parsed = [parse_value(v) for v in values]
+        seen: dict[str, str] = {}
+        for raw, value in zip(values, parsed, strict=True):
+            label = json.dumps(value, sort_keys=True, default=str)
+            if label in seen:
+                raise ConfigError(
+                    f"--grid {item!r}: the value {raw.strip()!r} is given twice (as "
+                    f"{seen[label]!r} before); two cells of one point would share a folder. "
+                    "Give each value once"
+                )
+            seen[label] = raw.strip()
+        grid[key] = parsed
     return grid
 
 
@@ -512,9 +523,12 @@ def _previous(cell: Cell) -> tuple[CellOutcome | None, bool]:
 
 
 @contextlib.contextmanager
-def _client(scheduler: Any, workers: int | None, n_cells: int) -> Iterator[Any]:
-    """A Dask client: the one given, one connected to ``scheduler`` (an address), or one of
-    a :class:`distributed.LocalCluster` of single-threaded worker processes."""
+def _client(
+    scheduler: Any, workers: int | None, n_cells: int, wait_workers_s: float = 30.0
+) -> Iterator[Any]:
+    """A Dask client: the one given, one connected to ``scheduler`` (an address; at least one
+    worker must join within ``wait_workers_s``), or one of a
+    :class:`distributed.LocalCluster` of single-threaded worker processes."""
     if hasattr(scheduler, "submit"):  # a distributed.Client of the caller's
         yield scheduler
         return
@@ -534,6 +548,14 @@ def _client(scheduler: Any, workers: int | None, n_cells: int) -> Iterator[Any]:
                 f"(dask scheduler) and its workers (dask worker {scheduler} --nthreads 1)"
             ) from exc
         with client:
+            try:
+                client.wait_for_workers(1, timeout=wait_workers_s)
+            except (TimeoutError, OSError) as exc:
+                raise ConfigError(
+                    f"--scheduler {scheduler}: no workers joined in {wait_workers_s:g} s, so no "
+                    f"cell could run; start one (dask worker {scheduler} --nthreads 1), or "
+                    "--wait-workers S to wait longer on purpose"
+                ) from exc
             yield client
         return
     n = resolve_workers(workers, n_cells)
@@ -621,6 +643,7 @@ def _execute(
     scheduler: Any,
     workers: int | None,
     bar: bool | None,
+    wait_workers_s: float = 30.0,
 ) -> str:
     """Run the cells of ``todo`` (``(cell, overwrite)``); returns where they ran."""
     if scheduler not in (None, SERIAL) and workers is not None:
@@ -638,7 +661,7 @@ def _execute(
         )
     if not todo:
         return "nothing to run"
-    with _client(scheduler, workers, len(todo)) as client:
+    with _client(scheduler, workers, len(todo), wait_workers_s) as client:
         where = str(getattr(client.scheduler, "address", scheduler))
         _run_dask(client, todo, report, bar)
     return where if scheduler is not None else f"LocalCluster ({where})"
@@ -779,6 +802,7 @@ def run_sweep(
     progress: bool | None = None,
     overrides: Mapping[str, Any] | None = None,
     on_cell: Callable[[CellOutcome], None] | None = None,
+    wait_workers_s: float = 30.0,
 ) -> SweepResult:
     """Run ``experiment`` on every (grid point, seed) cell and tabulate the metrics.
 
@@ -810,6 +834,8 @@ def run_sweep(
         Fixed ``--set`` values of every cell (type- and range-checked like ``--set``).
     on_cell
         Called with each cell's :class:`CellOutcome` as it is known (skipped cells first).
+    wait_workers_s
+        With ``scheduler``: how long to wait for its first worker before failing.
 
     Returns
     -------
@@ -837,10 +863,13 @@ def run_sweep(
         else:
             todo.append((cell, used))
     started = _utc_now()
-    where = _execute(todo, report, scheduler=scheduler, workers=workers, bar=progress)
+    where = _execute(
+        todo, report, scheduler=scheduler, workers=workers, bar=progress,
+        wait_workers_s=wait_workers_s,
+    )
     ordered = [outcomes[c.name] for c in cells]
-    table = cells_table(ordered, list(grid))
-    summary = summarise(table, list(grid))
+    table = _stable_order(cells_table(ordered, list(grid)))
+    summary = _stable_order(summarise(table, list(grid)))
     paths = _write_outputs(out, table, summary)
     manifest = _manifest(
         experiment,
@@ -857,6 +886,19 @@ def run_sweep(
     text = json.dumps(manifest, indent=2, default=str) + "\n"
     paths.append(atomic_write_text(out / "sweep.json", text))
     return SweepResult(experiment, out, ordered, table, summary, paths)
+
+
+def _stable_order(table):
+    """Rows in an order that depends only on the sweep's plan: grid points as planned, then
+    seed and metric name (a reused cell's metrics come back in another order than a fresh
+    cell's, which changed the bytes of summary.csv)."""
+    if table.empty or "point" not in table:
+        return table
+    rank = {p: i for i, p in enumerate(dict.fromkeys(table["point"]))}
+    keys = table.assign(_rank=table["point"].map(rank))
+    by = ["_rank", *(c for c in ("seed", "metric") if c in table)]
+    keys = keys.sort_values(by, kind="mergesort", na_position="first")
+    return table.loc[keys.index].reset_index(drop=True)
 
 
 def _write_outputs(out: Path, table, summary) -> list[Path]:

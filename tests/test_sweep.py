@@ -350,6 +350,8 @@ def test_a_failing_cell_is_recorded_and_the_others_go_on(tmp_path, capsys):
         (["--grid", "views"], "expected key=v1,v2"),
         (["--seeds", "3-1"], "runs backwards"),
         (["--scheduler", "localhost"], "give a Dask address like tcp://host:8786"),
+        (["--grid", "views=4,4"], "the value '4' is given twice"),
+        (["--grid", "views=5, 4,5"], "given twice"),
     ],
 )
 def test_a_bad_grid_is_refused_before_any_work(args, message, tmp_path, capsys):
@@ -423,3 +425,41 @@ def test_a_cells_log_goes_to_its_folder_not_to_the_console(tmp_path, caplog):
     )
     log.warning("after the cell")
     assert "after the cell" in caplog.text  # propagation restored
+
+
+def test_summary_csv_has_the_same_bytes_fresh_fully_reused_and_half_reused(tmp_path):
+    """Times aside (they are measurements), the tables of the same sweep have the same bytes
+    whichever of its cells were reused."""
+    import shutil
+
+    def timeless_bytes(folder: Path) -> bytes:
+        table = pd.read_csv(folder / "summary.csv")
+        return table[~table["metric"].str.startswith("time_")].to_csv(index=False).encode()
+
+    fresh = _sweep(tmp_path / "a")
+    first = (fresh.out_dir / "summary.csv").read_bytes()
+    reused = _sweep(tmp_path / "a")  # every cell skipped
+    assert reused.count("skipped") == 4
+    half = tmp_path / "b"
+    shutil.copytree(tmp_path / "a", half)
+    for cell in CELLS[1::2]:
+        shutil.rmtree(half / "cells" / cell)
+    again = _sweep(half)
+    assert again.count("skipped") == 2 and again.count("ok") == 2
+    assert (tmp_path / "a" / "summary.csv").read_bytes() == first
+    assert timeless_bytes(tmp_path / "a") == timeless_bytes(half)
+    order = pd.read_csv(half / "summary.csv")[["point", "metric"]]
+    assert list(order["point"]) == sorted(order["point"], key=["views=4", "views=5"].index)
+    for _, rows in order.groupby("point", sort=False):
+        assert list(rows["metric"]) == sorted(rows["metric"])
+
+
+def test_a_scheduler_without_workers_is_reported_not_waited_on(tmp_path):
+    from distributed import LocalCluster
+
+    with LocalCluster(n_workers=0, processes=False, dashboard_address=None) as cluster:
+        message = r"no workers joined in 2 s.*dask worker .* --nthreads 1.*--wait-workers"
+        with pytest.raises(ConfigError, match=message):
+            _sweep(tmp_path / "out", scheduler=cluster.scheduler_address, wait_workers_s=2.0)
+    cells = tmp_path / "out" / "cells"
+    assert not cells.exists() or not any(cells.rglob("metrics.json"))

@@ -763,13 +763,25 @@ def run(
     models = _check_models(config, ens)
     rows, panels, notes = [], [], [f"{s}: in no data root, skipped" for s in skipped]
     clock = {"predict_s": 0.0}
+    evaluated = []
     for src in srcs:
         if progress:
             progress(f"depth-eval: {src.name} ({src.path})")
         r, p, n = _evaluate_source(src, ens, models, config, clock)
         rows, panels, notes = rows + r, panels + p, notes + n
+        if r:
+            evaluated.append(src)
+            continue
+        why = f"no image with at least min_valid_px={config['min_valid_px']} valid depths"
+        skipped.append(f"{src.name} ({why})")
+        notes.append(f"{src.name}: {why}, skipped")
+        warnings.warn(f"depth-eval: source {src.name} ({src.path}): {why}; skipped",
+                      LabkitWarning, stacklevel=2)
     if not rows:
-        raise DatasetNotFoundError(f"depth-eval: no image with enough valid depth ({notes})")
+        raise DatasetNotFoundError(
+            f"depth-eval: no source left with an image of enough valid depth ({'; '.join(notes)})"
+        )
+    srcs = evaluated
     per_image = results.tidy(rows, KEYS)
     rendered = {s.name: s.rendered for s in srcs}
     summary = summarise(per_image, rendered, _kinds(models, ens))

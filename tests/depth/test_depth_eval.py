@@ -14,7 +14,7 @@ import pytest
 from labkit.camera import Frame, Intrinsics
 from labkit.depth import evaluation as ev
 from labkit.depth import metrics as mt
-from labkit.errors import ConfigError
+from labkit.errors import ConfigError, DatasetNotFoundError, LabkitWarning
 from labkit.experiment import run_experiment
 from labkit.sequences import write_sequence
 from tests.conftest import require_dataset
@@ -299,3 +299,26 @@ def test_quick_run_reports_the_issue_17_targets_honestly(quick_run):
     assert gain == pytest.approx(
         metrics["abs_rel_ramp_lsq_disparity"] - metrics["abs_rel_ensemble_lsq_disparity"]
     )
+
+
+def test_a_source_without_a_usable_image_is_listed_as_skipped_with_why(tmp_path):
+    good = _synthetic_sequence(tmp_path / "wallscan")
+    bad = _synthetic_sequence(tmp_path / "emptyscan")
+    for png in bad.glob("frame-*.depth.png"):  # every depth pixel invalid
+        import cv2
+
+        raw = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+        cv2.imwrite(str(png), np.zeros_like(raw))
+    cfg = ev.load_config(
+        quick=False, sources=[str(good), str(bad)], models=["ensemble"], grid_images=0,
+        min_valid_px=100,
+    )
+    with pytest.warns(LabkitWarning, match="emptyscan.*no image with at least"):
+        res = ev.run(cfg, tmp_path / "out")
+    assert res.metrics["n_sources"] == 1 and res.metrics["sources"] == "wallscan"
+    assert res.metrics["sources_skipped"].startswith("emptyscan (no image")
+    cfg = ev.load_config(
+        quick=False, sources=[str(bad)], models=["ensemble"], grid_images=0, min_valid_px=100
+    )
+    with pytest.warns(LabkitWarning), pytest.raises(DatasetNotFoundError, match="no source left"):
+        ev.run(cfg, tmp_path / "out2")
