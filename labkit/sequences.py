@@ -292,6 +292,12 @@ class Sequence:
                 invalid_values=self._layout.invalid_values,
             )
         except FileNotFoundError as exc:
+            if item.depth_file.is_dir():
+                raise DataFormatError(
+                    f"{item.depth_file}: the depth image of frame {item.name} of {self.path} "
+                    "is a folder (or a link to one), not an image. Fix: replace it with the "
+                    "frame's 16-bit depth PNG"
+                ) from exc
             raise DatasetNotFoundError(
                 f"{item.depth_file}: depth image of frame {item.name} of {self.path} is gone "
                 "(it was there when the sequence was opened). Fix: restore it, or reopen"
@@ -682,11 +688,23 @@ def _rows(path: Path) -> Iterator[tuple[int, list[str]]]:
             yield lineno, s.replace(",", " ").split()
 
 
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def _floats(path: Path, lineno: int, fields: list[str], what: str) -> list[float]:
     try:
         vals = [float(v) for v in fields]
-    except ValueError as exc:
-        raise DataFormatError(f"{path}:{lineno}: cannot parse {what} ({exc})") from exc
+    except ValueError as exc:  # the line itself is not quoted: the file may be anything
+        bad = sum(1 for v in fields if not _is_number(v))
+        raise DataFormatError(
+            f"{path}:{lineno}: cannot parse {what}: {bad} of its {len(fields)} fields are not "
+            "numbers. Fix: point at a file of this layout (is it the right file?)"
+        ) from exc
     if not all(math.isfinite(v) for v in vals):
         raise DataFormatError(
             f"{path}:{lineno}: {what} has NaN/inf. Fix: correct that line or drop that frame"
@@ -732,7 +750,9 @@ def _tum_list(path: Path) -> list[tuple[float, Path, int]]:
     out = []
     for lineno, f in _rows(path):
         if len(f) < 2:
-            raise DataFormatError(f"{path}:{lineno}: expected 'timestamp path', got {f}")
+            raise DataFormatError(
+                f"{path}:{lineno}: expected 'timestamp path', got {len(f)} field(s)"
+            )
         t = _floats(path, lineno, f[:1], "the timestamp")[0]
         out.append((t, path.parent / f[1], lineno))
     return out

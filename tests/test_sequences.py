@@ -457,3 +457,28 @@ def test_the_shared_7scenes_frames_are_unregistered_at_any_length():
     for n in (5, 100, None):
         seq = S.open_sequence(folder, max_frames=n)
         assert not seq.color_registered
+
+
+def test_a_pose_file_of_another_kind_is_named_not_quoted(tmp_path):
+    folder = S.write_sequence(tmp_path / "scan", _frames(2), "frames")
+    secret = tmp_path / "passwd"
+    secret.write_text("root:x:0:0:root:/root:/bin/bash\nsecret-token-123 a b c\n")
+    pose = folder / "frame-000001.pose.txt"
+    pose.unlink()
+    pose.symlink_to(secret)
+    with pytest.raises(DataFormatError) as info:
+        S.open_sequence(folder)
+    message = str(info.value)
+    assert "frame-000001.pose.txt" in message and "not numbers" in message
+    assert "root" not in message.replace(str(tmp_path), "") and "secret" not in message
+
+
+def test_a_depth_image_that_is_a_folder_is_named_as_one(tmp_path):
+    folder = S.write_sequence(tmp_path / "scan", _frames(2), "frames")
+    seq = S.open_sequence(folder)
+    depth = folder / "frame-000001.depth.png"
+    depth.unlink()
+    (tmp_path / "somewhere").mkdir()
+    depth.symlink_to(tmp_path / "somewhere")
+    with pytest.raises(DataFormatError, match="is a folder"):
+        seq[1]
