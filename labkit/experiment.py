@@ -505,8 +505,9 @@ def _pid_alive(pid: Any) -> bool:
     return True
 
 
-def _owner_note(previous: dict[str, Any]) -> str:
-    """How the previous run ended, for a refusal: finished, failed, still going, or died."""
+def _owner_note(previous: dict[str, Any], out: Path | None = None) -> str:
+    """How the previous run ended, for a refusal: finished, failed, still going, or died
+    (then after which file: the last entry of its journal, and when)."""
     status = previous.get("status")
     if status != "running":
         return f" (status {status})" if status else ""
@@ -514,9 +515,17 @@ def _owner_note(previous: dict[str, Any]) -> str:
     if host == socket.gethostname() and _pid_alive(pid):
         return f", still running as pid {pid} on {host}"
     if host == socket.gethostname():
+        stage = ""
+        journal = None if out is None else out / RunFolder.JOURNAL
+        entries = _journal_entries(journal) if journal is not None else []
+        if entries:
+            when = _dt.datetime.fromtimestamp(
+                journal.stat().st_mtime, _dt.UTC
+            ).isoformat(timespec="seconds")
+            stage = f" after writing {entries[-1]} ({len(entries)} files) at {when}"
         return (
-            f"; the run of {previous.get('started')} died (pid {pid} is gone): --overwrite "
-            "replaces it, --resume continues it"
+            f"; the run of {previous.get('started')} died{stage} (pid {pid} is gone): "
+            "--overwrite replaces it, --resume continues it"
         )
     return f", started {previous.get('started')} by pid {pid} on {host or 'an unknown host'}"
 
@@ -617,6 +626,10 @@ class RunFolder:
     def prepare(self) -> RunFolder:
         """Check and claim the folder (see the class); call before any work."""
         out = check_out_dir(self.out)
+        if self.out.is_symlink():  # allowed: resolved once, and said so
+            self.record["out_resolved"] = str(self.out.resolve())
+            log.warning("--out %s is a link to %s: the run writes there", self.out,
+                        self.out.resolve())
         for name in (self.RUN_JSON, "metrics.json", *self.outputs):
             check_not_link(out / name)  # refused before any work, naming the link
         if self.resume:
@@ -629,7 +642,8 @@ class RunFolder:
             self._remove_previous_outputs()
         elif used and not self.overwrite:
             raise ConfigError(
-                f"--out {out}: already holds a run ({', '.join(used)}){_owner_note(previous)}; "
+                f"--out {out}: already holds a run ({', '.join(used)})"
+                f"{_owner_note(previous, out)}; "
                 "give another folder or --overwrite to replace that run (its listed outputs "
                 "are deleted first)"
             )

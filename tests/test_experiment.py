@@ -282,7 +282,12 @@ def test_overwrite_of_a_killed_run_removes_what_it_wrote_and_nothing_else(demo, 
     (out / "notes.txt").write_text("there before the run\n")
     folder = experiment.RunFolder(out, "demo", {}, overwrite=False).prepare()
     atomic.atomic_write_text(out / "done.csv", "a,b\n1,2\n")  # a whole output, journaled
-    (out / f".half.{os.getpid()}.tmp.png").write_bytes(b"\x89PNG trunc")  # killed mid-write
+    import subprocess
+    import sys
+
+    gone = subprocess.Popen([sys.executable, "-c", "pass"])
+    gone.wait()  # a pid that has exited: the run's, once it "died"
+    (out / f".half.{gone.pid}.tmp.png").write_bytes(b"\x89PNG trunc")  # killed mid-write
     (out / "MY_NOTES.txt").write_text("the user's, written while the run went\n")
     (out / "mysub").mkdir()
     (out / "mysub" / "keep.txt").write_text("the user's too\n")
@@ -290,7 +295,11 @@ def test_overwrite_of_a_killed_run_removes_what_it_wrote_and_nothing_else(demo, 
     assert folder.record["status"] == "running"
     record = json.loads((out / "run.json").read_text())
     assert record["pid"] == os.getpid() and record["host"]
-    with pytest.raises(ConfigError, match="--overwrite"):
+    with pytest.raises(ConfigError, match=f"still running as pid {os.getpid()}"):
+        experiment.run_experiment("demo", out)
+    record["pid"] = gone.pid
+    (out / "run.json").write_text(json.dumps(record))
+    with pytest.raises(ConfigError, match=r"died after writing done\.csv \(1 files\).*--resume"):
         experiment.run_experiment("demo", out)
     experiment.run_experiment("demo", out, overwrite=True)
     assert not (out / "done.csv").exists() and not list(out.glob(".half.*"))
