@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import pytest
 
@@ -11,30 +9,15 @@ o3d = pytest.importorskip("open3d")
 
 from labkit import reconstruction as R  # noqa: E402
 from labkit import sim  # noqa: E402
-from labkit.camera import Intrinsics  # noqa: E402
 from labkit.fusion import TsdfVolume  # noqa: E402
 from labkit.metrics import trajectory_errors  # noqa: E402
 from labkit.recon.dense import DenseTracker, prime_raycast, raycast_offset_voxels  # noqa: E402
+from tests.test_reconstruction import _arc, _twin_frames  # noqa: E402
 
 
 def _frames(poses, width=320, height=240):
-    from labkit.sim.sensor import DepthSensorConfig
-
-    scene = sim.room(seed=0)
-    intr = Intrinsics(640, 480, 390.431, 390.431, 319.5, 239.5).scaled(width, height)
-    cfg = DepthSensorConfig(intrinsics=intr)
-    return [
-        sim.render_frame(scene, T, i, depth_config=cfg).to_frame() for i, T in enumerate(poses)
-    ]
-
-
-def _arc(n, step_deg, radius=0.15, height=1.3):
-    out = []
-    for i in range(n):
-        a = math.radians(step_deg * i)
-        eye = np.array([radius * math.cos(a), radius * math.sin(a), height])
-        out.append(sim.look_at(eye, eye + [math.cos(a), math.sin(a), -0.15]))
-    return np.array(out)
+    """The twin's room seen from ``poses`` at ``width`` x ``height`` (D435 noise model)."""
+    return _twin_frames(poses, width=width, height=height)
 
 
 @pytest.fixture(scope="module")
