@@ -630,8 +630,10 @@ class RunFolder:
             self.record["out_resolved"] = str(self.out.resolve())
             log.warning("--out %s is a link to %s: the run writes there", self.out,
                         self.out.resolve())
-        for name in (self.RUN_JSON, "metrics.json", *self.outputs):
+        for name in (self.RUN_JSON, "metrics.json", "results.csv", "targets.csv", *self.outputs):
             check_not_link(out / name)  # refused before any work, naming the link
+        for sub in sorted(p for p in out.rglob("*") if p.is_symlink() and p.is_dir()):
+            check_not_link(sub, what="a folder inside --out:")
         if self.resume:
             return self._prepare_resume()
         used = [n for n in (self.RUN_JSON, "metrics.json") if (out / n).is_file()]

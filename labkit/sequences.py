@@ -71,6 +71,7 @@ from typing import Any
 import numpy as np
 
 from labkit import io
+from labkit.atomic import atomic_write_text
 from labkit.camera import Frame, Intrinsics, left_handed_to_opencv, orthonormalize_poses
 from labkit.devices.realsense import RealSenseCamera
 from labkit.errors import ConfigError, DataFormatError, DatasetNotFoundError, LabkitWarning
@@ -1447,9 +1448,9 @@ def _write_tum(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool, s
         if rgb:
             io.write_color(folder / "rgb" / f"{i:06d}.png", f.rgb)
             rgb_lines.append(f"{float(t)!r} rgb/{i:06d}.png")
-    (folder / "depth.txt").write_text("\n".join(depth_lines) + "\n")
+    atomic_write_text(folder / "depth.txt", "\n".join(depth_lines) + "\n")
     if rgb:
-        (folder / "rgb.txt").write_text("\n".join(rgb_lines) + "\n")
+        atomic_write_text(folder / "rgb.txt", "\n".join(rgb_lines) + "\n")
     poses = np.stack([f.T_world_cam for f in frames])
     io.write_tum_trajectory(folder / "groundtruth.txt", ts, poses)
     io.save_calibration(folder / "calibration.npz", intr)
@@ -1462,7 +1463,7 @@ def _write_frames(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: bool
         if rgb:
             io.write_color(f"{stem}.color.png", f.rgb)
         rows = (" ".join(repr(float(v)) for v in row) for row in f.T_world_cam)
-        Path(f"{stem}.pose.txt").write_text("\n".join(rows) + "\n")
+        atomic_write_text(f"{stem}.pose.txt", "\n".join(rows) + "\n")
     io.write_k_matrix(folder / "intrinsics.K.txt", intr)
 
 
@@ -1474,7 +1475,7 @@ def _write_redwood(folder: Path, frames: list[Frame], intr: Intrinsics, rgb: boo
             io.write_color(folder / "color" / f"{i:05d}.png", f.rgb)
             match.append(f"depth/{i:05d}.png color/{i:05d}.png")
     if rgb:
-        (folder / "rgbd.match").write_text("\n".join(match) + "\n")
+        atomic_write_text(folder / "rgbd.match", "\n".join(match) + "\n")
     io.write_redwood_log(folder / "trajectory.log", np.stack([f.T_world_cam for f in frames]))
     io.write_open3d_intrinsics(folder / "camera_intrinsic.json", intr)
 

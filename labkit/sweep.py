@@ -479,7 +479,7 @@ def _cell_log(folder: Path) -> Iterator[None]:
         root.propagate = propagate
         if records and folder.is_dir():
             fmt = logging.Formatter("%(levelname)s %(name)s: %(message)s")
-            (folder / LOG_FILE).write_text("".join(fmt.format(r) + "\n" for r in records))
+            atomic_write_text(folder / LOG_FILE, "".join(fmt.format(r) + "\n" for r in records))
 
 
 def _cell_options(experiment: str) -> dict[str, Any]:
@@ -491,7 +491,7 @@ def _cell_options(experiment: str) -> dict[str, Any]:
 def _write_error(folder: Path, text: str) -> None:
     try:
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / ERROR_FILE).write_text(text)
+        atomic_write_text(folder / ERROR_FILE, text)
     except OSError as exc:  # the error stays in the table either way
         log.warning("could not write %s: %s", folder / ERROR_FILE, exc)
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -122,3 +123,45 @@ def test_files_under_their_final_names_are_whole_after_random_kills(tmp_path):
         stray = [p.name for p in out.iterdir() if p.name.startswith(".")]
         assert all(atomic.is_temporary(n) for n in stray), stray
     assert checked >= 8  # most kills leave some complete file to check
+
+
+def test_a_linked_folder_inside_the_run_folder_is_refused_before_any_work(tmp_path):
+    from labkit.experiment import RunFolder
+
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "frames").symlink_to(elsewhere)
+    with pytest.raises(ConfigError, match=r"a folder inside --out: .*frames is a symbolic link"):
+        RunFolder(out, "demo", {}).prepare()
+    assert not (out / "run.json").exists() and not any(elsewhere.iterdir())
+
+
+def test_the_command_line_names_its_flags_in_the_fix(tmp_path, capsys):
+    from labkit.cli import main
+
+    empty = tmp_path / "not_a_recording"
+    empty.mkdir()
+    (empty / "notes.txt").write_text("nothing here\n")
+    assert main(["reconstruct", str(empty), "--out", str(tmp_path / "out")]) == 2
+    err = capsys.readouterr().err
+    assert "--format" in err and "no known RGB-D layout" in err
+
+
+def test_reconstruct_after_a_failure_before_any_output_reuses_the_folder(tmp_path, capsys):
+    from conftest import require_dataset
+
+    from labkit.cli import main
+
+    wrong = tmp_path / "wrong_layout"
+    wrong.mkdir()
+    (wrong / "notes.txt").write_text("not a recording\n")
+    out = tmp_path / "out"
+    assert main(["reconstruct", str(wrong), "--out", str(out)]) == 2
+    assert json.loads((out / "run.json").read_text())["status"] == "failed"
+    # the fix: the right folder, the same --out, no --overwrite
+    shelf = str(require_dataset("shelf_bin"))
+    assert main(["reconstruct", shelf, "--quick", "--out", str(out)]) == 0
+    record = json.loads((out / "run.json").read_text())
+    assert record["status"] == "ok" and record["replaced_failed_run"]

@@ -22,6 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
+from labkit.atomic import atomic_path
 from labkit.depth.models import (
     Preprocess,
     TorchDepthModel,
@@ -154,7 +155,8 @@ def export_onnx(
     ):
         entry = proto.metadata_props.add()
         entry.key, entry.value = key, value
-    onnx.save(proto, str(path))
+    with atomic_path(path) as tmp:
+        onnx.save(proto, str(tmp))
     return path
 
 
