@@ -1,16 +1,16 @@
-"""Odometry + TSDF throughput and accuracy: labkit against Open3D's own pipeline.
+"""Reconstruction accuracy and throughput: labkit against Open3D on the same frames.
 
-Both sides run on the same frames, held in memory (file reading is left out), in one process:
+Four systems, on the same frames held in memory (file reading left out), one after the other
+in one process:
 
-- labkit: ``labkit.reconstruction.run_odometry`` (frame-to-model point-to-plane ICP) with
-  every frame streamed into ``labkit.fusion.TsdfVolume`` (Open3D's tensor VoxelBlockGrid);
-- Open3D: frame-to-frame hybrid RGB-D odometry (``compute_rgbd_odometry``, photometric +
-  geometric terms, Open3D's default options) with every frame integrated into a
-  VoxelBlockGrid of the same voxel size.
+- ``labkit icp``: the whole ``labkit.reconstruction.reconstruct`` (sparse frame-to-model ICP
+  against the last keyframes, loop closure with its model-residual check, streaming TSDF);
+- ``labkit dense``: the same with ``odometry="dense"`` (experimental: the TSDF raycast);
+- ``o3d slam``: Open3D's dense SLAM (``o3d.t.pipelines.slam.Model``, its example's defaults);
+- ``o3d hybrid``: Open3D's frame-to-frame hybrid RGB-D odometry into a ``VoxelBlockGrid``.
 
-Printed: frames per second of each, their ratio, and the ATE / RPE of each against the
-sequence's ground truth. Loop closure is not part of the timed loop (it runs once per
-sequence; ``python -m labkit reconstruct`` reports its time separately).
+Printed: frames per second, ATE / RPE against the sequence's ground truth, and labkit's
+frames per second over Open3D dense SLAM's.
 
 Usage::
 
@@ -38,17 +38,6 @@ def _default_sequence() -> Path:
         here = Path(__file__).resolve().parents[3] / "shared" / "data" / "shelf_bin"
         folder = here
     return folder
-
-
-def labkit_pipeline(frames, params):
-    """``labkit.reconstruction.reconstruct`` without loop closure: odometry with every frame
-    streamed into the TSDF, the stage this benchmark times."""
-    import dataclasses
-
-    from labkit.reconstruction import reconstruct
-
-    rec = reconstruct(frames, dataclasses.replace(params, loop_closure=False), progress=False)
-    return rec.poses, rec.timings["total"], len(rec.mesh().vertices), rec.volume.voxel_m
 
 
 def open3d_pipeline(frames, voxel_m, depth_max_m):
@@ -119,7 +108,7 @@ def twin_pan(steps: int = 20, step_deg: float = 5.0):
 def _report(name, poses, t, verts, n, gt, valid):
     from labkit.metrics import trajectory_errors
 
-    line = f"{name:<7} {n / t:6.1f} frames/s  {1000 * t / n:6.1f} ms/frame  mesh {verts} vertices"
+    line = f"{name:<13} {n / t:6.1f} frames/s  {1000 * t / n:6.1f} ms/frame  mesh {verts} vertices"
     if gt is not None:
         e = trajectory_errors(poses, gt, valid=valid)
         line += (
@@ -129,15 +118,58 @@ def _report(name, poses, t, verts, n, gt, valid):
     print(line)
 
 
+def labkit_reconstruct(frames, odometry: str):
+    """The whole ``labkit.reconstruction.reconstruct`` (odometry, loop closure and its check,
+    TSDF): poses, seconds, mesh vertices, TSDF voxel."""
+    from labkit.reconstruction import ReconstructionParams, reconstruct
+
+    rec = reconstruct(frames, ReconstructionParams(odometry=odometry), progress=False)
+    return rec.poses, rec.timings["total"], len(rec.mesh().vertices), rec.volume.voxel_m
+
+
+def open3d_dense_slam(frames, voxel_m: float = 3.0 / 512, depth_max_m: float = 3.0):
+    """Open3D's dense SLAM (``o3d.t.pipelines.slam.Model``: frame-to-model tracking on the
+    raycast TSDF) with its example's defaults (5.86 mm voxels, 3 m, 7 cm correspondence
+    distance, truncation 8 voxels); a frame whose solve fails keeps the last pose."""
+    import open3d as o3d
+
+    o3c = o3d.core
+    dev = o3c.Device("CPU:0")
+    intr = frames[0].intrinsics
+    K = o3c.Tensor(intr.K, o3c.float64)
+    T = o3c.Tensor(np.eye(4))
+    model = o3d.t.pipelines.slam.Model(voxel_m, 16, 40000, T, dev)
+    frame = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, dev)
+    raycast = o3d.t.pipelines.slam.Frame(intr.height, intr.width, K, dev)
+    poses, t0 = [], time.perf_counter()
+    for i, f in enumerate(frames):
+        depth = np.round(f.depth * 1000.0).astype(np.uint16)
+        rgb = f.rgb if f.rgb is not None else np.zeros(f.depth.shape + (3,), np.uint8)
+        frame.set_data_from_image("depth", o3d.t.geometry.Image(o3c.Tensor(depth)))
+        frame.set_data_from_image("color", o3d.t.geometry.Image(o3c.Tensor(rgb)))
+        if i > 0:
+            try:
+                res = model.track_frame_to_model(frame, raycast, 1000.0, depth_max_m, 0.07)
+                T = T @ res.transformation
+            except RuntimeError:
+                pass
+        poses.append(T.cpu().numpy())
+        model.update_frame_pose(i, T)
+        model.integrate(frame, 1000.0, depth_max_m, 8.0)
+        model.synthesize_model_frame(raycast, 1000.0, 0.1, depth_max_m, 8.0, False)
+    elapsed = time.perf_counter() - t0
+    mesh = model.voxel_grid.extract_triangle_mesh()
+    return np.array(poses), elapsed, int(mesh.vertex.positions.shape[0])
+
+
 def main() -> None:
-    from labkit.reconstruction import ReconstructionParams
     from labkit.sequences import open_sequence
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("sequence", nargs="?", default=None)
     ap.add_argument("--twin", action="store_true", help="the twin's out-and-back room pan")
     ap.add_argument("--frames", type=int, default=0, help="first N frames (0: all)")
-    ap.add_argument("--repeats", type=int, default=3, help="timed runs of each (best kept)")
+    ap.add_argument("--repeats", type=int, default=1, help="timed runs of each (best kept)")
     args = ap.parse_args()
     if args.twin:
         frames, gt = twin_pan()
@@ -149,19 +181,30 @@ def main() -> None:
         valid = seq.gt_valid
         gt = seq.ground_truth  # NaN rows where gt_valid is False, left out by valid
         print(f"{seq.describe()}; {os.cpu_count()} CPUs")
-    params = ReconstructionParams()
-    lk_best = o3_best = float("inf")
-    for _ in range(args.repeats):
-        lk_poses, t_lk, lk_vertices, tsdf_voxel = labkit_pipeline(frames, params)
-        lk_best = min(lk_best, t_lk)
-        o3_poses, t_o3, o3_vertices = open3d_pipeline(frames, tsdf_voxel, params.depth_max_m)
-        o3_best = min(o3_best, t_o3)
+    runs = {
+        "labkit icp": lambda: labkit_reconstruct(frames, "icp")[:3],
+        "labkit dense": lambda: labkit_reconstruct(frames, "dense")[:3],
+        "o3d slam": lambda: open3d_dense_slam(frames),
+    }
+    if frames[0].rgb is not None:  # photometric: registered colour only
+        runs["o3d hybrid"] = lambda: open3d_pipeline(frames, 3.0 / 512, 3.0)
+    else:
+        print("o3d hybrid: left out, the sequence has no colour registered to depth")
+    best = {}
+    for name, fn in runs.items():
+        for _ in range(args.repeats):
+            poses, t, verts = fn()
+            if name not in best or t < best[name][1]:
+                best[name] = (poses, t, verts)
     n = len(frames)
-    print(f"TSDF voxel {1000 * tsdf_voxel:.1f} mm for both; best of {args.repeats} runs")
-    _report("labkit", lk_poses, lk_best, lk_vertices, n, gt, valid)
-    _report("open3d", o3_poses, o3_best, o3_vertices, n, gt, valid)
-    print(f"throughput ratio labkit / open3d: {o3_best / lk_best:.2f}")
-    print(f"labkit target 10 frames/s: {'met' if n / lk_best >= 10 else 'missed'}")
+    print(f"best of {args.repeats} run(s); labkit: the whole reconstruct (loop closure included)")
+    for name, (poses, t, verts) in best.items():
+        _report(name, poses, t, verts, n, gt, valid)
+    ref = best["o3d slam"][1]
+    for name in ("labkit icp", "labkit dense"):
+        print(f"frames/s {name} over Open3D dense SLAM: {ref / best[name][1]:.2f}")
+    fps = n / best["labkit icp"][1]
+    print(f"labkit icp target 10 frames/s: {'met' if fps >= 10 else 'missed'} ({fps:.1f})")
 
 
 if __name__ == "__main__":
