@@ -194,13 +194,15 @@ def _cmd_reconstruct(args: argparse.Namespace) -> int:
     keys = [
         "sequence_format", "frames", "keyframes", "loop_edges", "lost_frames", "mesh_vertices",
         "time_per_frame_s", "frames_per_second", "ate_rmse_m", "ate_max_m", "rpe_trans_m",
-        "rpe_rot_deg", "odometry_ate_rmse_m",
+        "rpe_rot_deg", "odometry_ate_rmse_m", "loop_closure_kept", "peak_rss_mb",
     ]
     for key in keys:
         if key in metrics:
             value = metrics[key]
             print(f"{key:<20}  {value:.4g}" if isinstance(value, float) else f"{key:<20}  {value}")
     files = "trajectory.txt, mesh.ply, cloud.ply, trajectory.png, run.json"
+    if args.live:
+        files += ", live.png"
     print(f"wrote {out / 'metrics.json'}, {files}")
     return 0
 

@@ -32,7 +32,7 @@ from labkit.plots import plot_trajectory
 from labkit.reconstruction import Reconstruction, ReconstructionParams, reconstruct
 from labkit.sequences import open_sequence
 
-__all__ = ["SEQUENCE_KEYS", "load_settings", "write_outputs", "run"]
+__all__ = ["SEQUENCE_KEYS", "load_settings", "peak_rss_mb", "write_outputs", "run"]
 
 #: the files a reconstruct run writes (besides run.json and metrics.json)
 OUTPUTS = (
@@ -41,6 +41,16 @@ OUTPUTS = (
 
 #: keys of reconstruct.toml that describe how the sequence is read (the rest are params)
 SEQUENCE_KEYS = {"stride": 1, "max_frames": 0}
+
+
+def peak_rss_mb() -> float:
+    """The process's peak resident memory so far, MB (``getrusage``: the whole process,
+    so a caller's earlier peak counts too)."""
+    import resource
+    import sys
+
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (1024.0 * 1024.0) if sys.platform == "darwin" else peak / 1024.0
 
 
 def load_settings(
@@ -181,6 +191,7 @@ def run(
                 "quick": bool(quick),
                 "color_registered": bool(seq.color_registered),
                 "time_run_s": time.perf_counter() - t0,
+                "peak_rss_mb": peak_rss_mb(),
             }
         )
         write_metrics(out, metrics)

@@ -227,8 +227,10 @@ def test_cli_reconstructs_the_shelf_bin_in_quick_mode(tmp_path, capsys):
     assert rc == 0
     m = json.loads((out / "metrics.json").read_text())
     assert m["frames"] == 12 and m["sequence_format"] == "frames"
-    for key in ("keyframes", "loop_edges", "time_per_frame_s", "mesh_vertices", "rpe_rot_deg"):
+    for key in ("keyframes", "loop_edges", "time_per_frame_s", "mesh_vertices", "rpe_rot_deg",
+                "time_per_frame_first10_s", "time_per_frame_last10_s"):
         assert key in m
+    assert 50 < m["peak_rss_mb"] < 24 * 1024  # the process's own peak, in MB
     # 12 frames of the arm's sweep: millimetres against the arm's poses
     assert m["ate_rmse_m"] < 0.006 and m["ate_max_m"] < 0.012, m
     assert m["mesh_vertices"] > 10000
