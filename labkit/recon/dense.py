@@ -119,13 +119,6 @@ def prime_raycast(grid, blocks: int = 200_000) -> None:
         grid.ray_cast(keys, K, eye, 64, 48, ["depth"], 1.0, 0.01, 1e4, 0.5, 4.0, 1)
 
 
-def _conditioning(info: np.ndarray) -> float:
-    """Smallest over largest eigenvalue of the 6x6 information matrix, rotation rows
-    (radians) and translation rows (metres) balanced by the scene scale first."""
-    w = np.linalg.eigvalsh(0.5 * (info + info.T))
-    return float(w[0] / w[-1]) if w[-1] > 0 else 0.0
-
-
 def tracking_downsample(width: int) -> int:
     """Pixel stride of the tracking images: 2 for frames wider than 400 pixels, else 1."""
     return 2 if width > 400 else 1
@@ -145,10 +138,7 @@ class DenseTracker:
         Huber threshold is 5/7 of it (Open3D's default ratio).
     iterations : iterations per pyramid level, coarse to fine (its length is the levels)
     downsample : pixel stride of the tracking images (None: :func:`tracking_downsample`)
-    min_fitness : gate on the share of pixels with a correspondence...
-    relative_fitness : ...and on its drop: a frame below this fraction of the median of the
-        last five accepted frames is rejected (a solve that went astray on one frame: on
-        7-Scenes, 0.81 -> 0.38 in one frame, then nothing)
+    min_fitness : gate on the share of pixels with a correspondence
     max_step_m, max_step_deg : gate on the correction of the prediction
     use_color : add the photometric term (colour must be registered to depth)
     """
@@ -167,7 +157,6 @@ class DenseTracker:
         max_step_m: float = 0.5,
         max_step_deg: float = 20.0,
         use_color: bool = False,
-        relative_fitness: float = 0.0,
     ):
         import open3d as o3d
 
@@ -186,14 +175,11 @@ class DenseTracker:
         K = intrinsics.K.astype(np.float64).copy()
         K[:2] /= self.ds  # pixel j of the strided grid is pixel ds * j of the full one
         self.K = o3c.Tensor(K, o3c.float64)
-        self.size = (intrinsics.width // self.ds, intrinsics.height // self.ds)
         self.criteria = [odo.OdometryConvergenceCriteria(int(n)) for n in iterations]
         self.loss = odo.OdometryLossParams(self.depth_diff_m, 5.0 / 7.0 * self.depth_diff_m, 0.1)
         self.method = odo.Method.Hybrid if self.use_color else odo.Method.PointToPlane
         self.offset_m = raycast_offset_voxels() * volume.voxel_m
         self._blank = None
-        self.relative_fitness = float(relative_fitness)
-        self._fitness: list[float] = []  # of the last accepted frames
         if volume.frames_integrated == 0:
             prime_raycast(volume.grid)
 
@@ -241,11 +227,6 @@ class DenseTracker:
             o3d.t.geometry.Image(t(np.ascontiguousarray(depth, dtype=np.float32))),
         )
 
-    def _image(self, a: np.ndarray):
-        import open3d as o3d
-
-        return o3d.t.geometry.Image(o3d.core.Tensor(np.ascontiguousarray(a, dtype=np.float32)))
-
     def track(self, frame: Frame, T_ref: np.ndarray, T_pred: np.ndarray) -> DenseResult:
         """Register ``frame`` against the model raycast from ``T_ref`` (the last pose),
         starting from the prediction ``T_pred``."""
@@ -278,21 +259,14 @@ class DenseTracker:
         except RuntimeError as exc:  # Open3D: "Singular 6x6 linear system detected"
             msg = str(exc).split("] ")[-1].split("\x1b")[0].strip()
             return DenseResult(T_pred, 0.0, math.inf, False, f"dense odometry failed: {msg}")
-        T_rel = res.transformation.cpu().numpy()
-        T = T_ref @ T_rel
+        T = T_ref @ res.transformation.cpu().numpy()
         fitness, rmse = float(res.fitness), float(res.inlier_rmse)
-        info = o3d.t.pipelines.odometry.compute_odometry_information_matrix(
-            self._image(depth), self._image(model_depth), self.K,
-            o3d.core.Tensor(T_rel, o3d.core.float64), self.depth_diff_m, 1.0, self.depth_max_m,
-        ).cpu().numpy()
-        self.last_conditioning = _conditioning(info)
         if not np.all(np.isfinite(T)):
             return DenseResult(T_pred, 0.0, math.inf, False, "dense odometry diverged")
-        floor = self.min_fitness
-        if len(self._fitness) >= 3:  # a sudden drop: the solve went astray on this frame
-            floor = max(floor, self.relative_fitness * float(np.median(self._fitness)))
-        if fitness < floor:
-            return DenseResult(T_pred, fitness, rmse, False, f"fitness {fitness:.2f} < {floor:.2f}")
+        if fitness < self.min_fitness:
+            return DenseResult(
+                T_pred, fitness, rmse, False, f"fitness {fitness:.2f} < {self.min_fitness:.2f}"
+            )
         dt, dr = correction_size(T_pred, T)
         if dt > self.max_step_m or dr > self.max_step_deg:
             return DenseResult(
@@ -300,5 +274,4 @@ class DenseTracker:
                 f"correction {dt:.3f} m / {dr:.1f} deg beyond max_step "
                 f"{self.max_step_m:.3f} m / {self.max_step_deg} deg",
             )
-        self._fitness = (self._fitness + [fitness])[-5:]
         return DenseResult(T, fitness, rmse, True)
