@@ -487,12 +487,6 @@ def _journal_entries(path: Path) -> list[str]:
         return []
 
 
-def _journal_is(recorder) -> bool:
-    from labkit import atomic
-
-    return atomic._journal == recorder
-
-
 def _pid_alive(pid: Any) -> bool:
     if not isinstance(pid, int) or pid <= 0:
         return False
@@ -622,6 +616,7 @@ class RunFolder:
         self._before: dict[str, tuple[int, int]] = {}
         self._written: set[str] = set()
         self._previous_journal = None
+        self._journaling = False
 
     def prepare(self) -> RunFolder:
         """Check and claim the folder (see the class); call before any work."""
@@ -666,7 +661,11 @@ class RunFolder:
     def _open_journal(self) -> None:
         (self.out / self.JOURNAL).unlink(missing_ok=True)
         self._written = set()
+        self._start_journal()
+
+    def _start_journal(self) -> None:
         self._previous_journal = set_journal(self._record_output)
+        self._journaling = True
 
     def _record_output(self, path: Path) -> None:
         try:
@@ -737,7 +736,7 @@ class RunFolder:
         earlier = _journal_entries(self.out / self.JOURNAL)
         earlier += [o["path"] for o in previous.get("outputs") or [] if "path" in o]
         self._written = set(earlier)
-        self._previous_journal = set_journal(self._record_output)
+        self._start_journal()
         self._write()
         return self
 
@@ -772,8 +771,9 @@ class RunFolder:
         if error is not None:
             self.record["error"] = f"{type(error).__name__}: {error}"
         self.record["finished"] = _utc_now()
-        if self._previous_journal is not None or _journal_is(self._record_output):
+        if self._journaling:
             set_journal(self._previous_journal)
+            self._journaling = False
         after = _snapshot(self.out)
         outputs, foreign = [], []
         for rel in sorted(after):

@@ -24,6 +24,7 @@ that voxel. Nothing is tuned to one recording.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import logging
 import math
@@ -424,8 +425,6 @@ class LocalMap:
         self.cloud = None
 
     def add(self, keyframe: Keyframe) -> None:
-        import copy
-
         import open3d as o3d
 
         self._parts.append(copy.deepcopy(keyframe.cloud).transform(keyframe.T_world_cam))
@@ -553,17 +552,21 @@ class _Tracker:
         velocity = invert(self.poses[-2]) @ self.poses[-1]
         return self.poses[-1] @ velocity
 
-    def _icp(self, prepared: PreparedFrame, init: np.ndarray) -> IcpResult:
-        res = refine_schedule(
-            prepared.cloud,
-            self.map.cloud,
+    def _refine(self, source, target, init: np.ndarray, label: str) -> IcpResult:
+        """Gated point-to-plane ICP of the tracking schedule and step bounds."""
+        return refine_schedule(
+            source,
+            target,
             init,
             schedule=[(m * self.voxel, it) for m, it in self.p.icp_schedule],
             min_fitness=self.p.min_fitness,
             max_correction_m=self.max_step_m,
             max_correction_deg=self.p.max_step_deg,
-            label=f"frame {prepared.index}",
+            label=label,
         )
+
+    def _icp(self, prepared: PreparedFrame, init: np.ndarray) -> IcpResult:
+        res = self._refine(prepared.cloud, self.map.cloud, init, f"frame {prepared.index}")
         if res.accepted:
             c = depth_consistency(
                 prepared.cloud, self.map.cloud, res.transformation, self.intrinsics, self.voxel
@@ -639,16 +642,9 @@ class _Tracker:
         centre = self.poses[-1][:3, 3]
         older.sort(key=lambda kf: float(np.linalg.norm(kf.T_world_cam[:3, 3] - centre)))
         for kf in older[:3]:
-            res = refine_schedule(
-                prepared.cloud,
-                copy_cloud(kf.cloud).transform(kf.T_world_cam),
-                T_pred,
-                schedule=[(m * self.voxel, it) for m, it in self.p.icp_schedule],
-                min_fitness=self.p.min_fitness,
-                max_correction_m=self.max_step_m,
-                max_correction_deg=self.p.max_step_deg,
-                label=f"frame {prepared.index} against keyframe {kf.index}",
-            )
+            target = copy.deepcopy(kf.cloud).transform(kf.T_world_cam)
+            label = f"frame {prepared.index} against keyframe {kf.index}"
+            res = self._refine(prepared.cloud, target, T_pred, label)
             if res.accepted:
                 return res
         return None
@@ -724,13 +720,6 @@ class _Lazy:
                 normals_max_nn=self.p.normals_max_nn,
             )
         return self._value
-
-
-def copy_cloud(cloud):
-    """A deep copy of a legacy Open3D point cloud."""
-    import copy
-
-    return copy.deepcopy(cloud)
 
 
 def tsdf_voxel(p: ReconstructionParams, icp_voxel_m: float, depth_m: float, fx: float) -> float:
