@@ -18,6 +18,10 @@ __all__ = [
     "nearest_distances",
     "reconstruction_metrics",
     "voxel_gap_pct",
+    "room_box",
+    "observed_volume",
+    "missing_volume_pct",
+    "raw_points",
     "plane_fit",
     "plane_residuals",
     "wall_rms",
@@ -358,3 +362,157 @@ def trajectory_errors(estimated, reference, *, valid=None, delta: int = 1) -> di
         out["rpe_trans_m"] = float(np.sqrt(np.mean(np.sum(E[:, :3, 3] ** 2, axis=1))))
         out["rpe_rot_deg"] = float(np.sqrt(np.mean(_rot_angle_deg(E[:, :3, :3]) ** 2)))
     return out
+
+
+# --------------------------------------------------------------------------------------------
+# Missing data of a room scan: the study's "missing-data volume at 5 cm voxels"
+# --------------------------------------------------------------------------------------------
+
+
+def room_box(points, *, quantile: float = 0.005, yaw_step_deg: float = 1.0, bin_m: float = 0.02):
+    """The room a scan's points enclose, without ground truth.
+
+    The horizontal orientation is the yaw (searched in ``yaw_step_deg`` steps over 90 deg)
+    whose box around all but ``quantile`` of the points on each side has the smallest floor
+    area, so that a room scanned at an angle to its walls gets its own box. In that frame
+    each horizontal side of the box is the wall: the densest ``bin_m`` slab of points on
+    that side of the median (a wall is the largest surface square to its axis), so that a
+    corridor seen through a door or the street through a window does not widen the room.
+    Vertically the box holds all but ``quantile`` of the points (a low camera may never see
+    the ceiling).
+
+    Returns
+    -------
+    (R, lo, hi): ``R`` (3, 3) rotation from the scan's frame to the box's frame (a yaw about
+    z), ``lo`` and ``hi`` the box's corners in the box's frame (metres)
+    """
+    pts = as_points(points)
+    if len(pts) < 10:
+        raise ConfigError(
+            f"room_box: {len(pts)} points; a room's extent needs a scan with points"
+        )
+    if not 0 <= quantile < 0.5:
+        raise ConfigError(f"room_box: quantile={quantile}: must be in [0, 0.5)")
+    if len(pts) > 200_000:
+        pts = pts[np.random.default_rng(0).choice(len(pts), 200_000, replace=False)]
+    best = None
+    for yaw in np.deg2rad(np.arange(0.0, 90.0, yaw_step_deg)):
+        c, s = np.cos(yaw), np.sin(yaw)
+        R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+        q = pts[::4] @ R.T
+        lo, hi = np.quantile(q, [quantile, 1 - quantile], axis=0)
+        area = float(np.prod(hi[:2] - lo[:2]))
+        if best is None or area < best[0] - 1e-9:
+            best = (area, R)
+    R = best[1]
+    q = pts @ R.T
+    lo, hi = np.quantile(q, [quantile, 1 - quantile], axis=0)
+    upright = q[(q[:, 2] > lo[2] + 0.15) & (q[:, 2] < hi[2] - 0.15)]  # off floor and ceiling
+    if len(upright) >= 10:
+        q = upright
+    for ax in (0, 1):
+        a0, a1 = np.quantile(q[:, ax], [0.0005, 0.9995])
+        n_bins = int(np.ceil((a1 - a0) / bin_m))
+        if n_bins < 4:
+            continue
+        b = np.clip(((q[:, ax] - a0) / bin_m).astype(np.int64), 0, n_bins - 1)
+        cell = np.floor(q[:, 1 - ax] / 0.1).astype(np.int64)
+        cell -= cell.min()
+        pairs = np.unique(b * (int(cell.max()) + 1) + cell)
+        span = np.bincount(pairs // (int(cell.max()) + 1), minlength=n_bins)  # 10 cm cells
+        mid = int(np.clip((np.median(q[:, ax]) - a0) / bin_m, 1, n_bins - 2))
+        lo[ax] = a0 + bin_m * int(np.argmax(span[:mid]))
+        hi[ax] = a0 + bin_m * (mid + 1 + int(np.argmax(span[mid + 1:])) + 1)
+    return R, lo, hi
+
+
+def observed_volume(
+    depths,
+    poses,
+    intrinsics,
+    box,
+    *,
+    voxel_m: float = 0.05,
+    depth_max_m: float = 6.0,
+) -> dict[str, np.ndarray]:
+    """Which ``voxel_m`` voxels of a box the frames looked at, and which they observed.
+
+    A voxel is *in view* when its centre lies in the view frustum of at least one frame
+    (in front of the camera, inside the image, at most ``depth_max_m`` deep), and *observed*
+    when a frame that looks at it measured depth there: its centre is at most half a voxel
+    diagonal behind the depth of the pixel it projects to (free space in front of a surface,
+    or the surface itself). What is in view and not observed is missing: hidden behind a
+    nearer surface, or where the sensor returned no depth (glass, dark or shiny surfaces,
+    grazing angles, beyond ``depth_max_m``). Projective, as a TSDF integrates.
+
+    Parameters
+    ----------
+    depths : sequence of (H, W) float depth maps, metres, 0 = invalid
+    poses : (N, 4, 4) camera-to-world poses of the frames
+    intrinsics : the frames' :class:`labkit.camera.Intrinsics` (one for all)
+    box : ``(R, lo, hi)`` from :func:`room_box`
+
+    Returns
+    -------
+    dict of (X, Y, Z) bool grids ``in_view`` and ``observed``, the grid's ``centres`` (world
+    frame, (X, Y, Z, 3)) and its ``shape``
+    """
+    from labkit.camera import project
+
+    if voxel_m <= 0:
+        raise ConfigError(f"voxel_m={voxel_m}: must be positive (metres)")
+    poses = np.asarray(poses, dtype=np.float64)
+    if len(depths) != len(poses):
+        raise ConfigError(f"observed_volume: {len(depths)} depth maps but {len(poses)} poses")
+    R, lo, hi = box
+    shape = tuple(int(n) for n in np.maximum(np.ceil((np.asarray(hi) - lo) / voxel_m), 1))
+    idx = np.indices(shape).reshape(3, -1).T
+    centres = ((idx + 0.5) * voxel_m + lo) @ np.asarray(R)  # box frame -> world
+    in_view = np.zeros(len(centres), bool)
+    observed = np.zeros(len(centres), bool)
+    slack = 0.5 * np.sqrt(3.0) * voxel_m
+    w, h = intrinsics.width, intrinsics.height
+    for depth, T in zip(depths, poses, strict=True):
+        pc = (centres - T[:3, 3]) @ T[:3, :3]
+        uv, z = project(pc, intrinsics)
+        ui, vi = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+        look = (z > 0) & (z <= depth_max_m) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        look &= np.isfinite(ui)
+        d = np.zeros(len(z))
+        d[look] = np.asarray(depth)[vi[look].astype(int), ui[look].astype(int)]
+        valid = look & (d > 0) & (d <= depth_max_m)
+        in_view |= look
+        observed |= valid & (z <= d + slack)
+    return {
+        "in_view": in_view.reshape(shape),
+        "observed": observed.reshape(shape),
+        "centres": centres.reshape(*shape, 3),
+        "shape": np.array(shape),
+    }
+
+
+def missing_volume_pct(
+    depths, poses, intrinsics, *, voxel_m: float = 0.05, depth_max_m: float = 6.0, box=None,
+    points=None,
+) -> float:
+    """The study's "missing-data volume at 5 cm voxels", without ground truth: the share (%)
+    of the room's volume in the scan's field of view that no frame observed
+    (:func:`observed_volume`), the room being ``box`` or the :func:`room_box` of ``points``
+    (the scan's cloud). The inside of solid furniture is never observed and counts as missing,
+    for a static and a mobile scan alike. See ``docs/decisions.md`` for why this reading."""
+    if box is None:
+        if points is None:
+            raise ConfigError("missing_volume_pct: give the room's box or the scan's points")
+        box = room_box(points)
+    grid = observed_volume(depths, poses, intrinsics, box, voxel_m=voxel_m,
+                           depth_max_m=depth_max_m)
+    seen = int(grid["in_view"].sum())
+    if seen == 0:
+        return 100.0
+    return 100.0 * (1.0 - grid["observed"][grid["in_view"]].sum() / seen)
+
+
+def raw_points(depths, depth_max_m: float = 6.0) -> int:
+    """Points the frames hold before any merge: valid depths (0 < z <= ``depth_max_m``)
+    summed over the frames, the study's count ("about 2.1 M -> 5.4 M points")."""
+    return int(sum(int(np.count_nonzero((d > 0) & (d <= depth_max_m))) for d in depths))

@@ -33,6 +33,8 @@ __all__ = [
     "figurine",
     "bunny",
     "room",
+    "office_room",
+    "OFFICE_FURNITURE",
     "depth_environments",
     "random_room",
     "random_rooms",
@@ -403,6 +405,75 @@ def room(
         scan_centre=np.array([0.0, 0.0, 1.35]),
         door=door, windows=(win1, win2), seed=int(seed),
     )
+    return sc
+
+
+#: where :func:`office_room` puts the furniture it adds to :func:`room`, by name: centre
+#: (x, y) in metres; the rover's hops run along y = 0 from x = -1.0 (the long traverse) or
+#: x = -0.2 (the mission), so everything stands at least 0.55 m off that line
+OFFICE_FURNITURE = {
+    "chair_2": (0.35, 0.72),
+    "pedestal": (-0.8, 0.66),
+    "waste_bin": (0.5, -0.62),
+    "side_table": (1.0, -0.68),
+    "backpack": (-0.2, 0.62),
+    "box_floor": (1.05, 0.62),
+}
+
+
+def office_room(seed: int = 0) -> Scene:
+    """:func:`room` furnished as a used office, for the hop-and-spin study: the same walls,
+    windows (dark glass: depth drops out), monitor (dark, specular), desk, dresser, cabinet,
+    cartons and bookshelf, plus six things that stand in the middle of the room, 0.55-0.75 m
+    from the rover's line (:data:`OFFICE_FURNITURE`): a second office chair, a drawer
+    pedestal, a waste bin, a round side table, a backpack and a box on the floor.
+
+    Why: a camera 0.3 m above the floor sees the walls past everything that stands on the
+    floor. Furniture against a wall hides only the wall behind it, from every reachable pose;
+    a thing 0.6 m from the camera casts a shadow that widens to a metre on the wall, and a
+    0.4 m hop sideways of it moves that shadow by about as much, uncovering what the first
+    stop could not see. That is the effect the study's stage 3 measures (its room is not
+    documented beyond a figure with two windows and a monitor); :func:`room` has too little
+    of it (the study's "28 % -> 11 %" becomes 25 % -> 22 % there). ``seed`` jitters positions
+    (a few cm) as in :func:`room`. The card: ``docs/scenes.md``.
+    """
+    sc = room(seed)
+    sc.name = f"office_{seed}"
+    rng = np.random.default_rng([int(seed), 0x0FF1CE])
+    jit = lambda s=0.04: rng.uniform(-s, s)  # noqa: E731
+    at = {k: (x + jit(), y + jit()) for k, (x, y) in OFFICE_FURNITURE.items()}
+    fabric = sc.add_material(Material("chair2_fabric", (0.35, 0.18, 0.15), texture="noise",
+                                      albedo2=(0.25, 0.12, 0.1), texture_scale_m=0.05))
+    black = sc.add_material(Material("black_plastic", (0.05, 0.05, 0.06), surface="dark",
+                                     specular=0.3, shininess=30))
+    x, y = at["chair_2"]
+    sc.add(box((0.5, 0.5, 0.08), (x, y, 0.47), yaw_rad=0.4), "chair_2_seat", fabric)
+    sc.add(box((0.5, 0.06, 0.55), (x - 0.09, y + 0.21, 0.78), yaw_rad=0.4), "chair_2_back",
+           fabric)
+    sc.add(cylinder(0.03, 0.43, (x, y, 0.0)), "chair_2_post", black)
+    sc.add(cylinder(0.28, 0.05, (x, y, 0.03), resolution=5), "chair_2_base", black)
+    grey = sc.add_material(Material("pedestal_grey", (0.5, 0.52, 0.55), texture="stripes",
+                                    albedo2=(0.42, 0.44, 0.47), texture_scale_m=0.2))
+    x, y = at["pedestal"]
+    sc.add(box((0.42, 0.55, 0.62), (x, y, 0.31), yaw_rad=-0.15), "pedestal", grey)
+    x, y = at["waste_bin"]
+    sc.add(cylinder(0.15, 0.38, (x, y, 0.0)), "waste_bin", black)
+    wood = sc.add_material(Material("side_table_wood", (0.5, 0.34, 0.2), texture="wood",
+                                    albedo2=(0.36, 0.22, 0.12), texture_scale_m=0.1,
+                                    seed=int(seed) + 7))
+    x, y = at["side_table"]
+    sc.add(cylinder(0.3, 0.03, (x, y, 0.62), resolution=40), "side_table_top", wood)
+    sc.add(cylinder(0.04, 0.62, (x, y, 0.0)), "side_table_post", wood)
+    sc.add(cylinder(0.2, 0.03, (x, y, 0.0), resolution=24), "side_table_foot", wood)
+    bag = sc.add_material(Material("backpack_nylon", (0.15, 0.25, 0.2), texture="noise",
+                                   albedo2=(0.1, 0.18, 0.14), texture_scale_m=0.04))
+    x, y = at["backpack"]
+    sc.add(box((0.32, 0.22, 0.45), (x, y, 0.225), yaw_rad=0.5), "backpack", bag)
+    card = sc.add_material(Material("box_cardboard", (0.68, 0.52, 0.34), texture="noise",
+                                    albedo2=(0.56, 0.41, 0.25), texture_scale_m=0.08))
+    x, y = at["box_floor"]
+    sc.add(box((0.45, 0.38, 0.42), (x, y, 0.21), yaw_rad=-0.3), "box_floor", card)
+    sc.meta["office_furniture"] = {k: tuple(float(c) for c in v) for k, v in at.items()}
     return sc
 
 

@@ -12,7 +12,13 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["observable_samples", "room_truth_samples", "figure_truth", "plain_wall"]
+__all__ = [
+    "observable_samples",
+    "reachable_positions",
+    "reachable_mask",
+    "room_truth_samples",     "figure_truth",
+    "plain_wall",
+]
 
 
 def observable_samples(
@@ -54,6 +60,86 @@ def observable_samples(
         blocked = scene.occluded(np.repeat(v[None], len(cand), 0), pts[cand], margin_m=1e-3)
         seen[cand[~blocked]] = True
     return pts[seen], nrm[seen], ids[seen]
+
+
+def reachable_positions(
+    scene, height_m: float, *, spacing_m: float = 0.2, clearance_m: float = 0.3
+) -> np.ndarray:
+    """Camera centres a floor robot can reach in a room scene: a ``spacing_m`` grid over the
+    room's floor, at ``height_m``, keeping the points with nothing within ``clearance_m``
+    horizontally (16 directions, at 5 cm and at ``height_m``) and only floor below, so that
+    a rover of that half-width can stand there.
+
+    Returns
+    -------
+    (P, 3) float, metres, world frame
+    """
+    from labkit.errors import ConfigError
+
+    lo, hi = scene.meta["interior_box"]
+    xs = np.arange(lo[0] + clearance_m, hi[0] - clearance_m + 1e-9, spacing_m)
+    ys = np.arange(lo[1] + clearance_m, hi[1] - clearance_m + 1e-9, spacing_m)
+    gx, gy = np.meshgrid(xs, ys, indexing="ij")
+    xy = np.stack([gx.ravel(), gy.ravel()], 1)
+    if len(xy) == 0:
+        raise ConfigError(
+            f"reachable_positions: no grid point {clearance_m} m inside the room; "
+            "lower clearance_m or spacing_m"
+        )
+    ok = np.ones(len(xy), bool)
+    ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+    dirs = np.stack([np.cos(ang), np.sin(ang), np.zeros(16)], 1) * clearance_m
+    for z in (0.05, float(height_m)):
+        o = np.repeat(np.column_stack([xy, np.full(len(xy), z)]), 16, 0)
+        ok &= ~scene.occluded_dirs(o, np.tile(dirs, (len(xy), 1))).reshape(-1, 16).any(1)
+    down = scene.cast(np.column_stack([xy, np.full(len(xy), float(height_m))]),
+                      np.tile([0.0, 0.0, -1.0], (len(xy), 1)))
+    ok &= down.hit & (np.abs(down.points[:, 2]) < 0.01)
+    return np.column_stack([xy[ok], np.full(int(ok.sum()), float(height_m))])
+
+
+def reachable_mask(
+    scene,
+    points: np.ndarray,
+    normals: np.ndarray,
+    positions: np.ndarray,
+    *,
+    vfov_deg: float,
+    depth_max_m: float,
+    min_depth_m: float = 0.0,
+    grazing_deg: float = 90.0,
+) -> np.ndarray:
+    """Which surface samples a level camera (vertical field of view ``vfov_deg``, panning
+    freely) at one of ``positions`` can see: the sample faces the camera at less than
+    ``grazing_deg`` incidence, lies within the camera's vertical field of view (the
+    elevation seen from the camera at most ``vfov_deg / 2``), between ``min_depth_m`` and
+    ``depth_max_m`` away horizontally (the depth of a level camera looking at it), and the
+    segment between them is not blocked. The surface no such camera can see (the ceiling
+    above a low camera, a shelf's top, the wall behind a wardrobe) is outside the mask.
+
+    Returns
+    -------
+    (N,) bool
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    nrm = np.asarray(normals, dtype=np.float64)
+    tan_half = np.tan(np.deg2rad(vfov_deg) / 2)
+    cos_graze = np.cos(np.deg2rad(grazing_deg))
+    seen = np.zeros(len(pts), bool)
+    for c in np.asarray(positions, dtype=np.float64).reshape(-1, 3):
+        todo = np.flatnonzero(~seen)
+        d = c - pts[todo]
+        r_xy = np.hypot(d[:, 0], d[:, 1])
+        dist = np.linalg.norm(d, axis=1)
+        cos_inc = np.einsum("ij,ij->i", nrm[todo], d) / np.maximum(dist, 1e-9)
+        cand = (cos_inc > cos_graze) & (np.abs(d[:, 2]) <= tan_half * r_xy)
+        cand &= (r_xy >= min_depth_m) & (r_xy <= depth_max_m)
+        idx = todo[cand]
+        if len(idx) == 0:
+            continue
+        blocked = scene.occluded(np.repeat(c[None], len(idx), 0), pts[idx], margin_m=1e-3)
+        seen[idx[~blocked]] = True
+    return seen
 
 
 def room_truth_samples(scene, n: int, seed: int):
