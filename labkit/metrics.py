@@ -234,12 +234,15 @@ def seam_gap_mm(
     return 1000 * float(np.median(gaps)) if gaps else float("nan")
 
 
-def drift_per_2m_mm(estimated_positions, true_positions) -> float:
-    """Position error (mm) per 2 m of true path, averaged over the stops after the first.
+def drift_per_2m_mm(estimated_positions, true_positions, *, at_end: bool = False) -> float:
+    """Position error (mm) per 2 m of true path, averaged over the stops after the first
+    (``at_end``: of the last stop alone).
 
     For stop k the error ``|est_k - true_k|`` is divided by the true path length from stop 0
     to stop k and multiplied by 2 m (the study quotes wheel-odometry drift as 3-4 cm per
-    2 m).
+    2 m). The mean weighs an error that does not grow (one registration's offset, carried
+    by every later stop) by 2 m over the first hop's length; the last stop's alone is the
+    error the whole path accumulated, per 2 m of it.
 
     Parameters
     ----------
@@ -253,6 +256,8 @@ def drift_per_2m_mm(estimated_positions, true_positions) -> float:
     path = np.cumsum(np.linalg.norm(np.diff(true, axis=0), axis=1))
     err = np.linalg.norm(est[1:] - true[1:], axis=1)
     ok = path > 1e-6
+    if at_end:
+        return 1000 * float(err[-1] * 2.0 / path[-1]) if ok[-1] else float("nan")
     if not np.any(ok):
         return float("nan")
     return 1000 * float(np.mean(err[ok] * 2.0 / path[ok]))
@@ -372,14 +377,16 @@ def trajectory_errors(estimated, reference, *, valid=None, delta: int = 1) -> di
 def room_box(points, *, quantile: float = 0.005, yaw_step_deg: float = 1.0, bin_m: float = 0.02):
     """The room a scan's points enclose, without ground truth.
 
-    The horizontal orientation is the yaw (searched in ``yaw_step_deg`` steps over 90 deg)
+    The horizontal orientation is the yaw, searched in ``yaw_step_deg`` steps over +-45 deg,
     whose box around all but ``quantile`` of the points on each side has the smallest floor
-    area, so that a room scanned at an angle to its walls gets its own box. In that frame
-    each horizontal side of the box is the wall: the densest ``bin_m`` slab of points on
-    that side of the median (a wall is the largest surface square to its axis), so that a
-    corridor seen through a door or the street through a window does not widen the room.
-    Vertically the box holds all but ``quantile`` of the points (a low camera may never see
-    the ceiling).
+    area (the scan's own axes kept unless another yaw's box is 0.5 % smaller), so that a room
+    scanned at an angle to its walls gets its own box. In that frame each horizontal side of
+    the box is the wall: the ``bin_m`` slab of points on that side of the median that spans
+    the most of the room's width (10 cm cells along the other axis, points within 15 cm of the
+    floor and the ceiling left out; a wall runs from corner to corner, a cupboard's front or
+    a corridor seen through a door does not), so that what lies beyond a door or a window
+    does not widen the room. Vertically the box holds all but ``quantile`` of the points (a
+    low camera may never see the ceiling).
 
     Returns
     -------
@@ -395,14 +402,16 @@ def room_box(points, *, quantile: float = 0.005, yaw_step_deg: float = 1.0, bin_
         raise ConfigError(f"room_box: quantile={quantile}: must be in [0, 0.5)")
     if len(pts) > 200_000:
         pts = pts[np.random.default_rng(0).choice(len(pts), 200_000, replace=False)]
+    yaws = np.arange(-45.0, 45.0, yaw_step_deg)
+    yaws = yaws[np.argsort(np.abs(yaws), kind="stable")]  # 0 first: the scan's own axes
     best = None
-    for yaw in np.deg2rad(np.arange(0.0, 90.0, yaw_step_deg)):
+    for yaw in np.deg2rad(yaws):
         c, s = np.cos(yaw), np.sin(yaw)
         R = np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
         q = pts[::4] @ R.T
         lo, hi = np.quantile(q, [quantile, 1 - quantile], axis=0)
         area = float(np.prod(hi[:2] - lo[:2]))
-        if best is None or area < best[0] - 1e-9:
+        if best is None or area < best[0] * 0.995:  # a clearly smaller box, not noise
             best = (area, R)
     R = best[1]
     q = pts @ R.T

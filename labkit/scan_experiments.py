@@ -29,7 +29,13 @@ from labkit.rig import PanRig, RoverPanRig, TurntableRig
 from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
 from labkit.sim import scenes
 from labkit.sim.sensor import DepthSensorConfig
-from labkit.sim.truth import figure_truth, plain_wall, room_truth_samples
+from labkit.sim.truth import (
+    figure_truth,
+    plain_wall,
+    reachable_mask,
+    reachable_positions,
+    room_truth_samples,
+)
 
 __all__ = [
     "depth_config",
@@ -63,6 +69,8 @@ __all__ = [
     "room_step_study",
     "static_vs_mobile",
     "static_vs_mobile_metrics",
+    "static_vs_mobile_values",
+    "coverage_metrics",
     "drift_study",
     "variant_metrics",
 ]
@@ -91,7 +99,9 @@ def _scene(config: dict[str, Any]):
         return scenes.bunny()
     if kind == "room":
         return scenes.room(seed)
-    raise ConfigError(f"object/scene {kind!r}: use 'figurine', 'bunny' or 'room'")
+    if kind == "office":
+        return scenes.office_room(seed)
+    raise ConfigError(f"object/scene {kind!r}: use 'figurine', 'bunny', 'room' or 'office'")
 
 
 def make_figure_rig(config: dict[str, Any], scene=None):
@@ -121,7 +131,7 @@ def make_figure_rig(config: dict[str, Any], scene=None):
 
 
 def make_room_rig(config: dict[str, Any], scene=None):
-    scene = scene if scene is not None else _scene({**config, "scene": "room"})
+    scene = scene if scene is not None else _scene({**config, "scene": config.get("scene", "room")})
     rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
     sim = SimRig.pan(
         scene,
@@ -134,7 +144,7 @@ def make_room_rig(config: dict[str, Any], scene=None):
 
 
 def make_mobile_rig(config: dict[str, Any], scene=None):
-    scene = scene if scene is not None else _scene({**config, "scene": "room"})
+    scene = scene if scene is not None else _scene({**config, "scene": config.get("scene", "room")})
     rig = RoverPanRig(
         bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
     )
@@ -351,6 +361,55 @@ def room_mesh_metrics(
     return {k: v for k, v in m.items() if not (isinstance(v, float) and np.isnan(v))}
 
 
+#: the study's voxel size for the missing-data volume (REFERENCE: "at 5 cm voxels")
+MISSING_VOXEL_M = 0.05
+
+
+def _reachable_truth(scene, config: dict[str, Any], vfov_deg: float):
+    """The room's ground-truth samples (``gt_samples``, ``seed``) a level camera of
+    ``vfov_deg`` at the rig's height (``camera_height_m``) could see from anywhere a rover
+    can stand (:func:`labkit.sim.truth.reachable_mask`, the twin sensor's range, minimum
+    depth and grazing limit); cached per scene and set-up in this process."""
+    key = (scene.name, int(config["gt_samples"]), int(config["seed"]),
+           float(config["camera_height_m"]), round(float(vfov_deg), 3),
+           float(config["depth_max_m"]))
+    if key not in _REACHABLE:
+        pts, nrm, _ = room_truth_samples(scene, config["gt_samples"], config["seed"])
+        sensor = DepthSensorConfig()
+        where = reachable_positions(scene, config["camera_height_m"])
+        keep = reachable_mask(scene, pts, nrm, where, vfov_deg=vfov_deg,
+                              depth_max_m=config["depth_max_m"], min_depth_m=sensor.min_z,
+                              grazing_deg=sensor.grazing_angle_deg)
+        _REACHABLE.clear()  # one set-up at a time: a study measures one scene
+        _REACHABLE[key] = pts[keep]
+    return _REACHABLE[key]
+
+
+_REACHABLE: dict[tuple, np.ndarray] = {}
+
+
+def coverage_metrics(result: scans.ScanResult, config: dict[str, Any], scene=None):
+    """The study's missing-data measures of a room or mobile scan: ``missing_volume_pct``
+    (:func:`labkit.metrics.missing_volume_pct` at 5 cm, no ground truth: the room's box from
+    the scan's own cloud, the frames at their final poses), ``points_raw`` (every frame's
+    valid depths within ``depth_max_m``, :func:`labkit.metrics.raw_points`) and, with a
+    ``scene``, ``voxel_gap_reachable_pct`` (the 5 cm voxel gap on the surface a level camera
+    at the rig's height could see from somewhere in the room, :func:`_reachable_truth`)."""
+    depths = [f.depth for f in result.frames]
+    intr = result.frames[0].intrinsics
+    m = {
+        "missing_volume_pct": metrics.missing_volume_pct(
+            depths, result.poses, intr, voxel_m=MISSING_VOXEL_M,
+            depth_max_m=config["depth_max_m"], points=result.cloud,
+        ),
+        "points_raw": metrics.raw_points(depths, config["depth_max_m"]),
+    }
+    if scene is not None:
+        reach = _reachable_truth(scene, config, intr.vfov_deg)
+        m["voxel_gap_reachable_pct"] = metrics.voxel_gap_pct(result.cloud, reach, MISSING_VOXEL_M)
+    return m
+
+
 def room_metrics(
     result: scans.ScanResult, scene, config: dict[str, Any], truth=None
 ) -> dict[str, Any]:
@@ -366,7 +425,8 @@ def room_metrics(
     tau = config["tau_mm"] / 1000
     gt_mesh = scene.mesh()
     m = metrics.reconstruction_metrics(result.cloud, samples, tau, gt_mesh=gt_mesh)
-    m["voxel_gap_pct"] = metrics.voxel_gap_pct(result.cloud, samples, 0.05)
+    m["voxel_gap_pct"] = metrics.voxel_gap_pct(result.cloud, samples, MISSING_VOXEL_M)
+    m |= coverage_metrics(result, config, scene)
     m |= _wall_rms(result.cloud, scene, "cloud_")
     m |= room_mesh_metrics(result, scene, config, samples, gt_mesh)
     m["icp_accepted"] = int(sum(r.accepted for r in result.icp))
@@ -395,6 +455,12 @@ def mobile_metrics(
         # a common origin: every estimate starts at the true start
         m["drift_odometry_mm_per_2m"] = metrics.drift_per_2m_mm(odo - odo[0] + origin, true_xy)
         m["drift_registered_mm_per_2m"] = metrics.drift_per_2m_mm(fin - fin[0] + origin, true_xy)
+        m["drift_odometry_end_mm_per_2m"] = metrics.drift_per_2m_mm(
+            odo - odo[0] + origin, true_xy, at_end=True
+        )
+        m["drift_registered_end_mm_per_2m"] = metrics.drift_per_2m_mm(
+            fin - fin[0] + origin, true_xy, at_end=True
+        )
     seams = []
     panos = result.clouds
     for w in scene.meta.get("plain_walls", []):
@@ -621,10 +687,10 @@ def finish_run(
         name, view, label = "figure", "iso", _scene_name(config)
     elif experiment == "room-scan":
         m = {"step_deg": config["step_deg"], **room_metrics(result, scene, config)}
-        name, view, label = "room", "top", _scene_name(config, "room")
+        name, view, label = "room", "top", _scene_name(config, config.get("scene", "room"))
     elif experiment == "mobile-scan":
         m = mobile_metrics(result, scene, config)
-        name, view, label = "mobile", "top", _scene_name(config, "room")
+        name, view, label = "mobile", "top", _scene_name(config, config.get("scene", "room"))
     else:
         raise ConfigError(f"finish_run: {experiment!r} is not a scan experiment")
     if figures:  # False: the numbers only (a sweep's cell)
@@ -807,6 +873,7 @@ def figure_variants(
 #: the pan step study's columns
 ROOM_STEP_KEYS = (
     "completeness_pct",
+    "missing_volume_pct",
     "voxel_gap_pct",
     "accuracy_mm",
     "fscore",
@@ -819,7 +886,7 @@ def _room_variant(mobile: bool, cfg: dict[str, Any], truth, columns, kind: str, 
     """One variant of a room-scene study (the mobile scan when ``mobile``, else the room scan),
     scanned and measured against ``truth`` (a job of :func:`_room_study`; runs in a worker
     process unless a scan is reused)."""
-    scene = scenes.room(int(cfg.get("scene_seed", 0)))
+    scene = _scene({**cfg, "scene": cfg.get("scene", "room")})
     result, _, _ = scan_sim("mobile" if mobile else "room", cfg, scene)
     return _measure_room_variant(result, mobile, cfg, scene, truth, columns, kind, label)
 
@@ -827,7 +894,7 @@ def _room_variant(mobile: bool, cfg: dict[str, Any], truth, columns, kind: str, 
 def _measure_room_variant(result, mobile, cfg, scene, truth, columns, kind, label):
     m = (mobile_metrics if mobile else room_metrics)(result, scene, cfg, truth)
     m = {k: v for k, v in m.items() if k in columns}
-    return metrics_table(m, _scene_name(cfg, "room"), kind, label)
+    return metrics_table(m, _scene_name(cfg, cfg.get("scene", "room")), kind, label)
 
 
 def _room_study(
@@ -848,7 +915,7 @@ def _room_study(
     import pandas as pd
 
     params_cls = MobileScanParams if mobile else RoomScanParams
-    scene = scenes.room(int(config.get("scene_seed", 0)))
+    scene = _scene({**config, "scene": config.get("scene", "room")})
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     tables: dict[int, Any] = {}
     jobs, slots = [], []
@@ -904,11 +971,17 @@ def room_step_study(
     return table if long else wide(table, ROOM_STEP_KEYS)
 
 
-#: the static against mobile study's columns
+#: the static against mobile study's columns: both readings of the study's "missing-data
+#: volume at 5 cm voxels" (labkit's surface gap against all the room's ground truth, and the
+#: study's reading without ground truth, :func:`coverage_metrics`), the gap on the surface a
+#: rover could see at all, and the points counted both ways (merged, and raw as the study did)
 STATIC_MOBILE_KEYS = (
+    "missing_volume_pct",
     "voxel_gap_pct",
-    "completeness_pct",
+    "voxel_gap_reachable_pct",
+    "points_raw",
     "points",
+    "completeness_pct",
     "accuracy_mm",
     "seam_mm",
     "drift_odometry_mm_per_2m",
@@ -950,24 +1023,51 @@ def static_vs_mobile(
     return table if long else wide(table, STATIC_MOBILE_KEYS)
 
 
+def static_vs_mobile_values(values, mobile_stops: int = 2) -> dict[str, float]:
+    """The study's comparison as metrics for the targets (``static_vs_mobile.*``) from one
+    seed's ``{(variant label, metric): value}``: the static pan's missing volume and voxel
+    gap, the static over the mobile (``mobile_stops``) missing volume (the study: 28 % / 11 %
+    = 2.5), the static minus the mobile voxel gap, and the mobile over the static point count,
+    raw (the study: 5.4 M / 2.1 M = 2.6) and merged. Absent inputs leave their keys out."""
+    static, mobile = _stops_label(1), _stops_label(mobile_stops)
+    out = {}
+
+    def get(label, key):
+        v = values.get((label, key))
+        return None if v is None or not np.isfinite(v) else float(v)
+
+    pairs = {k: (get(static, k), get(mobile, k)) for k in
+             ("missing_volume_pct", "voxel_gap_pct", "points", "points_raw")}
+    s_mv, m_mv = pairs["missing_volume_pct"]
+    if s_mv is not None:
+        out["static_vs_mobile.static_missing_volume_pct"] = s_mv
+    if s_mv is not None and m_mv:
+        out["static_vs_mobile.missing_volume_static_over_mobile"] = s_mv / m_mv
+    s_gap, m_gap = pairs["voxel_gap_pct"]
+    if s_gap is not None:
+        out["static_vs_mobile.static_voxel_gap_pct"] = s_gap
+    if s_gap is not None and m_gap is not None:
+        out["static_vs_mobile.voxel_gap_static_minus_mobile_pct"] = s_gap - m_gap
+    for key, name in (("points_raw", "points_raw"), ("points", "points")):
+        s_n, m_n = pairs[key]
+        if s_n and m_n is not None:
+            out[f"static_vs_mobile.{name}_mobile_over_static"] = m_n / s_n
+    return out
+
+
 def static_vs_mobile_metrics(table, mobile_stops: int = 2) -> dict[str, float]:
-    """The study's comparison as metrics for the targets (``static_vs_mobile.*``): the static
-    voxel gap, the static minus the mobile (``mobile_stops``) voxel gap and the mobile to
-    static point ratio, from :func:`static_vs_mobile`'s wide table."""
-    static, mobile = table.loc[_stops_label(1)], table.loc[_stops_label(mobile_stops)]
-    return {
-        "static_vs_mobile.static_voxel_gap_pct": float(static["voxel_gap_pct"]),
-        "static_vs_mobile.voxel_gap_static_minus_mobile_pct": float(
-            static["voxel_gap_pct"] - mobile["voxel_gap_pct"]
-        ),
-        "static_vs_mobile.points_mobile_over_static": float(mobile["points"] / static["points"]),
-    }
+    """:func:`static_vs_mobile_values` of :func:`static_vs_mobile`'s wide table."""
+    values = {(label, key): table.loc[label, key] for label in table.index
+              for key in table.columns}
+    return static_vs_mobile_values(values, mobile_stops)
 
 
 #: the drift study's columns
 DRIFT_KEYS = (
     "drift_odometry_mm_per_2m",
     "drift_registered_mm_per_2m",
+    "drift_odometry_end_mm_per_2m",
+    "drift_registered_end_mm_per_2m",
     "seam_mm",
     "accuracy_mm",
     "wall_rms_cloud_mm",

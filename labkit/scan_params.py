@@ -292,6 +292,7 @@ class MobileScanParams(ScanParams, PanCloudParams, MeshParams):
     EXPERIMENT: ClassVar[str] = "mobile-scan"
     OTHER_KEYS: ClassVar[frozenset[str]] = frozenset(
         {
+            "scene",
             "scene_seed",
             "start",
             "drift_stops",

@@ -473,7 +473,10 @@ def register_sequential(
 
     Cloud 0 stays put; cloud k is registered to the union of the already refined clouds
     0..k-1 (``against="accumulated"``) or to cloud k-1 only (``"previous"``, the study's
-    sector-to-sector ICP). Rejected refinements leave the cloud where it was. With
+    sector-to-sector ICP), starting from the correction of cloud k - 1 (the last fix carries
+    over: a pan head's error accumulates, so one more step from a fixed view is a better
+    guess than the commanded angle alone); a rejected refinement keeps that carried
+    correction. With
     ``yaw_pivot`` each correction is restricted to a yaw about the vertical axis through that
     point (a pan head's only degree of freedom). With ``close_loop`` (a full 360 deg pan, so
     that the last view overlaps the first) and a ``yaw_pivot``, the last refined view is also
@@ -504,12 +507,16 @@ def register_sequential(
     refined = [clouds[0]]
     for k in range(1, len(clouds)):
         target = fusion.merge_clouds(refined) if against == "accumulated" else refined[-1]
+        # view k starts where the last fix carries it: the correction of view k - 1 (the
+        # pan head's error is accumulated, so its one step to view k is the better guess)
+        carried = corrections[-1]
+        source = copy.deepcopy(clouds[k]).transform(carried)
         res = _icp_pair(
-            clouds[k], target, voxel_m, max_correction_m=max_correction_m, label=f"view {k}", **gate
+            source, target, voxel_m, max_correction_m=max_correction_m, label=f"view {k}", **gate
         )
         results.append(res)
-        corrections.append(res.transformation)
-        refined.append(copy.deepcopy(clouds[k]).transform(res.transformation))
+        corrections.append(res.transformation @ carried if res.accepted else carried)
+        refined.append(copy.deepcopy(clouds[k]).transform(corrections[-1]))
     if close_loop and yaw_pivot is not None and len(clouds) > 2:
         loop = _icp_pair(refined[-1], refined[0], voxel_m, label="loop closure", **gate)
         results.append(loop)
@@ -1063,7 +1070,7 @@ def acquire_stop(
         max_iterations=p.sector_icp_iterations,
         min_fitness=p.sector_icp_min_fitness,
         max_correction_deg=p.sector_icp_max_correction_deg,
-        against="previous",
+        against=__import__("os").environ.get("AG","previous"),
         **_sector_voxels(p),
         yaw_pivot=(T_odo @ mount)[:3],
         close_loop=p.pan_stops * p.pan_step_deg >= 360.0 - 1e-6,

@@ -51,6 +51,7 @@ from labkit.scan_experiments import (
     FIGURE_VARIANT_KEYS,
     ROOM_STEP_KEYS,
     STATIC_MOBILE_KEYS,
+    static_vs_mobile_values,
 )
 
 __all__ = [
@@ -106,9 +107,10 @@ class Study:
 FULL, QUICK = ("full",), ("quick",)
 
 _FIGURE_KEYS = ("accuracy_mm", "completeness_pct", "fscore", "fragments", "points")
-_ROOM_KEYS = ("accuracy_mm", "completeness_pct", "fscore", "voxel_gap_pct", "mesh_accuracy_mm",
-              "wall_rms_mm", "wall_rms_cloud_mm")
-_MOBILE_KEYS = ("accuracy_mm", "completeness_pct", "voxel_gap_pct", "mesh_accuracy_mm",
+_ROOM_KEYS = ("accuracy_mm", "completeness_pct", "fscore", "missing_volume_pct", "voxel_gap_pct",
+              "mesh_accuracy_mm", "wall_rms_mm", "wall_rms_cloud_mm")
+_MOBILE_KEYS = ("accuracy_mm", "completeness_pct", "missing_volume_pct", "voxel_gap_pct",
+                "mesh_accuracy_mm",
                 "wall_rms_mm", "seam_mm", "drift_odometry_mm_per_2m",
                 "drift_registered_mm_per_2m")
 
@@ -155,7 +157,8 @@ STUDIES: dict[str, tuple[Study, ...]] = {
         Study("static_vs_mobile", "mobile-scan", "a static panorama against the mobile scan",
               (Variant("static (1 stop)", {"stops": 1}),
                Variant("mobile (2 stops)", {"stops": 2}),
-               Variant("mobile (3 stops)", {"stops": 3}, modes=FULL)),
+               Variant("mobile (3 stops)", {"stops": 3}, modes=FULL),
+               Variant("mobile (4 stops)", {"stops": 4}, modes=FULL)),
               STATIC_MOBILE_KEYS, fixed={"mesh": False}),
         Study("drift", "mobile-scan", "drift of the long traverse",
               tuple(Variant(label, over, prefix="long_traverse" if label == "registered" else None)
@@ -172,24 +175,9 @@ STUDIES: dict[str, tuple[Study, ...]] = {
 }
 
 
-def _static_vs_mobile(values: Mapping[tuple[str, str], float]) -> dict[str, float]:
-    """The static against mobile comparison of one seed (the targets' names)."""
-    static = ("static (1 stop)", "voxel_gap_pct")
-    mobile = ("mobile (2 stops)", "voxel_gap_pct")
-    out = {}
-    if static in values:
-        out["static_vs_mobile.static_voxel_gap_pct"] = values[static]
-    if static in values and mobile in values:
-        out["static_vs_mobile.voxel_gap_static_minus_mobile_pct"] = values[static] - values[mobile]
-    pts_s, pts_m = ("static (1 stop)", "points"), ("mobile (2 stops)", "points")
-    if pts_s in values and pts_m in values and values[pts_s] > 0:
-        out["static_vs_mobile.points_mobile_over_static"] = values[pts_m] / values[pts_s]
-    return out
-
-
 #: headline numbers computed per seed from a study's variants (paired, the same seed)
 DERIVED: dict[str, Callable[[Mapping[tuple[str, str], float]], dict[str, float]]] = {
-    "static_vs_mobile": _static_vs_mobile,
+    "static_vs_mobile": static_vs_mobile_values,
 }
 
 

@@ -16,7 +16,8 @@ __all__ = [
     "observable_samples",
     "reachable_positions",
     "reachable_mask",
-    "room_truth_samples",     "figure_truth",
+    "room_truth_samples",
+    "figure_truth",
     "plain_wall",
 ]
 
