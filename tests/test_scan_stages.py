@@ -432,11 +432,14 @@ class TestRegisterSequential:
 
 class TestLoopClosure:
     """A full pan whose chain breaks once: view 6 shares nothing with view 5 (a 120 deg
-    jump), so its ICP is refused (fitness 0) and views 6-8 stay off by view 6's error; the
-    last view overlaps the first, and the loop closure spreads what is left over the chain."""
+    jump), so its ICP is refused (fitness 0). The pan head's error accumulates, step by step,
+    as a timed-pulse servo's does: view 6 keeps view 5's correction (the last fix carried),
+    so views 6-8 are off by the one step's error, not by all the steps before it; the last
+    view overlaps the first, and the loop closure spreads what is left over the chain."""
 
     CENTERS = [0.0, 30.0, 60.0, 90.0, 120.0, 150.0, 270.0, 300.0, 330.0]
-    PERTURB_DEG = [0.0, 0.8, -0.6, 1.2, 0.4, -0.9, 1.5, 1.1, 0.7]
+    STEP_DEG = [0.0, 0.8, 0.5, 0.6, 0.4, 0.7, 0.3, 0.5, 0.4]
+    PERTURB_DEG = list(np.cumsum(STEP_DEG))  # 0 ... 4.2 deg at the last view
 
     @pytest.fixture(scope="class")
     @classmethod
@@ -459,9 +462,11 @@ class TestLoopClosure:
         (corrections, results), _ = pan
         assert [r.accepted for r in results] == [True] * 5 + [False] + [True] * 2
         assert "fitness" in results[5].reason
-        # views 0-5 on the truth, views 6-8 off by view 6's 1.5 deg; 0.05 deg: 0.015 deg a
-        # pair (see SECTOR_ICP) over up to 5 pairs
-        expected = [0.0] * 6 + [1.5] * 3
+        # views 0-5 on the truth, views 6-8 off by view 6's one step (0.3 deg), not by the
+        # 3.3 deg the servo had accumulated there; 0.05 deg: 0.015 deg a pair (see
+        # SECTOR_ICP) over up to 5 pairs
+        step = self.STEP_DEG[6]
+        expected = [0.0] * 6 + [step] * 3
         np.testing.assert_allclose(self.residual_deg(corrections), expected, atol=0.05)
 
     def test_the_loop_spreads_the_leftover_yaw_linearly(self, pan):
@@ -470,12 +475,14 @@ class TestLoopClosure:
         assert len(results) == len(self.CENTERS)
         loop = results[-1]
         assert loop.accepted, loop.reason
-        assert yaw_deg(loop.transformation) == pytest.approx(-1.5, abs=0.05)
-        # view k gets k / 8 of the loop's -1.5 deg: the last view ends on the first
+        step = self.STEP_DEG[6]
+        # 0.08 deg: the loop pair's own ICP precision on a 0.3 deg residual
+        assert yaw_deg(loop.transformation) == pytest.approx(-step, abs=0.08)
+        # view k gets k / 8 of the loop's yaw: the last view ends on the first
         n = len(self.CENTERS) - 1
-        expected = [-1.5 * k / n + (1.5 if k >= 6 else 0.0) for k in range(n + 1)]
-        np.testing.assert_allclose(self.residual_deg(corrections), expected, atol=0.05)
-        assert abs(self.residual_deg(corrections)[-1]) < 0.05
+        expected = [-step * k / n + (step if k >= 6 else 0.0) for k in range(n + 1)]
+        np.testing.assert_allclose(self.residual_deg(corrections), expected, atol=0.08)
+        assert abs(self.residual_deg(corrections)[-1]) < 0.08
 
     def test_loop_needs_a_pivot(self, views):
         clouds = pan_head_error(views, [0.0] * len(views))
@@ -833,8 +840,8 @@ class TestScanParams:
 
     def test_quick_defaults_take_the_quick_table(self):
         quick = MobileScanParams.defaults(quick=True)
-        assert (quick.pan_stops, quick.pan_step_deg) == (6, 60.0)
-        assert MobileScanParams.defaults().pan_stops == 12
+        assert quick.voxel_m == 0.02 and MobileScanParams.defaults().voxel_m == 0.01
+        assert (quick.pan_stops, quick.pan_step_deg) == (12, 30.0)  # the study's pan kept
 
     def test_unknown_key_is_refused_with_the_closest_name(self):
         config = load_config("mobile-scan")

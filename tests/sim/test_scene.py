@@ -21,6 +21,8 @@ from labkit.sim import (
     room,
 )
 from labkit.sim.scene import plane_quad
+from labkit.sim.scenes import OFFICE_FURNITURE, office_room
+from labkit.sim.truth import reachable_mask, reachable_positions
 
 SMALL = DepthSensorConfig(width=640, height=480)
 SMALL = DepthSensorConfig(intrinsics=SMALL.intrinsics.scaled(160, 120))
@@ -215,3 +217,50 @@ def test_scenes_pickle_and_copy():
         assert other.fingerprint() == sc.fingerprint()
         h = other.cast(np.array([0.0, 0.0, 0.5]), np.array([[0.0, 0.0, -1.0]]))
         assert h.hit[0] and other.object(int(h.object_id[0])).name in ("body", "plinth")
+
+
+def test_office_room_adds_furniture_off_the_rovers_line_and_leaves_its_stops_clear():
+    from labkit.experiment import load_config
+
+    base, sc = room(0), office_room(0)
+    assert len(sc.objects) > len(base.objects) and sc.name == "office_0"
+    cfg = load_config("mobile-scan")
+    assert cfg["scene"] == "office"
+    for name, (x, y) in sc.meta["office_furniture"].items():
+        assert name in OFFICE_FURNITURE and abs(y) >= 0.5, (name, y)
+    # every stop of the mission and of the long traverse: nothing within 0.3 m of the rover
+    x0, x1 = cfg["start"][0], cfg["drift_start"][0]
+    stops = [(x0 + k * cfg["hop_m"], 0.0) for k in range(4)]
+    stops += [(x1 + k * cfg["hop_m"], 0.0) for k in range(cfg["drift_stops"])]
+    ang = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+    dirs = np.c_[np.cos(ang), np.sin(ang), np.zeros(32)] * 0.3
+    for z in (0.05, 0.3, 0.5):
+        for x, y in stops:
+            assert not sc.occluded_dirs(np.tile([x, y, z], (32, 1)), dirs).any(), (x, y, z)
+    # the additions cast shadows a camera on that line cannot see past
+    c = np.array([cfg["start"][0], 0.0, cfg["camera_height_m"]])
+    wall = sc.object("wall_north").object_id
+    pts, _, ids = sc.sample_surface(20_000, 0)
+    on = (ids == wall) & (pts[:, 2] < 0.6)
+    hidden_office = sc.occluded(c, pts[on], margin_m=2e-3).mean()
+    hidden_room = base.occluded(c, pts[on], margin_m=2e-3).mean()
+    assert hidden_office > hidden_room + 0.1
+
+
+def test_reachable_mask_sees_what_a_level_camera_can_and_not_behind_or_above():
+    sc = office_room(0)
+    P = reachable_positions(sc, 0.3)
+    assert len(P) > 20 and np.allclose(P[:, 2], 0.3)
+    # no position inside the furniture's footprint (the pedestal's centre)
+    x, y = sc.meta["office_furniture"]["pedestal"]
+    assert np.min(np.hypot(P[:, 0] - x, P[:, 1] - y)) > 0.3
+    pts = np.array([
+        [-2.0, -1.0, 0.5],    # the west wall low down: seen
+        [0.0, 0.0, 2.6],      # the ceiling above the middle: above a 58 deg field of view
+        [-1.95, 0.5, 0.3],    # the wall behind the dresser (0.85 m high) at 0.3 m: hidden
+    ])
+    nrm = np.array([[1.0, 0, 0], [0, 0, -1.0], [1.0, 0, 0]])
+    seen = reachable_mask(sc, pts, nrm, P, vfov_deg=58.0, depth_max_m=6.0)
+    assert seen.tolist() == [True, False, False]
+    # a wide enough field of view reaches the ceiling
+    assert reachable_mask(sc, pts[1:2], nrm[1:2], P, vfov_deg=170.0, depth_max_m=6.0)[0]
