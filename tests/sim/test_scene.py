@@ -226,7 +226,7 @@ def test_office_room_adds_furniture_off_the_rovers_line_and_leaves_its_stops_cle
     assert len(sc.objects) > len(base.objects) and sc.name == "office_0"
     cfg = load_config("mobile-scan")
     assert cfg["scene"] == "office"
-    for name, (x, y) in sc.meta["office_furniture"].items():
+    for name, (_x, y) in sc.meta["office_furniture"].items():
         assert name in OFFICE_FURNITURE and abs(y) >= 0.5, (name, y)
     # every stop of the mission and of the long traverse: nothing within 0.3 m of the rover
     x0, x1 = cfg["start"][0], cfg["drift_start"][0]
