@@ -11,7 +11,7 @@ endif
 export MPLBACKEND := Agg
 export PYVISTA_OFF_SCREEN := true
 
-.PHONY: setup reproduce reproduce-quick sweeps test lint lab clean
+.PHONY: setup reproduce reproduce-quick sweeps test test-fast lint lab clean
 
 setup:
 	@bash scripts/setup.sh
@@ -23,16 +23,20 @@ reproduce: setup
 reproduce-quick: setup
 	$(PY) -m labkit reproduce --quick
 
-## the notebooks with their studies over 10 seeds (95 % intervals), and the README's table
+## the notebooks with their studies over 10 seeds (95 % intervals), and docs/results.md's table
 sweeps: setup
 	$(PY) -m labkit reproduce --seeds 10
-	$(PY) -m labkit headline reports/figures --readme README.md
+	$(PY) -m labkit headline reports/figures --readme docs/results.md
 
 ## the test suite, ruff included: one pytest-xdist worker per core, a test file's tests on one
 ## worker (its module fixtures computed once); PYTEST_JOBS=0 runs them in this process
 PYTEST_JOBS ?= auto
 test: setup lint
 	$(PY) -m pytest -q -ra -n $(PYTEST_JOBS) --dist loadfile $(PYTEST_ARGS)
+
+## the unit tests only (no notebooks, experiments, sweeps or real sequences): the edit-test loop
+test-fast: setup lint
+	$(PY) -m pytest -q -ra -n $(PYTEST_JOBS) --dist loadfile -m "not slow" $(PYTEST_ARGS)
 
 lint: setup
 	$(PY) -m ruff check .

@@ -1,6 +1,6 @@
 """labkit: RGB-D scanning and monocular depth estimation, reproducible on a simulated rig.
 
-The package is flat by topic (see the README's architecture section):
+The package is flat by topic (the README's "The package"; docs/guide.md in full):
 
 - :mod:`labkit.camera`   intrinsics, frames, back-projection, poses
 - :mod:`labkit.io`       every file format (depth PNG, calibration.npz, meshes, trajectories)

@@ -47,9 +47,13 @@ def _cmd_reproduce(args: argparse.Namespace) -> int:
         quick=args.quick, only=args.only, seed=args.seed, seeds=args.seeds, jobs=args.jobs
     )
     failed = [r for r in results if r.status == "failed"]
+    skipped = [r.name for r in results if r.status == "skipped"]
+    ran = len(results) - len(failed) - len(skipped)
     print(
-        f"{len(results) - len(failed)} of {len(results)} notebooks ran "
-        f"({sum(r.status == 'skipped' for r in results)} skipped); reports in reports/"
+        f"{ran} of {len(results)} notebooks ran, {len(failed)} failed, {len(skipped)} skipped"
+        + (f" (they need real data: {', '.join(skipped)}; python -m labkit datasets)"
+           if skipped else "")
+        + "; reports in reports/"
     )
     return 1 if failed else 0
 

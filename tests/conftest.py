@@ -38,10 +38,31 @@ def pytest_sessionstart(session):
         apply_thread_limit()
 
 
+#: test files that run whole experiments, sweeps, notebooks, kills or real sequences: marked
+#: ``slow`` (``make test-fast`` leaves them out; ``make test`` runs everything)
+SLOW_FILES = (
+    "tests/notebooks/", "tests/test_seed_studies.py", "tests/test_sweep.py",
+    "tests/test_determinism.py", "tests/test_bench_scan_processing.py", "tests/test_resume.py",
+    "tests/test_scans.py", "tests/test_scan_stages.py", "tests/depth/test_study.py",
+    "tests/depth/test_depth_eval.py", "tests/depth/test_train.py", "tests/test_atomic.py",
+    "tests/recon/", "tests/test_reconstruction.py", "tests/sim/test_chessboard.py",
+    "tests/devices/", "tests/test_calibration.py", "tests/test_targets.py",
+    "tests/test_parallel.py", "tests/test_experiment.py", "tests/test_cli.py",
+    "tests/test_plots.py", "tests/test_fuzz.py", "tests/depth/test_hf.py",
+)
+#: fixtures that run a QUICK experiment
+SLOW_FIXTURES = frozenset({"quick_scans", "quick_runs"})
+
+
 def pytest_collection_modifyitems(session, config, items):
-    """The QUICK notebooks (the longest file, one module fixture of several minutes) first, so
-    that under pytest-xdist's file-by-file distribution they start at once and the other
-    worker works through the remaining files beside them, not after them."""
+    """Mark the ``slow`` tests (:data:`SLOW_FILES`, :data:`SLOW_FIXTURES`); the QUICK notebooks
+    (the longest file, one module fixture of several minutes) first, so that under
+    pytest-xdist's file-by-file distribution they start at once and the other worker works
+    through the remaining files beside them, not after them."""
+    for item in items:
+        path = item.nodeid.split("::")[0]
+        if path.startswith(SLOW_FILES) or SLOW_FIXTURES & set(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.slow)
     items.sort(key=lambda item: "tests/notebooks/" not in item.nodeid)
 
 
