@@ -54,6 +54,7 @@ import os
 import socket
 import subprocess
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
@@ -64,15 +65,10 @@ from labkit.atomic import (
     is_temporary,
     set_journal,
 )
+from labkit.datasets import REPO_ROOT
 from labkit.errors import ConfigError
 from labkit.results import check_targets, load_targets, metrics_rows, write_table
 
-try:  # Python 3.11 has tomllib; tomli is the same parser for older ones
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
-
-REPO_ROOT = Path(__file__).resolve().parent.parent
 CONFIG_DIR = REPO_ROOT / "experiments"
 
 #: experiment name -> "module:function"

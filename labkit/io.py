@@ -44,7 +44,6 @@ from labkit.errors import (
 __all__ = [
     "DEPTH_SCALES",
     "read_depth",
-    "read_depth_png",
     "write_depth_png",
     "read_color",
     "write_color",
@@ -208,9 +207,6 @@ def read_depth(
                 "Pass the right depth_scale, or check_plausible=False to override." + sentinel
             )
     return depth
-
-
-read_depth_png = read_depth
 
 
 def write_depth_png(path: PathLike, depth_m: np.ndarray, depth_scale: float = 1000.0) -> Path:

@@ -25,17 +25,13 @@ from __future__ import annotations
 import dataclasses
 import math
 import numbers
+import tomllib
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
 from labkit.atomic import atomic_path
 from labkit.errors import ConfigError
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
 
 __all__ = [
     "COLUMNS",

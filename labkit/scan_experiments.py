@@ -67,11 +67,9 @@ __all__ = [
     "wide",
     "figure_variants",
     "room_step_study",
-    "static_vs_mobile",
     "static_vs_mobile_metrics",
     "static_vs_mobile_values",
     "coverage_metrics",
-    "drift_study",
     "variant_metrics",
 ]
 
@@ -993,34 +991,6 @@ def _stops_label(stops: int) -> str:
     return "static (1 stop)" if stops == 1 else f"mobile ({stops} stops)"
 
 
-def static_vs_mobile(
-    config: dict[str, Any],
-    stops_list: Sequence[int] = (1, 2),
-    *,
-    reuse: Sequence[scans.ScanResult] = (),
-    workers: int | None = None,
-    long: bool = False,
-):
-    """Voxel gap and point count of a static panorama (1 stop) against the mobile scan
-    (``reuse``: as :func:`room_step_study`).
-
-    Returns
-    -------
-    the long table (``long=True``; variant_kind "stops") or its :func:`wide` form
-    """
-    variants = [
-        (_stops_label(stops), {**config, "stops": stops, "mesh": False}) for stops in stops_list
-    ]
-    table = _room_study(
-        config,
-        variants,
-        mobile=True,
-        reuse=reuse,
-        workers=workers,
-        columns=STATIC_MOBILE_KEYS,
-        kind="stops",
-    )
-    return table if long else wide(table, STATIC_MOBILE_KEYS)
 
 
 def static_vs_mobile_values(values, mobile_stops: int = 2) -> dict[str, float]:
@@ -1081,41 +1051,6 @@ DRIFT_VARIANTS = {
 }
 
 
-def drift_study(
-    config: dict[str, Any],
-    *,
-    reuse: Sequence[scans.ScanResult] = (),
-    workers: int | None = None,
-    long: bool = False,
-):
-    """Drift of a longer traverse (``drift_stops`` stops from ``drift_start``, keys of the
-    mobile scan's TOML), placed by odometry alone and with the sector ICP, gated panorama ICP
-    and pose graph (:data:`DRIFT_VARIANTS`); a scan in ``reuse`` of a variant's set-up and
-    parameters is measured instead of scanning again, the others run on ``workers``
-    processes (:func:`labkit.parallel.map_jobs`).
-
-    Returns
-    -------
-    the long table (``long=True``; variant_kind "registration") or its :func:`wide` form
-    """
-
-    base = {
-        **config,
-        "stops": config["drift_stops"],
-        "mesh": False,
-        "start": list(config["drift_start"]),
-    }
-    variants = [(label, {**base, **over}) for label, over in DRIFT_VARIANTS.items()]
-    table = _room_study(
-        config,
-        variants,
-        mobile=True,
-        reuse=reuse,
-        workers=workers,
-        columns=DRIFT_KEYS,
-        kind="registration",
-    )
-    return table if long else wide(table, DRIFT_KEYS)
 
 
 def variant_metrics(table, variant: str, prefix: str, keys: Sequence[str]) -> dict[str, float]:

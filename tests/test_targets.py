@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import math
+import tomllib
 
 import numpy as np
 import pandas as pd
@@ -12,11 +13,6 @@ import pytest
 from labkit import results
 from labkit.errors import ConfigError
 from labkit.experiment import EXPERIMENTS, load_config, run_experiment
-
-try:
-    import tomllib
-except ModuleNotFoundError:  # pragma: no cover
-    import tomli as tomllib
 
 STATUSES = {"met", "missed", "absent"}
 

@@ -57,7 +57,6 @@ __all__ = [
     "hf_output_kind",
     "hf_cache_dir",
     "resolve_hf_source",
-    "load_hf_model",
 ]
 
 #: model types whose depth head predicts metres
@@ -375,10 +374,3 @@ def _rebuild(folder: str, source: str, output_kind: str, name: str, threads: int
     model = HfDepthModel(folder, output_kind=output_kind, name=name, threads=threads)
     model.source = source
     return model
-
-
-def load_hf_model(source: str | os.PathLike, **kwargs) -> HfDepthModel:
-    """:class:`HfDepthModel` from a ``save_pretrained`` folder or a model id (keywords as
-    the class: ``output_kind``, ``name``, ``threads``, ``allow_download``, ``cache_dir``,
-    ``revision``)."""
-    return HfDepthModel(source, **kwargs)

@@ -47,7 +47,6 @@ __all__ = [
     "HubDepthModel",
     "resolve_hub_dir",
     "load_hub_model",
-    "load_midas",
 ]
 
 #: MiDaS entry points: (preprocessing, output kind)
@@ -269,19 +268,3 @@ def load_hub_model(
     net, folder = _load_net(repo_or_dir, model, cache, allowed, trust_repo, kwargs)
     hub = {"folder": str(folder), "model": model, "kwargs": dict(kwargs), "hub_dir": str(cache)}
     return HubDepthModel(net, preprocess, output_kind, name or model, threads, hub)
-
-
-def load_midas(
-    model: str = "MiDaS_small",
-    repo_or_dir: str | os.PathLike = "intel-isl/MiDaS",
-    hub_dir: str | os.PathLike | None = None,
-    threads: int | None = None,
-    allow_download: bool | None = None,
-) -> HubDepthModel:
-    """A MiDaS net from a local hub folder or the cache (or GitHub on an opt-in), with its
-    published preprocessing."""
-    if model not in MIDAS_PRESETS:
-        raise ConfigError(f"model={model!r}; MiDaS entry points known: {sorted(MIDAS_PRESETS)}")
-    pre, kind = MIDAS_PRESETS[model]
-    return load_hub_model(repo_or_dir, model, pre, kind, hub_dir=hub_dir, threads=threads,
-                          allow_download=allow_download)

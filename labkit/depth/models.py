@@ -631,7 +631,3 @@ def verify_weights(name: str, path: Path) -> None:
             f"checkout of data/models/{path.name}), or retrain with `python -m labkit "
             f"train-depth --member {name}`"
         )
-
-
-def file_size_mb(path: Path) -> float:
-    return Path(path).stat().st_size / 2**20

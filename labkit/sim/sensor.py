@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, invert, make_pose, pixel_rays, realsense_preset
+from labkit.camera import Frame, Intrinsics, make_pose, pixel_rays, realsense_preset
 from labkit.errors import ConfigError
 from labkit.sim.actuators import make_rng
 from labkit.sim.scene import SURFACE_CLASSES, RayHits, Scene
@@ -60,7 +60,6 @@ __all__ = [
     "noise_rms_model",
     "camera_rays",
     "to_frame",
-    "depth_camera_pose",
 ]
 
 INVALID_CODES: dict[str, int] = {
@@ -818,8 +817,3 @@ def render_color(
     hits = scene.cast(origin, dirs)
     rad = shade(scene, hits, origin)
     return _expose(rad, intr.height, intr.width, cfg, rng, hits.hit, supersample=s)
-
-
-def depth_camera_pose(T_world_color: np.ndarray, color_config: ColorCameraConfig) -> np.ndarray:
-    """Depth-origin pose from a colour-camera pose (inverse of the mounting)."""
-    return np.asarray(T_world_color, float) @ invert(color_config.T_depth_color)
