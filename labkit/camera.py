@@ -27,7 +27,6 @@ __all__ = [
     "backproject",
     "to_pointcloud",
     "project",
-    "transform",
     "make_pose",
     "compose",
     "invert",
@@ -677,9 +676,6 @@ def make_pose(
     if t is not None:
         T[:3, 3] = np.asarray(t, dtype=np.float64).ravel()
     return T
-
-
-transform = make_pose
 
 
 def compose(*Ts: np.ndarray) -> np.ndarray:

@@ -25,7 +25,7 @@ devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
                                         train the built-in monocular depth members
 reconstruct SOURCE [--format F] [--depth-scale S] [--intrinsics FILE] [--out DIR]
-            [--overwrite] [--set key=value ...] [--quick]
+            [--overwrite] [--set key=value ...] [--quick] [--live]
                                         reconstruct a real RGB-D sequence (TUM, Redwood,
                                         3DMatch/7-Scenes frames, ICL-NUIM, capture, bag/db3)
 """
@@ -256,10 +256,17 @@ def _add_sweep_parser(sub) -> None:
     w.set_defaults(func=_cmd_sweep)
 
 
+def _help_text(doc: str) -> str:
+    """The module's docstring as plain text for ``--help``: without reST's double backquotes
+    and section underlines."""
+    lines = [ln for ln in doc.replace("``", "").splitlines() if set(ln.strip()) != {"-"}]
+    return "\n".join(lines).replace("Commands\n", "Commands:\n", 1)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m labkit",
-        description=__doc__,
+        description=_help_text(__doc__),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="command", required=True)

@@ -197,3 +197,26 @@ def test_reproduce_only_with_no_matching_notebook_is_refused_before_any_work(tmp
                                           r"'nosuch'; notebooks: 00_calibration, "):
         reproduce.reproduce(quick=True, only=["03_mobile", "nosuch"], reports=tmp_path)
     assert not any(tmp_path.iterdir())
+
+
+def test_top_level_help_is_plain_text():
+    from labkit.cli import build_parser
+
+    text = build_parser().format_help()
+    assert "``" not in text and "\n--------" not in text
+    assert "reconstruct SOURCE" in text and "Commands:" in text
+
+
+def test_reproduce_summary_counts_skipped_notebooks_apart(monkeypatch, capsys):
+    import argparse
+
+    from labkit import cli
+    from labkit.reproduce import NotebookResult
+
+    results = [NotebookResult("01_figure_scan", "ok", 1.0, 3, ""),
+               NotebookResult("05_real_sequence", "skipped", 0.5, 0, "dataset 'shelf_bin' ...")]
+    monkeypatch.setattr(cli, "reproduce", lambda **kw: results)
+    args = argparse.Namespace(quick=True, only=None, seed=0, seeds=None, jobs=1)
+    assert cli._cmd_reproduce(args) == 0
+    out = capsys.readouterr().out
+    assert "1 of 2 notebooks ran, 0 failed, 1 skipped" in out and "05_real_sequence" in out
