@@ -69,6 +69,9 @@ def test_notebook_executes_quick(path: Path, quick_runs):
         ]
         pytest.fail(f"{path.name}: {res.message}\n" + "\n".join(tb))
     assert res.figures >= 1, f"{path.name} wrote no PNG figure into OUT_DIR"
+    # a notebook whose experiment has [targets] checks them, for the report's index
+    if path.stem.startswith(("01_", "02_", "03_", "04_")):
+        assert (reports / "figures" / path.stem / "targets.csv").is_file(), path.name
 
 
 def test_a_relative_data_root_keeps_its_meaning_in_the_kernel(tmp_path, monkeypatch):
