@@ -32,6 +32,7 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import Any
 
 from labkit.atomic import atomic_write_text
 from labkit.errors import ConfigError
@@ -58,6 +59,25 @@ class NotebookResult:
 
 def notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
     return sorted(directory.glob("[0-9][0-9]_*.ipynb"))
+
+
+def _kernel_manager_options() -> dict[str, Any]:
+    """papermill's ``kernel_manager_class``: a kernel manager that gives the kernel CurveZMQ
+    keys where its kernelspec supports them (ipykernel 7.3 and later warn on every start
+    over plain TCP: "Kernel is running over TCP without encryption"); empty where this
+    jupyter_client has no transport encryption."""
+    from jupyter_client.manager import AsyncKernelManager
+
+    if "transport_encryption" not in AsyncKernelManager.class_trait_names():
+        return {}
+    from traitlets import default
+
+    class EncryptedKernelManager(AsyncKernelManager):
+        @default("transport_encryption")
+        def _default_transport_encryption(self) -> str:
+            return "auto"
+
+    return {"kernel_manager_class": EncryptedKernelManager}
 
 
 def kernel_name() -> str:
@@ -128,6 +148,7 @@ def execute(
             cwd=str(path.parent),
             progress_bar=False,
             execution_timeout=timeout_s,
+            **_kernel_manager_options(),
         )
     except pm.PapermillExecutionError as exc:
         if exc.ename == "DatasetNotFoundError":

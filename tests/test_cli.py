@@ -220,3 +220,14 @@ def test_reproduce_summary_counts_skipped_notebooks_apart(monkeypatch, capsys):
     assert cli._cmd_reproduce(args) == 0
     out = capsys.readouterr().out
     assert "1 of 2 notebooks ran, 0 failed, 1 skipped" in out and "05_real_sequence" in out
+
+
+def test_notebook_kernels_get_transport_encryption_where_supported():
+    """ipykernel >= 7.3 warns on every kernel start over plain TCP; papermill's kernel manager
+    provisions CurveZMQ keys (the labkit kernelspec declares curve support)."""
+    from labkit.reproduce import _kernel_manager_options
+
+    options = _kernel_manager_options()
+    if not options:
+        pytest.skip("this jupyter_client has no transport encryption")
+    assert options["kernel_manager_class"]().transport_encryption == "auto"
