@@ -110,7 +110,16 @@ def _finish(plotter, path: str | Path, interactive: bool | None) -> Path:
     return p
 
 
+def _headless_render_window() -> None:
+    """Without a display, VTK's render window is EGL from the start: VTK otherwise tries X
+    first and logs "bad X server connection" on every plot before it falls back to EGL.
+    A ``VTK_DEFAULT_OPENGL_WINDOW`` of the user's own is kept."""
+    if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
+        os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
+
+
 def _plotter(window_size: Sequence[int], interactive: bool):
+    _headless_render_window()
     import pyvista as pv
 
     if interactive:  # the notebook's plotter: off screen, shown through the trame backend

@@ -4,6 +4,7 @@ without a browser: pyvista's show is recorded)."""
 
 from __future__ import annotations
 
+import os
 import sys
 import types
 
@@ -145,3 +146,16 @@ def test_a_real_kernel_gets_a_trame_widget_and_the_png(tmp_path, monkeypatch):
     assert "application/vnd.jupyter.widget-view+json" in kinds
     assert any(f"True {png}" in o.get("text", "") for o in outputs)
     assert png.is_file() and png.stat().st_size > 1000
+
+
+def test_headless_plots_ask_vtk_for_egl_and_keep_a_users_choice(monkeypatch):
+    from labkit import plots
+
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    monkeypatch.delenv("VTK_DEFAULT_OPENGL_WINDOW", raising=False)
+    plots._headless_render_window()
+    assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkEGLRenderWindow"
+    monkeypatch.setenv("VTK_DEFAULT_OPENGL_WINDOW", "vtkOSOpenGLRenderWindow")
+    plots._headless_render_window()
+    assert os.environ["VTK_DEFAULT_OPENGL_WINDOW"] == "vtkOSOpenGLRenderWindow"
