@@ -30,6 +30,7 @@ __all__ = [
     "make_pose",
     "compose",
     "invert",
+    "nearest_rigid",
     "look_at",
     "rotation",
     "rot_x",
@@ -725,6 +726,27 @@ def look_at(
     x /= np.linalg.norm(x)
     y = np.cross(z, x)
     return make_pose(np.stack([x, y, z], axis=1), eye)
+
+
+def nearest_rigid(T: np.ndarray) -> np.ndarray:
+    """``T`` with its rotation block replaced by the nearest rotation (SVD, det +1).
+
+    Tracking composes each pose from the last one and the odometry's
+    increment, which starts from ``invert(T_ref) @ T_pred``; ``invert`` transposes the
+    rotation, so a rotation that is orthonormal only to rounding comes back with its error
+    roughly tripled, frame after frame: on 7-Scenes redkitchen ``max |R R^T - I|`` grew from
+    4e-15 to 0.1 in 30 frames and the tracker, rendering the model from a sheared camera,
+    slid 20 cm in three frames. Projecting every tracked pose keeps it at rounding.
+    """
+    out = np.array(T, dtype=np.float64, copy=True)
+    U, _, Vt = np.linalg.svd(out[:3, :3])
+    R = U @ Vt
+    if np.linalg.det(R) < 0:
+        U[:, -1] *= -1
+        R = U @ Vt
+    out[:3, :3] = R
+    out[3] = (0.0, 0.0, 0.0, 1.0)
+    return out
 
 
 def invert(T: np.ndarray) -> np.ndarray:

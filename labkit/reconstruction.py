@@ -34,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, backproject, invert
+from labkit.camera import Frame, Intrinsics, backproject, invert, nearest_rigid
 from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
 from labkit.fusion import TsdfVolume
@@ -682,6 +682,7 @@ class _Tracker:
             self._hybrid_step(frame, T_pred)
         # a lost frame holds the last pose (a guess beyond it would only compound)
         T = res.transformation if res.accepted or not self.poses else self.poses[-1]
+        T = nearest_rigid(T)  # each pose composes the last: rounding must not grow
         self.poses.append(T)
         self.stats.append((res.accepted, res.fitness, res.inlier_rmse))
         self.states.append(self.state)

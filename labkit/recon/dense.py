@@ -29,7 +29,7 @@ import math
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, invert
+from labkit.camera import Frame, Intrinsics, invert, nearest_rigid
 from labkit.registration import correction_size
 
 __all__ = [
@@ -260,6 +260,8 @@ class DenseTracker:
             msg = str(exc).split("] ")[-1].split("\x1b")[0].strip()
             return DenseResult(T_pred, 0.0, math.inf, False, f"dense odometry failed: {msg}")
         T = T_ref @ res.transformation.cpu().numpy()
+        if np.all(np.isfinite(T)):
+            T = nearest_rigid(T)
         fitness, rmse = float(res.fitness), float(res.inlier_rmse)
         if not np.all(np.isfinite(T)):
             return DenseResult(T_pred, 0.0, math.inf, False, "dense odometry diverged")

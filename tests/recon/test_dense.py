@@ -104,3 +104,36 @@ def test_dense_settings_are_checked():
         R.ReconstructionParams(dense_iterations=())
     with pytest.raises(ConfigError, match="dense_downsample"):
         R.ReconstructionParams(dense_downsample=-1)
+
+
+def test_nearest_rigid_projects_a_sheared_rotation_and_keeps_the_translation():
+    from labkit.camera import nearest_rigid, rotation
+
+    T = np.eye(4)
+    T[:3, :3] = rotation([0.3, -1.0, 0.2], 0.7) @ (np.eye(3) + 1e-3 * np.arange(9).reshape(3, 3))
+    T[:3, 3] = [0.1, -2.0, 0.5]
+    out = nearest_rigid(T)
+    R = out[:3, :3]
+    np.testing.assert_allclose(R @ R.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(R) == pytest.approx(1.0, abs=1e-12)
+    np.testing.assert_array_equal(out[:3, 3], T[:3, 3])
+    assert np.abs(R - T[:3, :3]).max() < 0.02  # the nearest rotation, not any rotation
+
+
+def test_dense_tracking_follows_real_kinect_frames_and_its_poses_stay_rigid():
+    # on 7-Scenes redkitchen the rotation's rounding error used to triple each frame (the
+    # increment starts from invert(T_ref) @ T_pred): |R R^T - I| reached 0.1 by frame 30
+    # and the tracker slid 20 cm in three frames
+    from labkit.sequences import open_sequence
+    from tests.conftest import require_dataset
+
+    seq = open_sequence(require_dataset("sevenscenes_redkitchen"), max_frames=40)
+    frames, gt = list(seq), seq.ground_truth
+    p = R.ReconstructionParams(odometry="dense", loop_closure=False)
+    odo = R.run_odometry(frames, p, T0=gt[0], progress=False)
+    rot = odo.poses[:, :3, :3]
+    shear = np.abs(rot @ rot.transpose(0, 2, 1) - np.eye(3)).max()
+    assert shear < 1e-12, shear
+    assert odo.count("ok") == len(frames)
+    e = trajectory_errors(odo.poses, gt)
+    assert e["ate_rmse_m"] < 0.006, e  # 4.0 mm measured; sparse ICP 4.6 mm
