@@ -77,8 +77,10 @@ class ReconstructionParams:
     Attributes
     ----------
     odometry : {"dense", "icp", "hybrid", "given"}
-        "dense" (experimental: not yet reliable, see docs/decisions.md): each frame
-        registered against the TSDF model raycast from the last pose
+        "dense" (not the default: as accurate as "icp" or a little better on the shared
+        Kinect frames, 2-3x slower, and on depth with a lattice of holes it hands every
+        frame to "icp"; docs/decisions.md): each frame registered against the TSDF model
+        raycast from the last pose
         (:mod:`labkit.recon.dense`; photometric + geometric when colour is registered,
         geometric otherwise), a frame it loses tried by the sparse ICP path against the
         local map, then against the keyframes nearest the last pose, before it is given up.
@@ -682,7 +684,8 @@ class _Tracker:
             self._hybrid_step(frame, T_pred)
         # a lost frame holds the last pose (a guess beyond it would only compound)
         T = res.transformation if res.accepted or not self.poses else self.poses[-1]
-        T = nearest_rigid(T)  # each pose composes the last: rounding must not grow
+        if res.accepted and self.p.odometry != "given":
+            T = nearest_rigid(T)  # each pose composes the last: rounding must not grow
         self.poses.append(T)
         self.stats.append((res.accepted, res.fitness, res.inlier_rmse))
         self.states.append(self.state)
@@ -778,12 +781,6 @@ def run_odometry(
                 raise ConfigError(
                     "odometry='hybrid' needs colour registered to depth; this sequence has "
                     "none (or it is not registered): use odometry='icp'"
-                )
-            if p.odometry == "dense":
-                log.warning(
-                    "odometry='dense' is experimental: on the shared 7-Scenes redkitchen frames "
-                    "it lost track after 32 frames and on the twin's arc it ended 5.9 cm off, "
-                    "where the default odometry='icp' stays within 1 cm"
                 )
             depth = scene_depth(frame, p.depth_max_m)
             voxel = p.voxel_m or choose_voxel(frame, p.icp_points, depth_max_m=p.depth_max_m)

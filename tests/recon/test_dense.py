@@ -61,9 +61,10 @@ def test_a_primed_grid_renders_the_same_depth_on_the_first_raycast_as_on_the_sec
 
 @pytest.mark.xfail(
     strict=True,
-    reason="dense tracking is not yet reliable: on this 16-frame arc (3 deg a frame) it ends "
-    "5.9 cm off (sparse ICP: under 1 cm); frame-to-frame fitness on the twin is 0.70, "
-    "against the raycast model 0.39 (see docs/decisions.md, 'Dense tracking')",
+    reason="on the twin's 16-frame arc (3 deg a frame, one wall and the floor in view) dense "
+    "tracking ends 3-6 cm off (at 640x480 sparse ICP: 4.8 mm): the photometric term on the "
+    "twin's flat textures pulls it off (1.5 cm without colour) and the raycast model matches "
+    "0.4-0.7 of the pixels (see docs/decisions.md, 'Dense tracking')",
 )
 def test_dense_tracking_follows_the_twins_arc(arc_frames):
     gt = np.array([f.T_world_cam for f in arc_frames])
