@@ -22,6 +22,9 @@ from labkit.progress import progress
 from labkit.results import check_targets, load_targets
 from labkit.sim import chessboard, sensor
 
+#: this experiment's name (``labkit run calibration``, ``experiments/calibration.toml``)
+EXPERIMENT = "calibration"
+
 __all__ = [
     "CalibrationResult",
     "detect_corners",
@@ -196,7 +199,7 @@ def plot_corners(
 
 def _rms_target_px() -> float | None:
     """The reprojection target of ``experiments/calibration.toml`` ``[targets]`` (px)."""
-    return next((t.limit for t in load_targets("calibration") if t.metric == "rms_px"), None)
+    return next((t.limit for t in load_targets(EXPERIMENT) if t.metric == "rms_px"), None)
 
 
 def plot_per_view(result: CalibrationResult, path=None, target_px: float | None = None):
@@ -296,6 +299,6 @@ def run_experiment(config: dict[str, Any], out_dir: Path) -> dict[str, Any]:
         **cmp,
     }
     # the targets of experiments/calibration.toml [targets] (also in the run's targets.csv)
-    status = check_targets(m, load_targets("calibration"))["status"]
+    status = check_targets(m, load_targets(EXPERIMENT))["status"]
     m["meets_targets"] = bool((status == "met").all())
     return m

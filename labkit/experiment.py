@@ -1,21 +1,11 @@
-"""Experiment plumbing: configs in ``experiments/<name>.toml``, run folders, the registry.
+"""Experiment plumbing: run folders and the runner.
 
-Every experiment is a function ``run(config: dict, out_dir: Path) -> dict`` that writes its
-figures and artefacts under ``out_dir`` and returns a flat dict of named numbers and strings,
-which :func:`run_experiment` writes to ``out_dir/metrics.json``. ``config`` holds the TOML
-values with ``--set`` overrides applied, plus ``quick`` (bool) and ``seed`` (int).
-
-Typed configuration
--------------------
-An override must have the type of the value it replaces (:func:`check_type`): booleans are
-``true``/``false``, integers ``3``, numbers ``0.5`` (an integer is fine for a number),
-strings ``"text"``, lists ``[1, 2]``; anything else is refused with that spelling. An
-optional ``[limits]`` table of the TOML gives each key's range, checked on the effective
-config before any work::
-
-    [limits]
-    stops = [1, 1e9]          # [min, max], both inclusive
-    step_deg = { gt = 0, le = 360 }   # or a table of ge / gt / le / lt bounds
+Every experiment is a record of :mod:`labkit.registry` whose function
+``run(config: dict, out_dir: Path) -> dict`` writes its figures and artefacts under
+``out_dir`` and returns a flat dict of named numbers and strings, which
+:func:`run_experiment` writes to ``out_dir/metrics.json``. ``config`` holds the TOML values
+with ``--set`` overrides applied (:func:`labkit.config.load_config`, re-exported here with
+:func:`check_type` and :func:`check_limits`), plus ``quick`` (bool) and ``seed`` (int).
 
 Run folders
 -----------
@@ -46,7 +36,6 @@ from __future__ import annotations
 import datetime as _dt
 import functools
 import hashlib
-import importlib
 import json
 import logging
 import math
@@ -54,10 +43,11 @@ import os
 import socket
 import subprocess
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
+from labkit import config as _config
+from labkit import registry
 from labkit.atomic import (
     atomic_path,
     atomic_write_text,
@@ -65,208 +55,27 @@ from labkit.atomic import (
     is_temporary,
     set_journal,
 )
+from labkit.config import (  # noqa: F401  (re-exported: labkit.experiment's config API)
+    CONFIG_DIR,
+    TOML_SPELLING,
+    check_limits,
+    check_type,
+    load_config,
+    parse_value,
+)
 from labkit.datasets import REPO_ROOT
 from labkit.errors import ConfigError
 from labkit.results import check_targets, load_targets, metrics_rows, write_table
 
-CONFIG_DIR = REPO_ROOT / "experiments"
-
-#: experiment name -> "module:function"
-EXPERIMENTS: dict[str, str] = {
-    "calibration": "labkit.calibration:run_experiment",
-    "figure-scan": "labkit.scan_experiments:run_figure_scan",
-    "room-scan": "labkit.scan_experiments:run_room_scan",
-    "mobile-scan": "labkit.scan_experiments:run_mobile_scan",
-    "depth-study": "labkit.depth.study:run_experiment",
-    "depth-eval": "labkit.depth.evaluation:run_experiment",
-}
+#: every experiment by name (:mod:`labkit.registry`)
+EXPERIMENTS = registry.EXPERIMENTS
 
 #: experiments that keep their raw frames in ``DIR/frames`` and can be resumed from them:
 #: their functions take ``save_frames=`` and ``resume=`` keywords
-SCAN_EXPERIMENTS = ("figure-scan", "room-scan", "mobile-scan")
+SCAN_EXPERIMENTS = registry.scan_names()
 
 
 log = logging.getLogger(__name__)
-
-
-def parse_value(text: str) -> Any:
-    """Parse a ``--set`` value as TOML (numbers, booleans, strings, lists); else a string."""
-    try:
-        return tomllib.loads(f"v = {text}")["v"]
-    except tomllib.TOMLDecodeError:
-        return text
-
-
-#: the TOML spelling of each kind of value, named in refusals
-TOML_SPELLING = {
-    "a boolean": "true/false (lower case, no quotes)",
-    "an integer": "an integer like 3 (no quotes, no decimal point)",
-    "a number": "a number like 0.5 or 3 (no quotes)",
-    "a string": 'a quoted string like "text"',
-    "a list": "a list like [1, 2]",
-    "a table": "an inline table like { a = 1 }",
-}
-
-
-def _kind(default: Any) -> str | None:
-    if isinstance(default, bool):
-        return "a boolean"
-    if isinstance(default, int):
-        return "an integer"
-    if isinstance(default, float) or default is None:
-        return "a number"
-    if isinstance(default, str):
-        return "a string"
-    if isinstance(default, (list, tuple)):
-        return "a list"
-    if isinstance(default, dict):
-        return "a table"
-    return None
-
-
-def check_type(key: str, value: Any, default: Any, *, where: str = "--set") -> Any:
-    """Check ``value`` against the type of ``default`` and return it (an integer given for a
-    number is returned as a float).
-
-    Parameters
-    ----------
-    key, value
-        The setting and its new value (``--set`` values are parsed by :func:`parse_value`).
-    default
-        The value it replaces; ``None`` stands for an optional number.
-    where
-        How the refusal names the source (``"--set"``, a file name, ``"notebook parameter"``).
-
-    Raises
-    ------
-    ConfigError
-        When the types differ, naming the key, the value, the default and the TOML spelling.
-    """
-    kind = _kind(default)
-    if kind is None or (default is None and value is None):
-        return value
-    ok = {
-        "a boolean": isinstance(value, bool),
-        "an integer": isinstance(value, int) and not isinstance(value, bool),
-        "a number": isinstance(value, (int, float)) and not isinstance(value, bool),
-        "a string": isinstance(value, str),
-        "a list": isinstance(value, (list, tuple)),
-        "a table": isinstance(value, dict),
-    }[kind]
-    if not ok:
-        hint = ""
-        if isinstance(value, str) and kind != "a string":
-            parsed = parse_value(value)
-            if not isinstance(parsed, str) and _kind(parsed) == kind:
-                hint = f" (write {value} without quotes)"
-        shown = default if not isinstance(default, tuple) else list(default)
-        raise ConfigError(
-            f"{where} {key}={value!r}: {key} is {kind} (default {_toml(shown)}); "
-            f"TOML spelling: {TOML_SPELLING[kind]}{hint}"
-        )
-    if kind == "a number":
-        return float(value)
-    return value
-
-
-def _toml(value: Any) -> str:
-    """``value`` as TOML would spell it (for messages)."""
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, str):
-        return json.dumps(value)
-    if isinstance(value, (list, tuple)):
-        return "[" + ", ".join(_toml(v) for v in value) + "]"
-    return repr(value)
-
-
-def _bounds(key: str, spec: Any, path: Path) -> dict[str, float]:
-    """``[min, max]`` or ``{ge/gt/le/lt = x}`` -> a dict of bounds."""
-    if isinstance(spec, (list, tuple)) and len(spec) == 2:
-        return {"ge": spec[0], "le": spec[1]}
-    if isinstance(spec, dict) and spec and set(spec) <= {"ge", "gt", "le", "lt"}:
-        return dict(spec)
-    raise ConfigError(
-        f"{path.name} [limits] {key} = {spec!r}: give [min, max] or a table of ge/gt/le/lt, "
-        "e.g. { gt = 0, le = 360 }"
-    )
-
-
-def check_limits(config: dict[str, Any], limits: dict[str, Any], path: Path) -> None:
-    """Refuse a value of ``config`` outside its ``[limits]`` range (lists: every element),
-    naming the key, the value and the range."""
-    symbols = {"ge": ">=", "gt": ">", "le": "<=", "lt": "<"}
-    tests = {
-        "ge": lambda v, b: v >= b,
-        "gt": lambda v, b: v > b,
-        "le": lambda v, b: v <= b,
-        "lt": lambda v, b: v < b,
-    }
-    for key, spec in limits.items():
-        if key not in config:
-            raise ConfigError(f"{path.name} [limits] names {key!r}, which is not a key of it")
-        bounds = _bounds(key, spec, path)
-        value = config[key]
-        items = value if isinstance(value, (list, tuple)) else [value]
-        for item in items:
-            if not isinstance(item, (int, float)) or isinstance(item, bool):
-                continue  # the type check names wrong types
-            bad = [f"{symbols[b]} {x:g}" for b, x in bounds.items() if not tests[b](item, x)]
-            if bad or (isinstance(item, float) and not math.isfinite(item)):
-                rng = " and ".join(f"{symbols[b]} {x:g}" for b, x in bounds.items())
-                raise ConfigError(
-                    f"{key}={_toml(value)} is out of range: {key} must be {rng} "
-                    f"({path.name} [limits]); give a value in range with --set {key}=..."
-                )
-
-
-def load_config(
-    name: str,
-    overrides: dict[str, Any] | None = None,
-    *,
-    quick: bool = False,
-    seed: int | None = None,
-    config_dir: Path | None = None,
-) -> dict[str, Any]:
-    """The config of experiment ``name``: its TOML, then ``[quick]`` values when ``quick``,
-    then ``overrides``. Unknown override keys raise, naming the keys the config has; an
-    override of another type than its default (:func:`check_type`) and a value outside the
-    TOML's ``[limits]`` (:func:`check_limits`) raise too.
-
-    ``config["seed"]`` is ``seed`` when given, else the TOML's (or an override's) ``seed``,
-    else 0; a ``seed`` that disagrees with an overridden ``seed`` raises."""
-    path = (config_dir or CONFIG_DIR) / f"{name.replace('-', '_')}.toml"
-    if not path.is_file():
-        raise ConfigError(f"experiment {name!r} has no config file {path}")
-    with path.open("rb") as fh:
-        raw = tomllib.load(fh)
-    quick_values = raw.pop("quick", {})
-    limits = raw.pop("limits", {})
-    raw.pop("targets", None)  # labkit.results.load_targets reads them
-    config = dict(raw)
-    if quick:
-        config.update(quick_values)
-    for key, value in (overrides or {}).items():
-        if key not in config:
-            raise ConfigError(
-                f"--set {key}=...: {path.name} has no key {key!r}; keys: {sorted(config)}"
-            )
-        config[key] = check_type(key, value, config[key])
-    check_limits(config, limits, path)
-    config["quick"] = bool(quick)
-    if seed is None:
-        config["seed"] = int(config.get("seed", 0))
-    else:
-        if "seed" in (overrides or {}) and int(overrides["seed"]) != int(seed):
-            raise ConfigError(
-                f"seed={seed} and --set seed={overrides['seed']} disagree; give one of them"
-            )
-        config["seed"] = int(seed)
-    if config["seed"] < 0:  # numpy's generators refuse it, deep inside the first draw
-        raise ConfigError(
-            f"{name}: seed={config['seed']}: give a non-negative integer (--seed 0, 1, ...)"
-        )
-    return config
 
 
 def notebook_parameters(quick: Any, out_dir: Any, seed: Any, **others: Any) -> tuple:
@@ -347,14 +156,8 @@ def write_metrics(out_dir: Path, metrics: dict[str, Any]) -> Path:
 
 
 def resolve(name: str):
-    if name not in EXPERIMENTS:
-        raise ConfigError(f"unknown experiment {name!r}; choose one of {sorted(EXPERIMENTS)}")
-    module_name, func = EXPERIMENTS[name].split(":")
-    try:
-        module = importlib.import_module(module_name)
-        return getattr(module, func)
-    except (ModuleNotFoundError, AttributeError) as exc:
-        raise ConfigError(f"experiment {name!r} is not implemented yet ({exc})") from exc
+    """The function of experiment ``name`` (:func:`labkit.registry.get`)."""
+    return registry.get(name).load()
 
 
 def _utc_now() -> str:
@@ -828,8 +631,9 @@ def run_experiment(
         part of what they compute and are always written. Recorded in ``run.json``.
     """
     out_dir = Path(out_dir)
-    func = resolve(name)
-    options = _run_options(name, resume, save_frames, figures)
+    record = registry.get(name)
+    func = record.load()
+    options = _run_options(record, resume, save_frames, figures)
     config = load_config(name, overrides, quick=quick, seed=seed)
     folder = RunFolder(
         out_dir, name, config, overrides, int(seed), overwrite=overwrite, resume=resume
@@ -853,8 +657,8 @@ def run_experiment(
 def write_targets(out_dir: Path, name: str, metrics: dict[str, Any]) -> Path | None:
     """``out_dir/targets.csv``: the run's metrics against the ``[targets]`` of experiment
     ``name``'s TOML (:func:`labkit.results.check_targets`); None when it has none."""
-    path = CONFIG_DIR / f"{name.replace('-', '_')}.toml"
-    targets = load_targets(name, CONFIG_DIR) if path.is_file() else []
+    path = _config.config_path(name)
+    targets = load_targets(name, _config.CONFIG_DIR) if path.is_file() else []
     if not targets:
         return None
     path = Path(out_dir) / "targets.csv"
@@ -864,12 +668,13 @@ def write_targets(out_dir: Path, name: str, metrics: dict[str, Any]) -> Path | N
 
 
 def _run_options(
-    name: str, resume: bool, save_frames: bool | None, figures: bool = True
+    record: registry.Experiment, resume: bool, save_frames: bool | None, figures: bool = True
 ) -> dict[str, Any]:
-    """The ``save_frames`` / ``resume`` / ``figures`` keywords of experiment ``name``'s
+    """The ``save_frames`` / ``resume`` / ``figures`` keywords of experiment ``record``'s
     function (scans only; another experiment given ``save_frames`` or ``resume`` is refused,
     naming it, and always writes its figures)."""
-    if name not in SCAN_EXPERIMENTS:
+    name = record.name
+    if not record.keeps_frames:
         if resume:
             raise ConfigError(
                 f"--resume: experiment {name!r} keeps no frames to resume from; only the scans "

@@ -19,14 +19,16 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
+import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from labkit import io
+from labkit.config import CONFIG_DIR, check_type
 from labkit.errors import ConfigError
-from labkit.experiment import CONFIG_DIR, RunFolder, check_type, tomllib, write_metrics
+from labkit.experiment import RunFolder, write_metrics
 from labkit.metrics import trajectory_errors
 from labkit.plots import plot_trajectory
 from labkit.reconstruction import Reconstruction, ReconstructionParams, reconstruct

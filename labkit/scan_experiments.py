@@ -11,7 +11,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -42,6 +42,19 @@ __all__ = [
     "HardwareRig",
     "open_devices",
     "run_scan",
+    "ScanKind",
+    "SCANS",
+    "FIGURE_SCAN",
+    "ROOM_SCAN",
+    "MOBILE_SCAN",
+    "scan_kind",
+    "scan_sim",
+    "figure_scan_sim",
+    "room_scan_sim",
+    "mobile_scan_sim",
+    "figure_geometry",
+    "room_geometry",
+    "mobile_geometry",
     "scan_setup",
     "scan_kwargs",
     "make_figure_rig",
@@ -60,9 +73,6 @@ __all__ = [
     "FRAMES_DIR",
     "scan_frames",
     "finish_run",
-    "run_figure_scan",
-    "run_room_scan",
-    "run_mobile_scan",
     "metrics_table",
     "wide",
     "figure_variants",
@@ -102,14 +112,35 @@ def _scene(config: dict[str, Any]):
     raise ConfigError(f"object/scene {kind!r}: use 'figurine', 'bunny', 'room' or 'office'")
 
 
-def make_figure_rig(config: dict[str, Any], scene=None):
-    """The simulated turntable rig of a figure-scan config (assumed and true geometry)."""
-    rig = TurntableRig(
+def figure_geometry(config: dict[str, Any]) -> TurntableRig:
+    """The turntable geometry a figure-scan config assumes (the code's model of the rig)."""
+    return TurntableRig(
         radius_m=config["radius_m"],
         eccentricity_m=config["eccentricity_m"],
         height_m=config["height_m"],
         tilt_deg=config["tilt_deg"],
     )
+
+
+def room_geometry(config: dict[str, Any]) -> PanRig:
+    """The pan head of a room-scan config."""
+    return PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
+
+
+def mobile_geometry(config: dict[str, Any]) -> RoverPanRig:
+    """The rover's pan bracket of a mobile-scan config."""
+    return RoverPanRig(
+        bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
+    )
+
+
+def _room_scene(config: dict[str, Any]):
+    return _scene({**config, "scene": config.get("scene", "room")})
+
+
+def make_figure_rig(config: dict[str, Any], scene=None):
+    """The simulated turntable rig of a figure-scan config (assumed and true geometry)."""
+    rig = figure_geometry(config)
     true_rig = TurntableRig(
         radius_m=config["radius_m"] + config["radius_error_m"],
         eccentricity_m=config["eccentricity_m"] + config["eccentricity_error_m"],
@@ -129,8 +160,9 @@ def make_figure_rig(config: dict[str, Any], scene=None):
 
 
 def make_room_rig(config: dict[str, Any], scene=None):
-    scene = scene if scene is not None else _scene({**config, "scene": config.get("scene", "room")})
-    rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
+    """The simulated pan rig of a room-scan config, in its scene (default: the room)."""
+    scene = scene if scene is not None else _room_scene(config)
+    rig = room_geometry(config)
     sim = SimRig.pan(
         scene,
         seed=config["seed"],
@@ -142,10 +174,9 @@ def make_room_rig(config: dict[str, Any], scene=None):
 
 
 def make_mobile_rig(config: dict[str, Any], scene=None):
-    scene = scene if scene is not None else _scene({**config, "scene": config.get("scene", "room")})
-    rig = RoverPanRig(
-        bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
-    )
+    """The simulated rover of a mobile-scan config, in its scene (default: the room)."""
+    scene = scene if scene is not None else _room_scene(config)
+    rig = mobile_geometry(config)
     start = tuple(config["start"])
     sim = SimRig.mobile(
         scene,
@@ -203,19 +234,18 @@ def open_devices(
         ``camera_serial`` or the only one) with the serial servo/rover on ``servo_port`` /
         ``rover_port``; ``bag``: a recording (``bag``) played through the same camera class,
         with the serial devices on their ports (or emulators' pseudo-terminals).
-    experiment : {"figure", "room", "mobile"}
+    experiment : a scan of :data:`SCANS` ("figure", "room", "mobile"), by key, by experiment
+        name or as its :class:`ScanKind`
     """
-    makers = {"figure": make_figure_rig, "room": make_room_rig, "mobile": make_mobile_rig}
-    if experiment not in makers:
-        raise ConfigError(f"experiment={experiment!r}: use 'figure', 'room' or 'mobile'")
+    kind = scan_kind(experiment)
     if device == "sim":
-        return makers[experiment](config)
+        return kind.make_sim(config)
     if device not in ("realsense", "bag"):
         raise ConfigError(f"device={device!r}: use 'sim', 'realsense' or 'bag'")
     if servo_port is None:
         raise ConfigError("device='realsense'/'bag' needs servo_port= (python -m labkit devices)")
-    if experiment == "mobile" and rover_port is None:
-        raise ConfigError("the mobile scan needs rover_port= (python -m labkit devices)")
+    if kind.rover and rover_port is None:
+        raise ConfigError(f"the {kind.experiment} needs rover_port= (python -m labkit devices)")
     if device == "bag":
         if bag is None:
             raise ConfigError("device='bag' needs bag=<path of a .bag/.db3 recording>")
@@ -225,21 +255,8 @@ def open_devices(
             "realsense", serial=camera_serial, width=config["width"], height=config["height"]
         )
     servo = open_servo("serial", port=servo_port)
-    rover = open_rover("serial", port=rover_port) if experiment == "mobile" else None
-    if experiment == "figure":
-        rig = TurntableRig(
-            radius_m=config["radius_m"],
-            eccentricity_m=config["eccentricity_m"],
-            height_m=config["height_m"],
-            tilt_deg=config["tilt_deg"],
-        )
-    elif experiment == "room":
-        rig = PanRig(height_m=config["camera_height_m"], radius_m=config["radius_m"])
-    else:
-        rig = RoverPanRig(
-            bracket_offset_m=config["bracket_offset_m"], height_m=config["camera_height_m"]
-        )
-    return HardwareRig(camera=camera, servo=servo, rig=rig, rover=rover)
+    rover = open_rover("serial", port=rover_port) if kind.rover else None
+    return HardwareRig(camera=camera, servo=servo, rig=kind.geometry(config), rover=rover)
 
 
 # --------------------------------------------------------------------------------------------
@@ -555,17 +572,133 @@ def _write_outputs(result: scans.ScanResult, out_dir: Path, name: str, view: str
         io.write_mesh(out_dir / f"{name}_mesh.ply", result.mesh)
 
 
+# --------------------------------------------------------------------------------------------
+# The scan experiments: one record each
+# --------------------------------------------------------------------------------------------
+
+
+def _measure_figure(result: scans.ScanResult, sim, config: dict[str, Any]) -> dict[str, Any]:
+    truth = _figure_truth(sim, config)
+    return {"object": config["object"], **figure_metrics(result, truth, config)}
+
+
+def _measure_room(result: scans.ScanResult, sim, config: dict[str, Any]) -> dict[str, Any]:
+    return {"step_deg": config["step_deg"], **room_metrics(result, sim.scene, config)}
+
+
+def _measure_mobile(result: scans.ScanResult, sim, config: dict[str, Any]) -> dict[str, Any]:
+    return mobile_metrics(result, sim.scene, config)
+
+
+@dataclasses.dataclass(frozen=True)
+class ScanKind:
+    """One scan experiment, all that the runner, the notebooks and the studies look up.
+
+    Attributes
+    ----------
+    key : the procedure's short name ("figure", "room", "mobile"): ``scans.<key>_scan``, the
+        output files' stem
+    params : the parameters dataclass (:mod:`labkit.scan_params`); its ``EXPERIMENT`` is the
+        experiment's name (``labkit run NAME``, ``experiments/<name>.toml``)
+    geometry : config -> the rig geometry the code assumes (simulated and real alike)
+    make_sim : (config, scene=None) -> the simulated rig
+    procedure : the scan itself, ``procedure(camera, servo, [rover,] rig, params=...)``
+    measure : (result, sim, config) -> the metrics of a scan on the simulated rig
+    room_metrics : for scans of a room, ``(result, scene, config, truth)`` -> metrics (the
+        studies measure variants with it); None for the figure scan
+    view : the viewpoint of its figures ("iso", "top")
+    rover : whether the procedure drives a rover
+    """
+
+    key: str
+    params: type
+    geometry: Callable[[dict[str, Any]], Any]
+    make_sim: Callable[..., Any]
+    procedure: Callable[..., scans.ScanResult]
+    measure: Callable[..., dict[str, Any]]
+    room_metrics: Callable[..., dict[str, Any]] | None
+    view: str
+    rover: bool = False
+
+    @property
+    def experiment(self) -> str:
+        """The experiment's name: ``labkit run NAME`` and ``experiments/<name>.toml``."""
+        return self.params.EXPERIMENT
+
+    def label(self, config: dict[str, Any]) -> str:
+        """The scene of a run, as its tables name it (``room:0``, ``figurine:0``)."""
+        if self.room_metrics is None:
+            return _scene_name(config)
+        return _scene_name(config, config.get("scene", "room"))
+
+    def scene(self, config: dict[str, Any]):
+        """The scene a config scans (the figure scan's object, else the room)."""
+        return _scene(config) if self.room_metrics is None else _room_scene(config)
+
+    def scan(self, rig: Any, config: dict[str, Any], **overrides: Any) -> scans.ScanResult:
+        """The procedure on ``rig``'s devices with ``config``'s parameters (``overrides``
+        change single ones, type-checked)."""
+        kw = {"params": self.params.from_config(config), **overrides}
+        devices = (rig.camera, rig.servo, rig.rover) if self.rover else (rig.camera, rig.servo)
+        return self.procedure(*devices, rig.rig, **kw)
+
+    def run(
+        self,
+        config: dict[str, Any],
+        out_dir: Path,
+        *,
+        save_frames: bool = False,
+        resume: bool = False,
+        figures: bool = True,
+    ) -> dict[str, Any]:
+        """The experiment on the simulated rig, measured against ground truth:
+        ``save_frames`` keeps the raw frames in ``out_dir/frames``, ``resume`` continues a
+        killed run from them (:func:`scan_frames`), ``figures=False`` writes the numbers only
+        (no figures, clouds or meshes)."""
+        with scan_frames(
+            out_dir, self.experiment, config, save_frames=save_frames, resume=resume
+        ) as capture:
+            result, sim, _ = scan_sim(self, config, **capture)
+        return finish_run(self, result, sim, config, out_dir, figures=figures)
+
+
+FIGURE_SCAN = ScanKind(
+    "figure", FigureScanParams, figure_geometry, make_figure_rig, scans.figure_scan,
+    _measure_figure, None, "iso",
+)
+ROOM_SCAN = ScanKind(
+    "room", RoomScanParams, room_geometry, make_room_rig, scans.room_scan, _measure_room,
+    room_metrics, "top",
+)
+MOBILE_SCAN = ScanKind(
+    "mobile", MobileScanParams, mobile_geometry, make_mobile_rig, scans.mobile_scan,
+    _measure_mobile, mobile_metrics, "top", rover=True,
+)
+
+#: the scan experiments by key (Experiments 1-3)
+SCANS: dict[str, ScanKind] = {k.key: k for k in (FIGURE_SCAN, ROOM_SCAN, MOBILE_SCAN)}
+
 #: the parameters dataclass of each scan procedure
-SCAN_PARAMS = {"figure": FigureScanParams, "room": RoomScanParams, "mobile": MobileScanParams}
+SCAN_PARAMS = {key: kind.params for key, kind in SCANS.items()}
 
 
-def scan_kwargs(config: dict[str, Any], experiment: str) -> dict[str, Any]:
+def scan_kind(name: str | ScanKind) -> ScanKind:
+    """The :class:`ScanKind` of ``name``: its key ("room"), its experiment's name
+    ("room-scan") or the record itself."""
+    if isinstance(name, ScanKind):
+        return name
+    for kind in SCANS.values():
+        if name in (kind.key, kind.experiment):
+            return kind
+    keys = ", ".join(repr(k) for k in SCANS)
+    raise ConfigError(f"scan {name!r}: use one of {keys} (or the experiment's name)")
+
+
+def scan_kwargs(config: dict[str, Any], experiment: str | ScanKind) -> dict[str, Any]:
     """``{"params": ...}``: the keyword of ``scans.<experiment>_scan`` for a loaded config,
     its parameters dataclass (:mod:`labkit.scan_params`), which refuses a config key that
     nothing reads. Extra keywords after it override single parameters."""
-    if experiment not in SCAN_PARAMS:
-        raise ConfigError(f"experiment={experiment!r}: use 'figure', 'room' or 'mobile'")
-    return {"params": SCAN_PARAMS[experiment].from_config(config)}
+    return {"params": scan_kind(experiment).params.from_config(config)}
 
 
 #: where a scan run keeps its raw frames, inside the run folder
@@ -617,51 +750,34 @@ def scan_frames(
         yield {"writer": writer, "replay": replay}
 
 
-#: the simulated rig of each scan experiment, by procedure name
-_RIG_MAKERS = {"figure": "make_figure_rig", "room": "make_room_rig", "mobile": "make_mobile_rig"}
-
-
-def scan_sim(experiment: str, config: dict[str, Any], scene=None, **capture: Any):
-    """Run the scan ``experiment`` ("figure", "room" or "mobile") of a config on its simulated
-    rig (:func:`run_scan`); returns result, rig, scene. ``capture``: ``writer`` / ``replay``
+def scan_sim(experiment: str | ScanKind, config: dict[str, Any], scene=None, **capture: Any):
+    """Run the scan ``experiment`` (:func:`scan_kind`) of a config on its simulated rig
+    (:func:`run_scan`); returns result, rig, scene. ``capture``: ``writer`` / ``replay``
     of the procedure."""
-    sim = globals()[_RIG_MAKERS[experiment]](config, scene)
+    kind = scan_kind(experiment)
+    sim = kind.make_sim(config, scene)
     with sim:
-        result = run_scan(sim, experiment, config, **capture)
+        result = run_scan(sim, kind, config, **capture)
     return result, sim, sim.scene
 
 
 def figure_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
     """:func:`scan_sim` of the figure scan."""
-    return scan_sim("figure", config, scene, **capture)
+    return scan_sim(FIGURE_SCAN, config, scene, **capture)
 
 
-def _run(experiment: str, config, out_dir: Path, save_frames: bool, resume: bool, figures: bool):
-    """A scan experiment on the simulated rig: its frames kept or replayed
-    (:func:`scan_frames`), then :func:`finish_run`."""
-    name = f"{experiment}-scan"
-    with scan_frames(out_dir, name, config, save_frames=save_frames, resume=resume) as capture:
-        result, sim, _ = scan_sim(experiment, config, **capture)
-    return finish_run(name, result, sim, config, out_dir, figures=figures)
+def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
+    """:func:`scan_sim` of the room scan."""
+    return scan_sim(ROOM_SCAN, config, scene, **capture)
 
 
-def run_figure_scan(
-    config: dict[str, Any],
-    out_dir: Path,
-    *,
-    save_frames: bool = False,
-    resume: bool = False,
-    figures: bool = True,
-) -> dict[str, Any]:
-    """Experiment 1: the figure scan on the simulated rig, measured against ground truth.
-    ``save_frames`` keeps the raw frames in ``out_dir/frames``; ``resume`` continues a killed
-    run from them (:func:`scan_frames`); ``figures=False`` writes the numbers only (no
-    figures, clouds or meshes)."""
-    return _run("figure", config, out_dir, save_frames, resume, figures)
+def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
+    """:func:`scan_sim` of the mobile scan."""
+    return scan_sim(MOBILE_SCAN, config, scene, **capture)
 
 
 def finish_run(
-    experiment: str,
+    experiment: str | ScanKind,
     result: scans.ScanResult,
     sim,
     config: dict[str, Any],
@@ -669,70 +785,23 @@ def finish_run(
     *,
     figures: bool = True,
 ):
-    """The measuring half of a scan experiment (``experiment``: figure-scan, room-scan or
-    mobile-scan) on a finished scan of the simulated rig ``sim``: metrics against the truth,
-    figures, clouds and meshes, ``scan_log.json`` and ``results.csv`` in ``out_dir``.
+    """The measuring half of a scan experiment (:func:`scan_kind`) on a finished scan of the
+    simulated rig ``sim``: metrics against the truth, figures, clouds and meshes,
+    ``scan_log.json`` and ``results.csv`` in ``out_dir``.
 
     Returns
     -------
     the metrics (what ``metrics.json`` holds, before the runner's own keys)
     """
+    kind = scan_kind(experiment)
     out_dir = Path(out_dir)
-    scene = sim.scene
-    if experiment == "figure-scan":
-        truth = _figure_truth(sim, config)
-        m = {"object": config["object"], **figure_metrics(result, truth, config)}
-        name, view, label = "figure", "iso", _scene_name(config)
-    elif experiment == "room-scan":
-        m = {"step_deg": config["step_deg"], **room_metrics(result, scene, config)}
-        name, view, label = "room", "top", _scene_name(config, config.get("scene", "room"))
-    elif experiment == "mobile-scan":
-        m = mobile_metrics(result, scene, config)
-        name, view, label = "mobile", "top", _scene_name(config, config.get("scene", "room"))
-    else:
-        raise ConfigError(f"finish_run: {experiment!r} is not a scan experiment")
+    m = kind.measure(result, sim, config)
     if figures:  # False: the numbers only (a sweep's cell)
-        _write_outputs(result, out_dir, name, view)
+        _write_outputs(result, out_dir, kind.key, kind.view)
     atomic_write_text(out_dir / "scan_log.json", json.dumps(result.log, indent=1))
     measured = {k: v for k, v in m.items() if k not in ("step_deg",)}
-    results.write_table(metrics_table(measured, label), out_dir)
+    results.write_table(metrics_table(measured, kind.label(config)), out_dir)
     return m
-
-
-def room_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
-    """:func:`scan_sim` of the room scan."""
-    return scan_sim("room", config, scene, **capture)
-
-
-def run_room_scan(
-    config: dict[str, Any],
-    out_dir: Path,
-    *,
-    save_frames: bool = False,
-    resume: bool = False,
-    figures: bool = True,
-) -> dict[str, Any]:
-    """Experiment 2: the 360 deg room scan on the spot (``save_frames``, ``resume``,
-    ``figures``: as :func:`run_figure_scan`)."""
-    return _run("room", config, out_dir, save_frames, resume, figures)
-
-
-def mobile_scan_sim(config: dict[str, Any], scene=None, **capture: Any):
-    """:func:`scan_sim` of the mobile scan."""
-    return scan_sim("mobile", config, scene, **capture)
-
-
-def run_mobile_scan(
-    config: dict[str, Any],
-    out_dir: Path,
-    *,
-    save_frames: bool = False,
-    resume: bool = False,
-    figures: bool = True,
-) -> dict[str, Any]:
-    """Experiment 3: hop and spin, measured against ground truth (``save_frames``,
-    ``resume``, ``figures``: as :func:`run_figure_scan`)."""
-    return _run("mobile", config, out_dir, save_frames, resume, figures)
 
 
 # --------------------------------------------------------------------------------------------
@@ -794,20 +863,12 @@ def _stamp(result: scans.ScanResult, rig: Any) -> scans.ScanResult:
     return result
 
 
-def run_scan(rig: Any, experiment: str, config: dict[str, Any], **overrides: Any):
-    """The scan procedure of ``experiment`` ("figure", "room" or "mobile") on ``rig``'s
-    devices (:func:`open_devices`) with ``config``'s parameters (``overrides`` change single
-    ones, type-checked): ``labkit.scans.<experiment>_scan(rig.camera, rig.servo, [rig.rover,]
-    rig.rig, ...)``. A scan of the simulated rig carries the rig's set-up, so that the
-    notebooks' studies can measure it again instead of scanning again."""
-    kw = {**scan_kwargs(config, experiment), **overrides}
-    if experiment == "mobile":
-        result = scans.mobile_scan(rig.camera, rig.servo, rig.rover, rig.rig, **kw)
-    elif experiment == "room":
-        result = scans.room_scan(rig.camera, rig.servo, rig.rig, **kw)
-    else:
-        result = scans.figure_scan(rig.camera, rig.servo, rig.rig, **kw)
-    return _stamp(result, rig)
+def run_scan(rig: Any, experiment: str | ScanKind, config: dict[str, Any], **overrides: Any):
+    """The scan procedure of ``experiment`` (:func:`scan_kind`) on ``rig``'s devices
+    (:func:`open_devices`) with ``config``'s parameters (``overrides`` change single ones,
+    type-checked): :meth:`ScanKind.scan`. A scan of the simulated rig carries the rig's
+    set-up, so that the notebooks' studies can measure it again instead of scanning again."""
+    return _stamp(scan_kind(experiment).scan(rig, config, **overrides), rig)
 
 
 def _reusable(result: scans.ScanResult | None, params, config: dict[str, Any]) -> bool:
@@ -880,52 +941,53 @@ ROOM_STEP_KEYS = (
 )
 
 
-def _room_variant(mobile: bool, cfg: dict[str, Any], truth, columns, kind: str, label: str):
-    """One variant of a room-scene study (the mobile scan when ``mobile``, else the room scan),
-    scanned and measured against ``truth`` (a job of :func:`_room_study`; runs in a worker
-    process unless a scan is reused)."""
-    scene = _scene({**cfg, "scene": cfg.get("scene", "room")})
-    result, _, _ = scan_sim("mobile" if mobile else "room", cfg, scene)
-    return _measure_room_variant(result, mobile, cfg, scene, truth, columns, kind, label)
+def _room_variant(kind: ScanKind, cfg: dict[str, Any], truth, columns, table: str, label: str):
+    """One variant of a room-scene study (the scan ``kind``), scanned and measured against
+    ``truth`` (a job of :func:`_room_study`; runs in a worker process unless a scan is
+    reused)."""
+    scene = _room_scene(cfg)
+    result, _, _ = scan_sim(kind, cfg, scene)
+    return _measure_room_variant(result, kind, cfg, scene, truth, columns, table, label)
 
 
-def _measure_room_variant(result, mobile, cfg, scene, truth, columns, kind, label):
-    m = (mobile_metrics if mobile else room_metrics)(result, scene, cfg, truth)
+def _measure_room_variant(result, kind: ScanKind, cfg, scene, truth, columns, table, label):
+    m = kind.room_metrics(result, scene, cfg, truth)
     m = {k: v for k, v in m.items() if k in columns}
-    return metrics_table(m, _scene_name(cfg, cfg.get("scene", "room")), kind, label)
+    return metrics_table(m, kind.label(cfg), table, label)
 
 
 def _room_study(
     config: dict[str, Any],
     variants: Sequence[tuple[str, dict[str, Any]]],
     *,
-    mobile: bool,
+    scan: ScanKind,
     reuse: Sequence[scans.ScanResult],
     columns: Sequence[str],
     kind: str,
     workers: int | None = None,
 ):
-    """One room-scene study: the scan (the mobile scan when ``mobile``, else the room scan)
-    once per ``(label, config)`` variant, measured against the room's truth (built once); a
-    scan in ``reuse`` with a variant's set-up and parameters is measured instead of scanning
-    again, the others run on ``workers`` processes (:func:`labkit.parallel.map_jobs`).
-    Returns the long table (variant_kind ``kind``, variant the label)."""
+    """One room-scene study: the ``scan`` (the room or the mobile scan) once per
+    ``(label, config)`` variant, measured against the room's truth (built once); a scan in
+    ``reuse`` with a variant's set-up and parameters is measured instead of scanning again,
+    the others run on ``workers`` processes (:func:`labkit.parallel.map_jobs`). Returns the
+    long table (variant_kind ``kind``, variant the label)."""
     import pandas as pd
 
-    params_cls = MobileScanParams if mobile else RoomScanParams
-    scene = _scene({**config, "scene": config.get("scene", "room")})
+    if scan.room_metrics is None:
+        raise ConfigError(f"a room-scene study needs a scan of a room, not the {scan.experiment}")
+    scene = _room_scene(config)
     truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
     tables: dict[int, Any] = {}
     jobs, slots = [], []
     for i, (label, cfg) in enumerate(variants):
-        params = params_cls.from_config(cfg)
+        params = scan.params.from_config(cfg)
         result = next((r for r in reuse if _reusable(r, params, cfg)), None)
-        job = (mobile, cfg, truth, tuple(columns), kind, label)
+        job = (scan, cfg, truth, tuple(columns), kind, label)
         if result is None:
             jobs.append(job)
             slots.append(i)
         else:
-            tables[i] = _measure_room_variant(result, mobile, cfg, scene, *job[2:])
+            tables[i] = _measure_room_variant(result, scan, cfg, scene, *job[2:])
     done = map_jobs(_room_variant, jobs, workers, desc="variants", unit="scan")
     for i, table in zip(slots, done, strict=True):
         tables[i] = table
@@ -960,7 +1022,7 @@ def room_step_study(
     table = _room_study(
         config,
         variants,
-        mobile=False,
+        scan=ROOM_SCAN,
         reuse=reuse,
         workers=workers,
         columns=ROOM_STEP_KEYS,
@@ -1068,7 +1130,7 @@ PATH_LABELS = {"poisson": "the study's path (Poisson)", "tsdf": "labkit (TSDF)"}
 
 
 def both_paths(
-    result: scans.ScanResult, experiment: str, config: dict[str, Any], scene=None
+    result: scans.ScanResult, experiment: str | ScanKind, config: dict[str, Any], scene=None
 ) -> dict[str, scans.ScanResult]:
     """One simulated room or mobile scan processed by both paths (:data:`PATH_LABELS`):
     labkit's (``mesh_method="tsdf"``: registration clouds, TSDF) and the study's
@@ -1077,7 +1139,8 @@ def both_paths(
     rig of ``config`` (the scene ``scene`` when given) with ``result``'s own parameters but
     the other ``mesh_method``, so both process the same frames and nothing is rendered
     again."""
-    if experiment not in ("room", "mobile") or result.params is None:
+    kind = scan_kind(experiment)
+    if kind.room_metrics is None or result.params is None:
         raise ConfigError(f"both_paths: a room or mobile scan, not {experiment!r}")
     out = {}
     for method in PATH_LABELS:
@@ -1085,7 +1148,7 @@ def both_paths(
             out[method] = result
             continue
         params = result.params.replace(mesh_method=method)
-        out[method] = scan_sim(experiment, config, scene, params=params, replay=result.frames)[0]
+        out[method] = scan_sim(kind, config, scene, params=params, replay=result.frames)[0]
     return out
 
 
@@ -1114,7 +1177,11 @@ PATH_ROWS = (
 
 
 def path_table(
-    results: dict[str, scans.ScanResult], experiment: str, scene, config: dict[str, Any], truth=None
+    results: dict[str, scans.ScanResult],
+    experiment: str | ScanKind,
+    scene,
+    config: dict[str, Any],
+    truth=None,
 ):
     """The metrics of each path of :func:`both_paths` side by side (columns
     :data:`PATH_LABELS`, rows :data:`PATH_ROWS` that either path has), each measured as
@@ -1123,7 +1190,9 @@ def path_table(
 
     if truth is None:
         truth = room_truth_samples(scene, config["gt_samples"], config["seed"])[0]
-    measure = mobile_metrics if experiment == "mobile" else room_metrics
+    measure = scan_kind(experiment).room_metrics
+    if measure is None:
+        raise ConfigError(f"path_table: a room or mobile scan, not {experiment!r}")
     cols = {
         PATH_LABELS[method]: measure(res, scene, config, truth) for method, res in results.items()
     }

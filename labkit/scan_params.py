@@ -19,8 +19,8 @@ import dataclasses
 import difflib
 from typing import Any, ClassVar
 
+from labkit.config import check_type, load_config
 from labkit.errors import ConfigError
-from labkit.experiment import check_type, load_config
 
 __all__ = [
     "ScanParams",

@@ -44,11 +44,15 @@ from labkit.atomic import atomic_path
 from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import load_config
 from labkit.parallel import resolve_workers
+from labkit.registry import DEPTH_STUDY
 from labkit.results import check_targets_interval, load_targets
 from labkit.scan_experiments import (
     DRIFT_KEYS,
     DRIFT_VARIANTS,
+    FIGURE_SCAN,
     FIGURE_VARIANT_KEYS,
+    MOBILE_SCAN,
+    ROOM_SCAN,
     ROOM_STEP_KEYS,
     STATIC_MOBILE_KEYS,
     static_vs_mobile_values,
@@ -120,13 +124,16 @@ def _drift_base(config: Mapping[str, Any]) -> dict[str, Any]:
     return {"stops": config["drift_stops"], "start": list(config["drift_start"]), "mesh": False}
 
 
+_FIGURE, _ROOM, _MOBILE = FIGURE_SCAN.experiment, ROOM_SCAN.experiment, MOBILE_SCAN.experiment
+_DEPTH = DEPTH_STUDY.name
+
 #: the studies of each notebook, in the order the notebook shows them
 STUDIES: dict[str, tuple[Study, ...]] = {
     "01_figure_scan": (
-        Study("figure", "figure-scan", "the figure scan (the study's 6 stops)",
+        Study("figure", _FIGURE, "the figure scan (the study's 6 stops)",
               (Variant("figure scan", prefix=""),),
               (*_FIGURE_KEYS, "mesh_accuracy_mm", "mesh_completeness_pct"), headline=True),
-        Study("fragmentation", "figure-scan", "fragmentation: rig errors, stops and ICP",
+        Study("fragmentation", _FIGURE, "fragmentation: rig errors, stops and ICP",
               (Variant("study: 6 stops"),
                Variant("6 stops, true radius 25 mm longer", {"radius_error_m": 0.025}),
                Variant("6 stops, eccentricity ignored",
@@ -140,11 +147,11 @@ STUDIES: dict[str, tuple[Study, ...]] = {
               fixed={"mesh": False}),
     ),
     "02_room_scan": (
-        Study("room", "room-scan", "the room scan, without and with the sector ICP",
+        Study("room", _ROOM, "the room scan, without and with the sector ICP",
               (Variant("no ICP", prefix=""),
                Variant("yaw ICP + loop closure", {"icp": True}, prefix="yaw_icp")),
               _ROOM_KEYS, headline=True),
-        Study("room_step", "room-scan", "completeness against the pan step",
+        Study("room_step", _ROOM, "completeness against the pan step",
               (Variant("10 deg (36 views)", {"step_deg": 10.0}, modes=FULL),
                Variant("20 deg (18 views)", {"step_deg": 20.0}, modes=FULL),
                Variant("30 deg (12 views)", {"step_deg": 30.0}),
@@ -152,21 +159,21 @@ STUDIES: dict[str, tuple[Study, ...]] = {
               ROOM_STEP_KEYS, fixed={"mesh": False}),
     ),
     "03_mobile_scan": (
-        Study("mobile", "mobile-scan", "the mobile scan (2 stops)",
+        Study("mobile", _MOBILE, "the mobile scan (2 stops)",
               (Variant("mobile scan", prefix=""),), _MOBILE_KEYS, headline=True),
-        Study("static_vs_mobile", "mobile-scan", "a static panorama against the mobile scan",
+        Study("static_vs_mobile", _MOBILE, "a static panorama against the mobile scan",
               (Variant("static (1 stop)", {"stops": 1}),
                Variant("mobile (2 stops)", {"stops": 2}),
                Variant("mobile (3 stops)", {"stops": 3}, modes=FULL),
                Variant("mobile (4 stops)", {"stops": 4}, modes=FULL)),
               STATIC_MOBILE_KEYS, fixed={"mesh": False}),
-        Study("drift", "mobile-scan", "drift of the long traverse",
+        Study("drift", _MOBILE, "drift of the long traverse",
               tuple(Variant(label, over, prefix="long_traverse" if label == "registered" else None)
                     for label, over in DRIFT_VARIANTS.items()),
               DRIFT_KEYS, fixed=_drift_base),
     ),
     "04_depth_study": (
-        Study("depth", "depth-study", "the five environments (no held-out scenes)",
+        Study("depth", _DEPTH, "the five environments (no held-out scenes)",
               (Variant("depth study", prefix=""),),
               ("avg_abs_err_pct_mean", "foreground_abs_err_pct_mean",
                "avg_abs_err_vs_gt_pct_mean", "time_infer_ensemble_ms"),

@@ -101,18 +101,13 @@ def quick_scans(tmp_path_factory):
 
     from labkit import experiment, scan_experiments
 
-    simulate = {
-        "figure-scan": scan_experiments.figure_scan_sim,
-        "room-scan": scan_experiments.room_scan_sim,
-        "mobile-scan": scan_experiments.mobile_scan_sim,
-    }
     cache = {}
 
     def get(name: str):
         if name not in cache:
             cfg = experiment.load_config(name, quick=True, seed=0)
             out = tmp_path_factory.mktemp(name)
-            result, sim, _ = simulate[name](cfg)
+            result, sim, _ = scan_experiments.scan_sim(name, cfg)
             m = scan_experiments.finish_run(name, result, sim, cfg, out)
             experiment.write_metrics(out, {**m, "experiment": name, "quick": True, "seed": 0})
             experiment.write_targets(out, name, m)

@@ -7,7 +7,7 @@ import os
 
 import pytest
 
-from labkit import cli, experiment
+from labkit import cli, config, experiment, registry
 from labkit.atomic import atomic_write_bytes, atomic_write_text
 from labkit.errors import ConfigError
 
@@ -38,7 +38,7 @@ def demo(tmp_path, monkeypatch):
     config_dir = tmp_path / "experiments"
     config_dir.mkdir()
     (config_dir / "demo.toml").write_text(DEMO_TOML)
-    monkeypatch.setattr(experiment, "CONFIG_DIR", config_dir)
+    monkeypatch.setattr(config, "CONFIG_DIR", config_dir)
     calls = []
 
     def run(config, out_dir):
@@ -51,7 +51,9 @@ def demo(tmp_path, monkeypatch):
             atomic_write_text(out_dir / "extra.txt", "only the first run writes me\n")
         return {"points": 256}
 
-    monkeypatch.setattr(experiment, "resolve", lambda name: run)
+    monkeypatch.setitem(
+        registry.EXPERIMENTS, "demo", registry.Experiment("demo", "a test's fake", lambda: run)
+    )
     return calls
 
 
@@ -118,7 +120,8 @@ def test_shipped_configs_are_in_their_own_limits(name):
 
 def test_stops_zero_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
     called = []
-    monkeypatch.setattr(experiment, "resolve", lambda name: lambda c, o: called.append(1))
+    fake = registry.Experiment("figure-scan", "", lambda: lambda c, o, **kw: called.append(1), True)
+    monkeypatch.setitem(registry.EXPERIMENTS, "figure-scan", fake)
     out = tmp_path / "run"
     assert cli.main(["run", "figure-scan", "--set", "stops=0", "--out", str(out)]) == 2
     assert "stops=0 is out of range: stops must be >= 1" in capsys.readouterr().err
@@ -318,7 +321,9 @@ def test_a_file_written_beside_a_running_run_is_not_claimed(demo, tmp_path, monk
         (out_dir / "user.txt").write_text("mine\n")  # another process's file, during the run
         return real(config, out_dir)
 
-    monkeypatch.setattr(experiment, "resolve", lambda name: run_and_a_user_file)
+    monkeypatch.setitem(
+        registry.EXPERIMENTS, "demo", registry.Experiment("demo", "", lambda: run_and_a_user_file)
+    )
     experiment.run_experiment("demo", out)
     record = json.loads((out / "run.json").read_text())
     assert "user.txt" not in {o["path"] for o in record["outputs"]}

@@ -84,6 +84,9 @@ from labkit.depth import align as al
 from labkit.depth import metrics as mt
 from labkit.errors import ConfigError, DatasetNotFoundError, LabkitWarning
 
+#: this experiment's name (``labkit run depth-eval``, ``experiments/depth_eval.toml``)
+EXPERIMENT = "depth-eval"
+
 __all__ = [
     "ALIGNMENTS",
     "PRIORS",
@@ -160,9 +163,9 @@ class DepthEvalResult:
 
 def load_config(quick: bool = False, seed: int = 0, **overrides) -> dict[str, Any]:
     """``experiments/depth_eval.toml`` (``[quick]`` applied when ``quick``)."""
-    from labkit.experiment import load_config as load_experiment_config
+    from labkit.config import load_config as load_experiment_config
 
-    return load_experiment_config("depth-eval", overrides, quick=quick, seed=seed)
+    return load_experiment_config(EXPERIMENT, overrides, quick=quick, seed=seed)
 
 
 # --------------------------------------------------------------------------------------------

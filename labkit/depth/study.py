@@ -43,6 +43,7 @@ import numpy as np
 from labkit import datasets, results
 from labkit.atomic import atomic_path
 from labkit.camera import backproject, pixel_rays, realsense_preset
+from labkit.config import load_config as load_experiment_config
 from labkit.depth import align as al
 from labkit.depth import metrics as mt
 from labkit.depth import plots as dp
@@ -52,7 +53,6 @@ from labkit.depth.sources import load_ensemble
 from labkit.depth.study_results import column, findings, summary, weights_tag
 from labkit.devices.sim import default_renderer
 from labkit.errors import ConfigError
-from labkit.experiment import load_config as load_experiment_config
 from labkit.parallel import map_jobs
 from labkit.progress import progress
 from labkit.sim import (
@@ -110,7 +110,7 @@ class StudyResult:
 
 def load_config(quick: bool = False, seed: int = 0, **overrides) -> dict[str, Any]:
     """``experiments/depth_study.toml`` (``[quick]`` applied when ``quick``)."""
-    return load_experiment_config("depth-study", overrides, quick=quick, seed=seed)
+    return load_experiment_config(sr.EXPERIMENT, overrides, quick=quick, seed=seed)
 
 
 def camera_poses(T_start: np.ndarray, n_frames: int, dt_s: float, speed_mps: float) -> list:

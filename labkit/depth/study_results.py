@@ -46,6 +46,9 @@ import numpy as np
 
 from labkit import results
 
+#: this experiment's name (``labkit run depth-study``, ``experiments/depth_study.toml``)
+EXPERIMENT = "depth-study"
+
 __all__ = [
     "KIND_PREFIX",
     "COMPARISONS",
@@ -632,7 +635,7 @@ def _per_environment(t):
 
 def _targets_part(metrics: Mapping[str, Any], targets) -> str:
     if targets is None:
-        targets = results.load_targets("depth-study")
+        targets = results.load_targets(EXPERIMENT)
     if not targets:
         return ""
     checked = results.check_targets(metrics, targets)

@@ -48,11 +48,11 @@ import numpy as np
 
 from labkit.atomic import atomic_path, atomic_write_text
 from labkit.camera import realsense_preset
+from labkit.config import load_config
 from labkit.depth.align import align_lsq_depth, align_lsq_disparity
 from labkit.depth.metrics import depth_metrics
 from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config, weights_sha256
 from labkit.errors import ConfigError
-from labkit.experiment import load_config
 from labkit.progress import progress
 from labkit.sim import (
     REGIONS,

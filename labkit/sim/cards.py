@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from labkit import plots
+from labkit.registry import MOBILE_SCAN
 
 __all__ = ["plot_top_view", "write_cards"]
 
@@ -80,10 +81,10 @@ def _base_name(name: str) -> str:
 
 def write_cards(folder) -> list[Path]:
     """The figures of ``docs/scenes.md`` into ``folder``."""
-    from labkit.experiment import load_config
+    from labkit.config import load_config
     from labkit.sim import scenes
 
-    cfg = load_config("mobile-scan")
+    cfg = load_config(MOBILE_SCAN.name)
     x0, y0, _ = cfg["start"]
     stops = [(x0 + k * cfg["hop_m"], y0) for k in range(4)]
     folder = Path(folder)
