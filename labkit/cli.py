@@ -181,7 +181,7 @@ def _cmd_train_depth(args: argparse.Namespace) -> int:
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from labkit.reconstruct import run  # lazy: pulls numpy (CLI start-up)
+    from labkit.recon.command import run  # lazy: pulls numpy (CLI start-up)
 
     out = Path(args.out or f"reports/reconstruct/{Path(args.source).resolve().name}")
     metrics = run(

@@ -52,7 +52,7 @@ def test_a_link_is_refused_and_its_target_left_alone(tmp_path):
 
 
 def test_reconstruct_refuses_a_linked_output_before_any_work(tmp_path, monkeypatch):
-    from labkit import reconstruct
+    from labkit.recon import command as reconstruct
 
     elsewhere = tmp_path / "precious.ply"
     elsewhere.write_bytes(b"not yours")

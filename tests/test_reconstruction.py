@@ -10,7 +10,7 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from labkit import reconstruction as R  # noqa: E402
+from labkit import recon as R  # noqa: E402
 from labkit import sim  # noqa: E402
 from labkit.camera import Intrinsics, invert, make_pose, rot_z  # noqa: E402
 from labkit.errors import ConfigError  # noqa: E402
@@ -191,7 +191,7 @@ def test_params_are_checked():
 
 
 def test_settings_refuse_wrong_types_with_the_toml_spelling():
-    from labkit.reconstruct import load_settings
+    from labkit.recon.command import load_settings
 
     with pytest.raises(ConfigError, match="true/false"):
         load_settings({"loop_closure": "False"})

@@ -3,7 +3,7 @@
 Four systems, on the same frames held in memory (file reading left out), one after the other
 in one process:
 
-- ``labkit icp``: the whole ``labkit.reconstruction.reconstruct`` (sparse frame-to-model ICP
+- ``labkit icp``: the whole ``labkit.recon.reconstruct`` (sparse frame-to-model ICP
   against the last keyframes, loop closure with its model-residual check, streaming TSDF);
 - ``labkit dense``: the same with ``odometry="dense"`` (experimental: the TSDF raycast);
 - ``o3d slam``: Open3D's dense SLAM (``o3d.t.pipelines.slam.Model``, its example's defaults);
@@ -119,9 +119,9 @@ def _report(name, poses, t, verts, n, gt, valid):
 
 
 def labkit_reconstruct(frames, odometry: str):
-    """The whole ``labkit.reconstruction.reconstruct`` (odometry, loop closure and its check,
+    """The whole ``labkit.recon.reconstruct`` (odometry, loop closure and its check,
     TSDF): poses, seconds, mesh vertices, TSDF voxel."""
-    from labkit.reconstruction import ReconstructionParams, reconstruct
+    from labkit.recon import ReconstructionParams, reconstruct
 
     rec = reconstruct(frames, ReconstructionParams(odometry=odometry), progress=False)
     return rec.poses, rec.timings["total"], len(rec.mesh().vertices), rec.volume.voxel_m

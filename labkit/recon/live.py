@@ -1,6 +1,6 @@
 """The live view of a reconstruction while it fuses.
 
-:class:`LiveView` is fed by :func:`labkit.reconstruction.run_odometry` after every frame
+:class:`LiveView` is fed by :func:`labkit.recon.run_odometry` after every frame
 (``live=`` there, ``--live`` on the command line). At most every ``min_interval_s`` it
 composes one image, with OpenCV only (no plotting library in the loop):
 

@@ -7,7 +7,7 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from labkit import reconstruction as R  # noqa: E402
+from labkit import recon as R  # noqa: E402
 from labkit import sim  # noqa: E402
 from labkit.fusion import TsdfVolume  # noqa: E402
 from labkit.metrics import trajectory_errors  # noqa: E402

@@ -9,7 +9,7 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from labkit import reconstruction as R  # noqa: E402
+from labkit import recon as R  # noqa: E402
 from labkit.recon.live import LiveView, project_points, shade  # noqa: E402
 
 

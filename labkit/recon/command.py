@@ -10,7 +10,7 @@ definitions, SE(3) Umeyama alignment, no scale) and the same for the odometry al
 (``odometry_ate_rmse_m`` ...).
 
 Settings: ``experiments/reconstruct.toml`` (sequence keys and a ``[quick]`` table) and every
-field of :class:`labkit.reconstruction.ReconstructionParams`, each checked against the type
+field of :class:`labkit.recon.ReconstructionParams`, each checked against the type
 of its default.
 """
 
@@ -31,7 +31,8 @@ from labkit.errors import ConfigError
 from labkit.experiment import RunFolder, write_metrics
 from labkit.metrics import trajectory_errors
 from labkit.plots import plot_trajectory
-from labkit.reconstruction import Reconstruction, ReconstructionParams, reconstruct
+from labkit.recon.params import ReconstructionParams
+from labkit.recon.pipeline import Reconstruction, reconstruct
 from labkit.sequences import open_sequence
 
 __all__ = ["SEQUENCE_KEYS", "load_settings", "peak_rss_mb", "write_outputs", "run"]

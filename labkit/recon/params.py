@@ -1,0 +1,202 @@
+"""The settings of a reconstruction (:class:`ReconstructionParams`): one source of defaults."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from typing import Any
+
+from labkit.errors import ConfigError
+
+log = logging.getLogger(__name__)
+
+ODOMETRY_METHODS = ("dense", "icp", "hybrid", "given")
+MOTION_MODELS = ("static", "constant_velocity")
+#: settings that are None unless given (then derived from the scene or the camera)
+_DERIVED = ("voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg")
+
+
+@dataclasses.dataclass(frozen=True)
+class ReconstructionParams:
+    """Every setting of :func:`reconstruct` (one source of defaults).
+
+    Lengths that are ``None`` are derived from the scene (see the module docstring).
+
+    Attributes
+    ----------
+    odometry : {"dense", "icp", "hybrid", "given"}
+        "dense" (not the default: as accurate as "icp" or a little better on the shared
+        Kinect frames, 2-3x slower, and on depth with a lattice of holes it hands every
+        frame to "icp"; docs/decisions.md): each frame registered against the TSDF model
+        raycast from the last pose
+        (:mod:`labkit.recon.dense`; photometric + geometric when colour is registered,
+        geometric otherwise), a frame it loses tried by the sparse ICP path against the
+        local map, then against the keyframes nearest the last pose, before it is given up.
+        "icp": frame-to-model point-to-plane ICP on a sparse sample against the last
+        keyframes (the fallback of "dense"). "hybrid": Open3D's frame-to-frame hybrid RGB-D
+        odometry (photometric + geometric; needs colour registered to depth), or "given":
+        each frame's own ``T_world_cam`` (a rig's or a dataset's poses) is used as it is, and
+        only keyframes, loop closure and the TSDF run.
+    motion_model : {"static", "constant_velocity"}
+        ICP's initial guess: the last pose, or the last motion repeated; the other one is
+        tried when the first fails. "static" is the default because frame-to-model ICP
+        from a constant-velocity guess proved unstable on the shelf-bin sequence (an
+        error of 1e-16 in the guess grew to 3 cm of drift).
+    icp_points : int
+        Point budget of a frame's ICP cloud; sets the ICP voxel when ``voxel_m`` is None.
+    voxel_m : float or None, metres
+        ICP voxel.
+    icp_schedule : ((threshold_voxels, iterations), ...)
+        Coarse-to-fine correspondence distances in ICP voxels.
+    normals_radius_voxels, normals_max_nn : normal estimation (hybrid KD-tree search).
+    min_fitness : float
+        Tracking gate: share of a frame's points with a model point within the finest
+        threshold. Below it the frame holds the last pose and counts as lost.
+    min_consistency : float
+        Second tracking gate (and loop-edge gate): share of image cells where the model,
+        seen from the estimated pose, and the frame agree in depth
+        (:func:`depth_consistency`). ICP alone can lock onto the floor of a room with the
+        rest of the view wrong and still reach a high fitness; this catches it.
+    max_step_m, max_step_deg : gate on the ICP correction of the constant-velocity
+        prediction; ``max_step_m`` None: 0.25 x the scene depth.
+    local_map_keyframes : int
+        Keyframes that make up the model a frame is tracked against.
+    keyframe_step : float
+        A new keyframe when the camera moved more than this fraction of the scene depth...
+    keyframe_step_deg : float or None, degrees
+        ...or turned more than this since the last keyframe; None: 15 % of the camera's
+        smaller field of view (about 85 % overlap with the last keyframe).
+    loop_closure : bool
+    loop_radius : float
+        Candidate pairs: camera centres closer than this fraction of the scene depth...
+    loop_max_angle_deg : float or None, degrees
+        ...with optical axes within this angle (None: half the smaller field of view)...
+    loop_min_gap : int
+        ...and at least this many keyframes apart.
+    loop_max_candidates : int
+        Candidates tried per keyframe, nearest first.
+    loop_min_fitness : float
+        Verification gate of a loop edge (finest threshold).
+    loop_max_correction : float
+        Largest accepted loop correction of the odometry, as a fraction of the scene depth
+        (rotation: ``loop_max_correction_deg``).
+    loop_max_correction_deg : float
+    depth_min_m, depth_max_m : depth used, metres.
+    tsdf_voxel_m : float or None, metres
+        TSDF voxel; None: half the ICP voxel.
+    tsdf_trunc_voxels : float
+    tsdf_min_observations : int
+        Voxels seen fewer times are left out of the mesh.
+    device : "auto", "cpu" or "cuda:0" for the TSDF volume.
+    dense_iterations : iterations per pyramid level of dense tracking, coarse to fine.
+    dense_depth_diff : float
+        Largest depth difference of a dense correspondence, as a fraction of the scene depth
+        (0.04: 7.6 cm at 1.9 m, Open3D's 7 cm default at Kinect range).
+    dense_downsample : int
+        Pixel stride of the dense tracking images; 0: 2 for frames wider than 400 pixels.
+    dense_voxel_px : float
+        With "dense" and no ``tsdf_voxel_m``: the TSDF voxel is this many pixel footprints
+        at the scene's median depth (``dense_voxel_px * depth / fx``; 2: a Kinect at 1.9 m
+        gets 6.5 mm, a close-range camera at 0.41 m 1.3 mm), never coarser than half the ICP
+        voxel. Finer voxels than about two pixels get under one depth sample per frame.
+    """
+
+    odometry: str = "icp"
+    motion_model: str = "static"
+    icp_points: int = 6000
+    voxel_m: float | None = None
+    icp_schedule: tuple[tuple[float, int], ...] = ((4.0, 10), (1.5, 10))
+    normals_radius_voxels: float = 3.0
+    normals_max_nn: int = 30
+    min_fitness: float = 0.3
+    min_consistency: float = 0.5
+    max_step_m: float | None = None
+    max_step_deg: float = 20.0
+    local_map_keyframes: int = 4
+    keyframe_step: float = 0.05
+    keyframe_step_deg: float | None = None
+    loop_closure: bool = True
+    loop_radius: float = 0.5
+    loop_max_angle_deg: float | None = None
+    loop_min_gap: int = 5
+    loop_max_candidates: int = 3
+    loop_min_fitness: float = 0.3
+    loop_max_correction: float = 0.1
+    loop_max_correction_deg: float = 10.0
+    depth_min_m: float = 0.1
+    depth_max_m: float = 4.0
+    tsdf_voxel_m: float | None = None
+    tsdf_trunc_voxels: float = 4.0
+    tsdf_min_observations: int = 1
+    device: str = "auto"
+    dense_iterations: tuple[int, ...] = (6, 3, 1)
+    dense_depth_diff: float = 0.04
+    dense_downsample: int = 0
+    dense_voxel_px: float = 2.0
+
+    def __post_init__(self) -> None:
+        if self.odometry not in ODOMETRY_METHODS:
+            raise ConfigError(f"odometry={self.odometry!r}: choose one of {ODOMETRY_METHODS}")
+        if self.motion_model not in MOTION_MODELS:
+            raise ConfigError(
+                f"motion_model={self.motion_model!r}: choose one of {MOTION_MODELS}"
+            )
+        positive = (
+            "icp_points normals_radius_voxels normals_max_nn max_step_deg local_map_keyframes "
+            "keyframe_step loop_radius loop_max_candidates "
+            "loop_max_correction loop_max_correction_deg depth_max_m tsdf_trunc_voxels "
+            "tsdf_min_observations dense_depth_diff dense_voxel_px"
+        ).split()
+        for name in positive:
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ConfigError(f"reconstruction {name}={value!r}: must be a positive number")
+        for name in _DERIVED:
+            value = getattr(self, name)
+            if value is not None and not (isinstance(value, (int, float)) and value > 0):
+                raise ConfigError(f"reconstruction {name}={value!r}: a positive length or None")
+        for name in ("min_fitness", "loop_min_fitness", "min_consistency"):
+            if not 0 <= getattr(self, name) <= 1:
+                raise ConfigError(f"reconstruction {name}={getattr(self, name)!r}: in [0, 1]")
+        if not 0 <= self.depth_min_m < self.depth_max_m:
+            raise ConfigError(
+                f"depth_min_m={self.depth_min_m}, depth_max_m={self.depth_max_m}: need "
+                "0 <= depth_min_m < depth_max_m"
+            )
+        sched = tuple((float(t), int(i)) for t, i in self.icp_schedule)
+        if not sched or any(t <= 0 or i < 1 for t, i in sched):
+            raise ConfigError(
+                f"icp_schedule={self.icp_schedule!r}: a list of (threshold_voxels > 0, "
+                "iterations >= 1), coarse to fine"
+            )
+        object.__setattr__(self, "icp_schedule", sched)
+        iters = tuple(int(n) for n in self.dense_iterations)
+        if not iters or any(n < 1 for n in iters):
+            raise ConfigError(
+                f"dense_iterations={self.dense_iterations!r}: iterations per pyramid level, "
+                "coarse to fine, each >= 1 (e.g. [6, 3, 1])"
+            )
+        object.__setattr__(self, "dense_iterations", iters)
+        if not isinstance(self.dense_downsample, int) or self.dense_downsample < 0:
+            raise ConfigError(
+                f"dense_downsample={self.dense_downsample!r}: a pixel stride >= 1, or 0 (auto)"
+            )
+        if not isinstance(self.loop_min_gap, int) or self.loop_min_gap < 1:
+            raise ConfigError(f"loop_min_gap={self.loop_min_gap!r}: an integer >= 1")
+
+    @classmethod
+    def from_config(cls, config: dict[str, Any]) -> ReconstructionParams:
+        """From a config dict (TOML values; unknown keys are refused, naming the known)."""
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(config) - names)
+        if unknown:
+            raise ConfigError(f"unknown reconstruction settings {unknown}; known: {sorted(names)}")
+        values = dict(config)
+        for key in _DERIVED:
+            if values.get(key) in (0, 0.0, "auto", "none", ""):
+                values[key] = None
+        if "icp_schedule" in values:
+            values["icp_schedule"] = tuple(tuple(level) for level in values["icp_schedule"])
+        if "dense_iterations" in values:
+            values["dense_iterations"] = tuple(values["dense_iterations"])
+        return cls(**values)
