@@ -266,7 +266,7 @@ class TestSpreadLoopYaw:
             for a in rng.uniform(-3.0, 3.0, n_views - 1)
         ]
         loop = _loop_result(registration.yaw_about(self.PIVOT, math.radians(delta_deg)))
-        out = scans._spread_loop_yaw(list(corrections), loop, self.PIVOT)
+        out = scans.refine._spread_loop_yaw(list(corrections), loop, self.PIVOT)
         assert len(out) == n_views
         assert out[0] is corrections[0]  # view 0 is the reference: unchanged
         for k in range(1, n_views):
@@ -283,7 +283,7 @@ class TestSpreadLoopYaw:
     def test_only_the_yaw_of_the_loop_is_spread(self):
         # a loop result with some roll and translation: only its yaw, about the pivot
         T = make_pose(rot_z(math.radians(1.0)) @ rot_x(math.radians(0.5)), [0.1, 0.0, 0.05])
-        out = scans._spread_loop_yaw([np.eye(4)] * 3, _loop_result(T), self.PIVOT)
+        out = scans.refine._spread_loop_yaw([np.eye(4)] * 3, _loop_result(T), self.PIVOT)
         np.testing.assert_allclose(
             out[1], registration.yaw_about(self.PIVOT, math.radians(0.5)), atol=1e-12
         )
@@ -580,7 +580,7 @@ class TestRegisterPanoramas:
     def test_gate_of_the_correction(self, params):
         # the largest plausible correction: 3 sigma of heading and pan yaw plus the margin,
         # and the pan sigma's lever arm
-        max_deg, pan_lever = scans._yaw_gate(params)
+        max_deg, pan_lever = scans.mobile._yaw_gate(params)
         assert max_deg == pytest.approx(3 * math.hypot(0.87, 2.0) + 1.0, rel=1e-12)
         assert pan_lever == pytest.approx(1.5 * math.radians(2.0), rel=1e-12)
 
@@ -684,7 +684,7 @@ class TestStopPoseGraph:
             scans.panorama_aligner(params),
             max_correspondence_m=params.icp_threshold_m,
             max_correction_m=params.pose_graph_max_correction_m,
-            max_correction_deg=scans._yaw_gate(params)[0],
+            max_correction_deg=scans.mobile._yaw_gate(params)[0],
             notes=notes,
         )
         assert notes == []
