@@ -297,7 +297,7 @@ def test_a_study_reuses_only_a_scan_of_the_same_set_up_and_parameters():
         )
 
     same = scan(scan_experiments.scan_setup(cfg))
-    reusable = scan_experiments._reusable
+    reusable = scan_experiments.studies._reusable
     assert reusable(same, params.replace(mesh=False), cfg)  # meshing aside
     assert not reusable(same, params.replace(stops=3), cfg)  # another procedure
     assert not reusable(same, params.replace(sector_icp=False), cfg)
