@@ -74,6 +74,7 @@ from labkit.scan_experiments.studies import (  # noqa: F401
     variant_metrics,
     wide,
 )
+from labkit.sim.truth import figure_truth  # noqa: F401  (the figure scan's truth)
 
 __all__ = [
     "depth_config",
