@@ -210,7 +210,7 @@ def seed_count(seeds: Any, quick: bool) -> int:
 
 
 def _slug(label: str) -> str:
-    return sweep._slug({"v": label}).split("=", 1)[1]
+    return sweep.plan._slug({"v": label}).split("=", 1)[1]
 
 
 @dataclasses.dataclass
@@ -405,7 +405,7 @@ def _client_for(scheduler: Any, workers: int | None, n_cells: int):
         return contextlib.nullcontext(scheduler)
     if resolve_workers(workers, n_cells) <= 1:
         return contextlib.nullcontext(sweep.SERIAL)
-    return sweep._client(None, workers, n_cells)
+    return sweep.running._client(None, workers, n_cells)
 
 
 def run_studies(

@@ -206,7 +206,7 @@ def test_a_failed_cell_stops_the_notebook_with_its_name_after_the_others_ran(tmp
             return {"status": "failed", "metrics": {}, "error": "RuntimeError: sensor unplugged"}
         return real(spec)
 
-    monkeypatch.setattr(sweep, "run_cell", flaky)
+    monkeypatch.setattr(sweep.running, "run_cell", flaky)
     config = load_config("room-scan", quick=True, seed=0)
     kw = dict(quick=True, out_dir=tmp_path, studies=["room_step"], scheduler="serial",
               progress=False)

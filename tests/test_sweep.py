@@ -201,7 +201,7 @@ def _worker_threads() -> tuple:
 def test_the_local_cluster_has_one_single_threaded_process_per_worker(monkeypatch):
     monkeypatch.setenv("OMP_NUM_THREADS", "4")
     monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
-    with sweep._client(None, 2, 2) as client:
+    with sweep.running._client(None, 2, 2) as client:
         found = client.run(_worker_threads)
     assert len(found) == 2 and len({v[0] for v in found.values()}) == 2
     # OMP / BLAS on one thread, glibc's malloc left adaptive, OpenCV and Open3D on one thread
@@ -417,7 +417,7 @@ def test_a_cells_log_goes_to_its_folder_not_to_the_console(tmp_path, caplog):
     import logging
 
     log = logging.getLogger("labkit.registration")
-    with caplog.at_level(logging.WARNING), sweep._cell_log(tmp_path):
+    with caplog.at_level(logging.WARNING), sweep.cell._cell_log(tmp_path):
         log.warning("ICP refinement view 3 rejected: fitness 0.1 < 0.3")
     assert "view 3 rejected" not in caplog.text  # not repeated on the console
     assert (tmp_path / sweep.LOG_FILE).read_text() == (

@@ -76,7 +76,7 @@ def _on_cluster(n: int, out: Path, args) -> dict:
     """Start a local cluster of ``n`` workers, warm it up, run the sweep and the round trips;
     the workers' CPU seconds during the sweep tell how many cores the machine gave them."""
     t0 = time.perf_counter()
-    with sweep._client(None, n, n) as client:
+    with sweep.running._client(None, n, n) as client:
         client.run(_warm)
         start_s = time.perf_counter() - t0
         cpu0 = sum(client.run(_cpu_s).values())
