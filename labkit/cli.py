@@ -270,6 +270,15 @@ def build_parser() -> argparse.ArgumentParser:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = p.add_subparsers(dest="command", required=True)
+    _add_reproduce_parser(sub)
+    _add_run_parser(sub)
+    _add_sweep_parser(sub)
+    _add_tool_parsers(sub)
+    _add_reconstruct_parser(sub)
+    return p
+
+
+def _add_reproduce_parser(sub) -> None:
     r = sub.add_parser("reproduce", help="execute every notebook into reports/")
     r.add_argument("--quick", action="store_true", help="QUICK mode (small frames, few stops)")
     r.add_argument("--only", nargs="*", help="only notebooks whose name contains one of these")
@@ -289,6 +298,9 @@ def build_parser() -> argparse.ArgumentParser:
         "1: each notebook alone, for the times they measure)",
     )
     r.set_defaults(func=_cmd_reproduce)
+
+
+def _add_run_parser(sub) -> None:
     e = sub.add_parser("run", help="run one experiment and write metrics.json")
     e.add_argument("experiment")
     e.add_argument("--quick", action="store_true")
@@ -321,7 +333,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="override a config value (TOML syntax), repeatable",
     )
     e.set_defaults(func=_cmd_run)
-    _add_sweep_parser(sub)
+
+
+def _add_tool_parsers(sub) -> None:
+    """datasets, devices, train-depth, intervals, headline."""
     d = sub.add_parser("datasets", help="where each named dataset was found")
     d.set_defaults(func=_cmd_datasets)
     v = sub.add_parser("devices", help="list RealSense cameras and serial ports")
@@ -354,6 +369,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     hl.add_argument("--readme", help="also put the table between the markers of this file")
     hl.set_defaults(func=_cmd_headline)
+
+
+def _add_reconstruct_parser(sub) -> None:
     c = sub.add_parser("reconstruct", help="reconstruct a real RGB-D sequence")
     c.add_argument("source", help="a sequence folder (or a .bag/.db3 recording)")
     c.add_argument(
@@ -383,7 +401,6 @@ def build_parser() -> argparse.ArgumentParser:
         help="show the model while it fuses: OUT/live.png rewritten up to 5 times a second",
     )
     c.set_defaults(func=_cmd_reconstruct)
-    return p
 
 
 def main(argv: list[str] | None = None) -> int:
