@@ -24,6 +24,9 @@ def test_committed_clean_with_parameters_cell(path: Path):
     code = [c for c in nb["cells"] if c["cell_type"] == "code"]
     dirty = [i for i, c in enumerate(code) if c.get("outputs") or c.get("execution_count")]
     assert not dirty, f"{path.name}: code cells {dirty} have stored outputs; clear them"
+    # nbformat 4.5 cells carry an id; without one nbformat warns on every run and will refuse
+    ids = [c.get("id") for c in nb["cells"]]
+    assert all(ids) and len(set(ids)) == len(ids), f"{path.name}: every cell needs a unique id"
     params = [c for c in nb["cells"] if "parameters" in c.get("metadata", {}).get("tags", [])]
     assert len(params) == 1, f"{path.name}: needs exactly one cell tagged 'parameters'"
     src = "".join(params[0]["source"])
