@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import logging
 import os
 import time
 from pathlib import Path
@@ -59,6 +60,25 @@ class NotebookResult:
 
 def notebooks(directory: Path = NOTEBOOK_DIR) -> list[Path]:
     return sorted(directory.glob("[0-9][0-9]_*.ipynb"))
+
+
+class _FrontendNotices(logging.Filter):
+    """Drops nbclient's notice that no frontend handles the comm Dash opens in every kernel.
+
+    ``import open3d`` imports Dash (Open3D's plotly viewer), and Dash opens a ``dash`` comm
+    whenever it finds IPython, for JupyterLab's Dash extension. papermill's client is not a
+    JupyterLab, so it printed "No handler found for comm target 'dash'" for every notebook,
+    a warning about nothing the notebook does. Any other record passes."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        return record.getMessage() != "No handler found for comm target 'dash'"
+
+
+def quiet_frontend_notices() -> None:
+    """Install :class:`_FrontendNotices` on papermill's logger (once)."""
+    log = logging.getLogger("papermill")
+    if not any(isinstance(f, _FrontendNotices) for f in log.filters):
+        log.addFilter(_FrontendNotices())
 
 
 def _kernel_manager_options() -> dict[str, Any]:
@@ -118,6 +138,7 @@ def execute(
     :mod:`labkit.seed_studies`); None leaves the notebook's default."""
     import papermill as pm
 
+    quiet_frontend_notices()
     clear_outputs(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     out_notebook.parent.mkdir(parents=True, exist_ok=True)

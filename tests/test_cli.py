@@ -231,3 +231,21 @@ def test_notebook_kernels_get_transport_encryption_where_supported():
     if not options:
         pytest.skip("this jupyter_client has no transport encryption")
     assert options["kernel_manager_class"]().transport_encryption == "auto"
+
+
+def test_the_dash_comm_notice_is_dropped_and_other_papermill_records_pass():
+    import logging
+
+    from labkit.reproduce import quiet_frontend_notices
+
+    quiet_frontend_notices()
+    quiet_frontend_notices()  # once is enough: no second filter
+    log = logging.getLogger("papermill")
+    assert sum(type(f).__name__ == "_FrontendNotices" for f in log.filters) == 1
+
+    def record(msg):
+        return logging.LogRecord("papermill", logging.WARNING, __file__, 1, msg, None, None)
+
+    assert not log.filter(record("No handler found for comm target 'dash'"))
+    assert log.filter(record("No handler found for comm target 'jupyter.widget'"))
+    assert log.filter(record("Executing Cell 1"))
