@@ -46,6 +46,95 @@ def _wall_with_openings(sc: Scene, name: str, axis: int, coord: float, outward: 
         sc.add(m, name if k == 0 else f"{name}_part{k}", mat, region="wall")
 
 
+def _room_shell(sc: Scene, jit, X: float, Y: float, H: float, seed: int, floor_texture: str):
+    """The room's floor, ceiling, four walls (a door north, two windows east) and the corridor
+    behind the door, into ``sc``; ``jit`` draws the openings' jitter in this order. Returns
+    the door and the two windows as ``(a0, a1, z0, z1)``."""
+    paint = sc.add_material(Material("wall_paint", (0.82, 0.8, 0.76), surface="textureless"))
+    paint2 = sc.add_material(Material("wall_paint_warm", (0.8, 0.74, 0.64), surface="textureless"))
+    if floor_texture == "wood":
+        floor_mat = Material("oak_floor", (0.62, 0.45, 0.3), texture="wood",
+                             albedo2=(0.4, 0.27, 0.16), texture_scale_m=0.15, seed=seed)
+    else:
+        floor_mat = Material("floor_tiles", (0.8, 0.78, 0.74), texture="tiles",
+                             albedo2=(0.35, 0.33, 0.3), texture_scale_m=0.3, seed=seed)
+    t = 0.1
+    floor_id = sc.add_material(floor_mat)
+    sc.add(box_minmax((-X - t, -Y - t, -t), (X + t, Y + t, 0.0)), "floor", floor_id,
+           region="floor")
+    sc.add(box_minmax((-X - t, -Y - t, H), (X + t, Y + t, H + t)), "ceiling",
+           Material("ceiling_white", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
+    _wall_with_openings(sc, "wall_west", 0, -X, -1, (-Y - t, Y + t), H, [], paint)
+    _wall_with_openings(sc, "wall_south", 1, -Y, -1, (-X, X), H, [], paint)
+    door = (0.6 + jit(), 1.5 + jit(), 0.0, 2.05)
+    _wall_with_openings(sc, "wall_north", 1, Y, +1, (-X, X), H, [door], paint2)
+    win1 = (-1.1 + jit(), -0.3 + jit(), 0.9, 2.0)
+    win2 = (0.4 + jit(), 1.2 + jit(), 0.9, 2.0)
+    _wall_with_openings(sc, "wall_east", 0, X, +1, (-Y - t, Y + t), H, [win1, win2], paint2)
+    glass = sc.add_material(Material("dark_glass", (0.04, 0.05, 0.06), surface="shiny",
+                                     specular=0.8, shininess=120))
+    for k, (a0, a1, z0, z1) in enumerate((win1, win2)):
+        sc.add(box_minmax((X + 0.05, a0, z0), (X + 0.06, a1, z1)), f"window_{k + 1}", glass,
+               region="wall")
+    # corridor behind the door
+    d0, d1 = door[0] - 0.3, door[1] + 0.3
+    sc.add(box_minmax((d0, Y + 1.3, 0), (d1, Y + 1.4, H)), "corridor_wall", paint2, region="wall")
+    sc.add(box_minmax((d0 - 0.1, Y + t, 0), (d0, Y + 1.3, H)), "corridor_side_a", paint2,
+           region="wall")
+    sc.add(box_minmax((d1, Y + t, 0), (d1 + 0.1, Y + 1.3, H)), "corridor_side_b", paint2,
+           region="wall")
+    sc.add(box_minmax((d0, Y, -t), (d1, Y + 1.3, 0)), "corridor_floor", floor_id,
+           region="floor")
+    return door, win1, win2
+
+
+def _room_furniture(sc: Scene, jit, X: float, Y: float, seed: int) -> None:
+    """The room's desk, monitor, chair, dresser, filing cabinet, cartons and bookshelf, into
+    ``sc``; ``jit`` draws their jitter in this order."""
+    wood = sc.add_material(Material("desk_wood", (0.55, 0.38, 0.22), texture="wood",
+                                    albedo2=(0.38, 0.24, 0.12), texture_scale_m=0.12,
+                                    seed=seed + 1))
+    # desk against the south wall, 0.15 m away from it
+    dx = -0.6 + jit()
+    dy = -Y + 0.15 + 0.35
+    sc.add(box((1.4, 0.7, 0.04), (dx, dy, 0.74)), "desk_top", wood)
+    for k, (sx, sy) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
+        sc.add(box((0.05, 0.05, 0.72), (dx + sx * 0.65, dy + sy * 0.3, 0.36)), f"desk_leg_{k}",
+               wood)
+    monitor = sc.add_material(Material("monitor_black", (0.03, 0.03, 0.035), surface="dark",
+                                       specular=0.6, shininess=80))
+    sc.add(box((0.62, 0.04, 0.38), (dx, dy - 0.12, 0.76 + 0.08 + 0.19)), "monitor", monitor)
+    sc.add(box((0.06, 0.06, 0.1), (dx, dy - 0.12, 0.81)), "monitor_stand", monitor)
+    chair = sc.add_material(Material("chair_fabric", (0.2, 0.3, 0.45), texture="noise",
+                                     albedo2=(0.12, 0.2, 0.32), texture_scale_m=0.05))
+    cx, cy = dx + 0.1 + jit(), dy + 0.65 + jit()
+    sc.add(box((0.48, 0.48, 0.08), (cx, cy, 0.46)), "chair_seat", chair)
+    sc.add(box((0.48, 0.06, 0.5), (cx, cy + 0.22, 0.75)), "chair_back", chair)
+    sc.add(cylinder(0.03, 0.42, (cx, cy, 0.0)), "chair_post", monitor)
+    # dresser against the west wall
+    dres = sc.add_material(Material("dresser_white", (0.85, 0.84, 0.8), texture="stripes",
+                                    albedo2=(0.7, 0.69, 0.66), texture_scale_m=0.25))
+    ry = 0.5 + jit()
+    sc.add(box((0.5, 1.1, 0.85), (-X + 0.12 + 0.25, ry, 0.425)), "dresser", dres)
+    # filing cabinet in the north-west corner region
+    metal = sc.add_material(Material("cabinet_metal", (0.55, 0.57, 0.6), surface="shiny",
+                                     specular=0.5, shininess=60))
+    sc.add(box((0.45, 0.6, 1.3), (-1.1 + jit(), Y - 0.1 - 0.3, 0.65)), "filing_cabinet", metal)
+    # cartons on the floor near the east wall
+    card = sc.add_material(Material("cardboard", (0.66, 0.5, 0.32), texture="noise",
+                                    albedo2=(0.55, 0.4, 0.24), texture_scale_m=0.08))
+    bx, by = X - 0.45, -Y + 0.55
+    sc.add(box((0.5, 0.4, 0.35), (bx + jit(), by, 0.175), yaw_rad=0.1), "carton_1", card)
+    sc.add(box((0.4, 0.35, 0.3), (bx - 0.55 + jit(), by + 0.1, 0.15), yaw_rad=-0.25), "carton_2",
+           card)
+    sc.add(box((0.35, 0.3, 0.25), (bx + jit(), by + 0.02, 0.35 + 0.125), yaw_rad=0.3), "carton_3",
+           card)
+    # low bookshelf on the east wall between the windows' bottoms
+    shelf = sc.add_material(Material("shelf_books", (0.6, 0.2, 0.2), texture="stripes",
+                                     albedo2=(0.2, 0.35, 0.55), texture_scale_m=0.06))
+    sc.add(box((0.3, 0.9, 0.8), (X - 0.2, 0.55 + jit(), 0.4)), "bookshelf", shelf)
+
+
 def room(
     seed: int = 0,
     size_x_m: float = 4.0,
@@ -94,85 +183,8 @@ def room(
     jit = lambda s=0.04: rng.uniform(-s, s)  # noqa: E731
     X, Y, H = size_x_m / 2, size_y_m / 2, height_m
     sc = Scene(name=f"room_{seed}", ambient=0.28)
-    paint = sc.add_material(Material("wall_paint", (0.82, 0.8, 0.76), surface="textureless"))
-    paint2 = sc.add_material(Material("wall_paint_warm", (0.8, 0.74, 0.64), surface="textureless"))
-    if floor_texture == "wood":
-        floor_mat = Material("oak_floor", (0.62, 0.45, 0.3), texture="wood",
-                             albedo2=(0.4, 0.27, 0.16), texture_scale_m=0.15, seed=int(seed))
-    else:
-        floor_mat = Material("floor_tiles", (0.8, 0.78, 0.74), texture="tiles",
-                             albedo2=(0.35, 0.33, 0.3), texture_scale_m=0.3, seed=int(seed))
-    t = 0.1
-    floor_id = sc.add_material(floor_mat)
-    sc.add(box_minmax((-X - t, -Y - t, -t), (X + t, Y + t, 0.0)), "floor", floor_id,
-           region="floor")
-    sc.add(box_minmax((-X - t, -Y - t, H), (X + t, Y + t, H + t)), "ceiling",
-           Material("ceiling_white", (0.9, 0.9, 0.9), surface="textureless"), region="ceiling")
-    _wall_with_openings(sc, "wall_west", 0, -X, -1, (-Y - t, Y + t), H, [], paint)
-    _wall_with_openings(sc, "wall_south", 1, -Y, -1, (-X, X), H, [], paint)
-    door = (0.6 + jit(), 1.5 + jit(), 0.0, 2.05)
-    _wall_with_openings(sc, "wall_north", 1, Y, +1, (-X, X), H, [door], paint2)
-    win1 = (-1.1 + jit(), -0.3 + jit(), 0.9, 2.0)
-    win2 = (0.4 + jit(), 1.2 + jit(), 0.9, 2.0)
-    _wall_with_openings(sc, "wall_east", 0, X, +1, (-Y - t, Y + t), H, [win1, win2], paint2)
-    glass = sc.add_material(Material("dark_glass", (0.04, 0.05, 0.06), surface="shiny",
-                                     specular=0.8, shininess=120))
-    for k, (a0, a1, z0, z1) in enumerate((win1, win2)):
-        sc.add(box_minmax((X + 0.05, a0, z0), (X + 0.06, a1, z1)), f"window_{k + 1}", glass,
-               region="wall")
-    # corridor behind the door
-    d0, d1 = door[0] - 0.3, door[1] + 0.3
-    sc.add(box_minmax((d0, Y + 1.3, 0), (d1, Y + 1.4, H)), "corridor_wall", paint2, region="wall")
-    sc.add(box_minmax((d0 - 0.1, Y + t, 0), (d0, Y + 1.3, H)), "corridor_side_a", paint2,
-           region="wall")
-    sc.add(box_minmax((d1, Y + t, 0), (d1 + 0.1, Y + 1.3, H)), "corridor_side_b", paint2,
-           region="wall")
-    sc.add(box_minmax((d0, Y, -t), (d1, Y + 1.3, 0)), "corridor_floor", floor_id,
-           region="floor")
-
-    # furniture ---------------------------------------------------------------------------
-    wood = sc.add_material(Material("desk_wood", (0.55, 0.38, 0.22), texture="wood",
-                                    albedo2=(0.38, 0.24, 0.12), texture_scale_m=0.12,
-                                    seed=int(seed) + 1))
-    # desk against the south wall, 0.15 m away from it
-    dx = -0.6 + jit()
-    dy = -Y + 0.15 + 0.35
-    sc.add(box((1.4, 0.7, 0.04), (dx, dy, 0.74)), "desk_top", wood)
-    for k, (sx, sy) in enumerate(((-1, -1), (-1, 1), (1, -1), (1, 1))):
-        sc.add(box((0.05, 0.05, 0.72), (dx + sx * 0.65, dy + sy * 0.3, 0.36)), f"desk_leg_{k}",
-               wood)
-    monitor = sc.add_material(Material("monitor_black", (0.03, 0.03, 0.035), surface="dark",
-                                       specular=0.6, shininess=80))
-    sc.add(box((0.62, 0.04, 0.38), (dx, dy - 0.12, 0.76 + 0.08 + 0.19)), "monitor", monitor)
-    sc.add(box((0.06, 0.06, 0.1), (dx, dy - 0.12, 0.81)), "monitor_stand", monitor)
-    chair = sc.add_material(Material("chair_fabric", (0.2, 0.3, 0.45), texture="noise",
-                                     albedo2=(0.12, 0.2, 0.32), texture_scale_m=0.05))
-    cx, cy = dx + 0.1 + jit(), dy + 0.65 + jit()
-    sc.add(box((0.48, 0.48, 0.08), (cx, cy, 0.46)), "chair_seat", chair)
-    sc.add(box((0.48, 0.06, 0.5), (cx, cy + 0.22, 0.75)), "chair_back", chair)
-    sc.add(cylinder(0.03, 0.42, (cx, cy, 0.0)), "chair_post", monitor)
-    # dresser against the west wall
-    dres = sc.add_material(Material("dresser_white", (0.85, 0.84, 0.8), texture="stripes",
-                                    albedo2=(0.7, 0.69, 0.66), texture_scale_m=0.25))
-    ry = 0.5 + jit()
-    sc.add(box((0.5, 1.1, 0.85), (-X + 0.12 + 0.25, ry, 0.425)), "dresser", dres)
-    # filing cabinet in the north-west corner region
-    metal = sc.add_material(Material("cabinet_metal", (0.55, 0.57, 0.6), surface="shiny",
-                                     specular=0.5, shininess=60))
-    sc.add(box((0.45, 0.6, 1.3), (-1.1 + jit(), Y - 0.1 - 0.3, 0.65)), "filing_cabinet", metal)
-    # cartons on the floor near the east wall
-    card = sc.add_material(Material("cardboard", (0.66, 0.5, 0.32), texture="noise",
-                                    albedo2=(0.55, 0.4, 0.24), texture_scale_m=0.08))
-    bx, by = X - 0.45, -Y + 0.55
-    sc.add(box((0.5, 0.4, 0.35), (bx + jit(), by, 0.175), yaw_rad=0.1), "carton_1", card)
-    sc.add(box((0.4, 0.35, 0.3), (bx - 0.55 + jit(), by + 0.1, 0.15), yaw_rad=-0.25), "carton_2",
-           card)
-    sc.add(box((0.35, 0.3, 0.25), (bx + jit(), by + 0.02, 0.35 + 0.125), yaw_rad=0.3), "carton_3",
-           card)
-    # low bookshelf on the east wall between the windows' bottoms
-    shelf = sc.add_material(Material("shelf_books", (0.6, 0.2, 0.2), texture="stripes",
-                                     albedo2=(0.2, 0.35, 0.55), texture_scale_m=0.06))
-    sc.add(box((0.3, 0.9, 0.8), (X - 0.2, 0.55 + jit(), 0.4)), "bookshelf", shelf)
+    door, win1, win2 = _room_shell(sc, jit, X, Y, H, int(seed), floor_texture)
+    _room_furniture(sc, jit, X, Y, int(seed))
 
     sc.lights = [
         Light("point", (0.2, 0.1, H - 0.15), intensity=2.2),
