@@ -19,6 +19,57 @@ from labkit.errors import ConfigError, DeviceError
 # --------------------------------------------------------------------------------------------
 
 
+def _z16_frames(frames: list[Frame], fps: int, depth_units_m: float):
+    """The frames' intrinsics, whether they have colour, their timestamps (their own when
+    they increase strictly, else ``i / fps``) and their depth as Z16 counts; frames that
+    disagree with the first one, or depth beyond 65535 counts, are refused by number."""
+    intr = frames[0].intrinsics
+    with_color = frames[0].rgb is not None
+    stamps = [float(f.timestamp) for f in frames]
+    if not all(b > a for a, b in zip(stamps, stamps[1:], strict=False)):
+        stamps = [i / fps for i in range(len(frames))]
+    raws = []
+    for i, f in enumerate(frames):
+        if f.intrinsics != intr:
+            raise ConfigError(f"record_frames: frame {i} has other intrinsics than frame 0")
+        if (f.rgb is not None) != with_color:
+            raise ConfigError(f"record_frames: frame {i} {'lacks' if with_color else 'has'} rgb")
+        counts = np.rint(f.depth.astype(np.float64) / depth_units_m)
+        if counts.max(initial=0) > 65535:
+            raise ConfigError(
+                f"record_frames: frame {i} has depth up to {f.depth.max():.2f} m, more than "
+                f"65535 x depth_units_m={depth_units_m:g} m: raise depth_units_m"
+            )
+        raws.append(np.ascontiguousarray(counts.astype(np.uint16)))
+    return intr, with_color, stamps, raws
+
+
+def _software_device(rs, intr, fps: int, name: str, depth_units_m: float, with_color: bool):
+    """A ``software_device`` with a Z16 depth sensor (and an RGB8 colour one, identity
+    extrinsics between them): the device, the sensors and their stream profiles."""
+    ri = intrinsics_to_rs(intr)
+    dev = rs.software_device()
+    dev.register_info(rs.camera_info.name, name)
+    dev.register_info(rs.camera_info.serial_number, "0000synthetic")
+    depth_sensor = dev.add_sensor("Stereo Module")
+    depth_sensor.add_read_only_option(rs.option.depth_units, float(depth_units_m))
+    dprof = depth_sensor.add_video_stream(
+        _video_stream(rs, rs.stream.depth, 0, intr, fps, 2, rs.format.z16, ri)
+    )
+    color_sensor = cprof = None
+    if with_color:
+        color_sensor = dev.add_sensor("RGB Camera")
+        cprof = color_sensor.add_video_stream(
+            _video_stream(rs, rs.stream.color, 1, intr, fps, 3, rs.format.rgb8, ri)
+        )
+        ext = rs.extrinsics()
+        ext.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        ext.translation = [0.0, 0.0, 0.0]
+        dprof.register_extrinsics_to(cprof, ext)
+        cprof.register_extrinsics_to(dprof, ext)
+    return dev, depth_sensor, dprof, color_sensor, cprof
+
+
 def record_frames(
     path: str | os.PathLike,
     frames: Iterable[Frame],
@@ -72,48 +123,14 @@ def record_frames(
     frames = list(frames)
     if not frames:
         raise ConfigError("record_frames: no frames given")
-    intr = frames[0].intrinsics
-    with_color = frames[0].rgb is not None
-    stamps = [float(f.timestamp) for f in frames]
-    if not all(b > a for a, b in zip(stamps, stamps[1:], strict=False)):
-        stamps = [i / fps for i in range(len(frames))]
-    raws = []
-    for i, f in enumerate(frames):
-        if f.intrinsics != intr:
-            raise ConfigError(f"record_frames: frame {i} has other intrinsics than frame 0")
-        if (f.rgb is not None) != with_color:
-            raise ConfigError(f"record_frames: frame {i} {'lacks' if with_color else 'has'} rgb")
-        counts = np.rint(f.depth.astype(np.float64) / depth_units_m)
-        if counts.max(initial=0) > 65535:
-            raise ConfigError(
-                f"record_frames: frame {i} has depth up to {f.depth.max():.2f} m, more than "
-                f"65535 x depth_units_m={depth_units_m:g} m: raise depth_units_m"
-            )
-        raws.append(np.ascontiguousarray(counts.astype(np.uint16)))
+    intr, with_color, stamps, raws = _z16_frames(frames, fps, depth_units_m)
     p.parent.mkdir(parents=True, exist_ok=True)
     if p.exists():
         p.unlink()
 
-    ri = intrinsics_to_rs(intr)
-    dev = rs.software_device()
-    dev.register_info(rs.camera_info.name, name)
-    dev.register_info(rs.camera_info.serial_number, "0000synthetic")
-    depth_sensor = dev.add_sensor("Stereo Module")
-    depth_sensor.add_read_only_option(rs.option.depth_units, float(depth_units_m))
-    dprof = depth_sensor.add_video_stream(
-        _video_stream(rs, rs.stream.depth, 0, intr, fps, 2, rs.format.z16, ri)
+    dev, depth_sensor, dprof, color_sensor, cprof = _software_device(
+        rs, intr, fps, name, depth_units_m, with_color
     )
-    color_sensor = cprof = None
-    if with_color:
-        color_sensor = dev.add_sensor("RGB Camera")
-        cprof = color_sensor.add_video_stream(
-            _video_stream(rs, rs.stream.color, 1, intr, fps, 3, rs.format.rgb8, ri)
-        )
-        ext = rs.extrinsics()
-        ext.rotation = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
-        ext.translation = [0.0, 0.0, 0.0]
-        dprof.register_extrinsics_to(cprof, ext)
-        cprof.register_extrinsics_to(dprof, ext)
     try:
         recorder = rs.recorder(str(p), dev)
     except RuntimeError as exc:
