@@ -322,7 +322,10 @@ class TorchDepthModel(_PreprocessAttrs):
 # --------------------------------------------------------------------------------------------
 
 
-def _torch_modules():
+def _torch_blocks():
+    """The building blocks of the built-in nets: ``conv_bn``, ``ResBlock``, ``up_to`` (bilinear
+    resize to a reference's size) and ``with_coords`` (the pixel's column and row as two more
+    channels)."""
     import torch
     from torch import nn
     from torch.nn import functional as F
@@ -371,6 +374,15 @@ def _torch_modules():
         yy = ys.view(1, 1, h, 1).expand(n, 1, h, w)
         xx = xs.view(1, 1, 1, w).expand(n, 1, h, w)
         return torch.cat([x, xx, yy], 1)
+
+    return conv_bn, ResBlock, up_to, with_coords
+
+
+def _torch_modules():
+    import torch
+    from torch import nn
+
+    conv_bn, ResBlock, up_to, with_coords = _torch_blocks()
 
     class UNetS(nn.Module):
         """Encoder 1/2..1/32 (channels ``widths``), decoder with concatenated skips."""
