@@ -1,9 +1,9 @@
 """Experiments 1-3 on the simulated rig: set-up from a config, metrics against ground truth,
 figures, and the studies of what Study A only guessed.
 
-``python -m labkit run figure-scan | room-scan | mobile-scan`` calls the ``run_*`` functions
-here with the values of ``experiments/<name>.toml``; the notebooks call the same building
-blocks stage by stage.
+``python -m labkit run figure-scan | room-scan | mobile-scan`` finds the scan's record in
+:mod:`labkit.registry` and calls its :meth:`ScanKind.run` with the values of
+``experiments/<name>.toml``; the notebooks call the same building blocks stage by stage.
 
 The package: :mod:`~labkit.scan_experiments.setup` (rigs, scenes),
 :mod:`~labkit.scan_experiments.measure` (ground truth and metrics),
