@@ -287,12 +287,7 @@ def nearest_rigid(T: np.ndarray) -> np.ndarray:
     slid 20 cm in three frames. Projecting every tracked pose keeps it at rounding.
     """
     out = np.array(T, dtype=np.float64, copy=True)
-    U, _, Vt = np.linalg.svd(out[:3, :3])
-    R = U @ Vt
-    if np.linalg.det(R) < 0:
-        U[:, -1] *= -1
-        R = U @ Vt
-    out[:3, :3] = R
+    out[:3, :3] = _nearest_rotations(out[None, :3, :3])[0]
     out[3] = (0.0, 0.0, 0.0, 1.0)
     return out
 

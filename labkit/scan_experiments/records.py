@@ -22,8 +22,6 @@ from labkit.scan_experiments.measure import (
     room_metrics,
 )
 from labkit.scan_experiments.setup import (
-    _room_scene,
-    _scene,
     _scene_name,
     figure_geometry,
     make_figure_rig,
@@ -93,10 +91,6 @@ class ScanKind:
         if self.room_metrics is None:
             return _scene_name(config)
         return _scene_name(config, config.get("scene", "room"))
-
-    def scene(self, config: dict[str, Any]):
-        """The scene a config scans (the figure scan's object, else the room)."""
-        return _scene(config) if self.room_metrics is None else _room_scene(config)
 
     def scan(self, rig: Any, config: dict[str, Any], **overrides: Any) -> scans.ScanResult:
         """The procedure on ``rig``'s devices with ``config``'s parameters (``overrides``
