@@ -31,6 +31,20 @@ if XDIST_WORKER:
         os.environ.setdefault(_name, "1")
 
 
+def pytest_addoption(parser):
+    parser.addoption(
+        "--refresh-golden", action="store_true",
+        help="rewrite tests/golden/*.json from this run's QUICK metrics (tests/golden_values.py)",
+    )
+
+
+def pytest_configure(config):
+    if config.getoption("--refresh-golden", default=False):
+        from tests import golden_values
+
+        golden_values.REFRESH = True
+
+
 def pytest_sessionstart(session):
     if XDIST_WORKER:
         from labkit.parallel import apply_thread_limit

@@ -1,23 +1,34 @@
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from labkit import calibration as cal
-from labkit import io
+from labkit import io, results
 from labkit.camera import Intrinsics
 from labkit.errors import ConfigError
 from labkit.experiment import run_experiment
 
 
-def test_quick_calibration_meets_the_study_targets(tmp_path):
-    m = run_experiment("calibration", tmp_path, quick=True, seed=0)
+@pytest.fixture(scope="module")
+def quick_calibration(tmp_path_factory):
+    """One QUICK calibration run (seed 0) for the module: its folder and metrics."""
+    out = tmp_path_factory.mktemp("calibration") / "run"
+    return out, run_experiment("calibration", out, quick=True, seed=0)
+
+
+def test_quick_calibration_meets_the_study_targets(quick_calibration):
+    tmp_path, m = quick_calibration
     assert m["rms_px"] < 0.3
     assert m["fx_rel_err_pct"] < 0.5 and m["fy_rel_err_pct"] < 0.5
     assert m["cx_rel_err_pct"] < 1.0 and m["cy_rel_err_pct"] < 1.0
     assert m["views_used"] >= 14
     assert m["model_err_px_covered_mean"] < 1.0
     assert m["meets_targets"] is True
+    from tests import golden_values
+
+    golden_values.check("calibration", m)
     # calibration.npz reads back with the same numbers the metrics report
     intr = io.load_calibration(tmp_path / "calibration.npz")
     assert intr.fx == pytest.approx(m["fx"]) and intr.has_distortion
@@ -45,3 +56,25 @@ def test_model_difference_is_zero_for_the_same_camera_and_sees_distortion():
     for _ in range(50):
         r_u = r_d / (1 + 0.1 * r_u**2)
     assert d.max() == pytest.approx(600 * (r_d - r_u), rel=1e-3)
+
+
+def test_quick_calibration_run_writes_targets_csv(quick_calibration):
+    from tests.test_targets import STATUSES, _is_study_metric
+
+    run, metrics = quick_calibration
+    targets = results.load_targets("calibration")
+    assert targets
+    table = pd.read_csv(run / "targets.csv", index_col="target")
+    assert list(table.index) == [t.label for t in targets]
+    assert set(table["status"]) <= STATUSES
+    for t in targets:
+        row = table.loc[t.label]
+        assert row["limit"] == pytest.approx(t.limit)
+        if _is_study_metric(t.metric):
+            assert row["status"] == "absent"
+            continue
+        # every target of the run itself names a metric the run produces
+        assert t.metric in metrics, f"calibration.toml targets {t.metric!r}, not a metric"
+        assert row["status"] in ("met", "missed"), t.label
+        assert row["value"] == pytest.approx(metrics[t.metric])
+        assert (row["status"] == "met") == t.test(metrics[t.metric])

@@ -1,5 +1,6 @@
 """Same seed, same numbers: two runs of a QUICK scan in separate processes give bit-identical
-metrics (``time_*`` keys aside).
+metrics (``time_*`` keys aside). ``tests/test_golden.py`` checks every QUICK metric against
+its committed value; this file checks the stronger property, bit for bit, on one machine.
 
 Before the fix these settings gave, on two runs: room-scan ``mesh_triangles`` 78366 / 78367
 (multi-threaded screened Poisson), mobile-scan ``drift_registered_mm_per_2m`` 70.39 / 71.03
@@ -19,7 +20,9 @@ import pytest
 
 #: the QUICK settings made smaller; still enough to show both sources of nondeterminism
 SMALL = ["width=160", "height=120", "gt_samples=20000"]
-EXPERIMENTS = ["room-scan", "mobile-scan", "figure-scan"]
+#: the mobile scan runs ICP and the pose graph (TBB reductions), the figure scan screened Poisson;
+#: the room scan (TSDF mesh, yaw ICP) uses nothing these two do not, and is left out for time
+EXPERIMENTS = ["mobile-scan", "figure-scan"]
 
 
 def _start(experiment: str, out: Path) -> subprocess.Popen:

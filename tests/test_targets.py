@@ -7,12 +7,11 @@ import math
 import tomllib
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from labkit import results
 from labkit.errors import ConfigError
-from labkit.experiment import EXPERIMENTS, load_config, run_experiment
+from labkit.experiment import EXPERIMENTS, load_config
 
 STATUSES = {"met", "missed", "absent"}
 
@@ -47,26 +46,6 @@ def test_scans_ship_their_targets():
     assert "wall_rms_mm" in metrics["room-scan"]
     assert {"wall_rms_mm", "drift_registered_mm_per_2m"} <= metrics["mobile-scan"]
     assert "stops24_icp.accuracy_mm" in metrics["figure-scan"]
-
-
-def test_quick_calibration_run_writes_targets_csv(tmp_path):
-    metrics = run_experiment("calibration", tmp_path / "run", quick=True)
-    targets = results.load_targets("calibration")
-    assert targets
-    table = pd.read_csv(tmp_path / "run" / "targets.csv", index_col="target")
-    assert list(table.index) == [t.label for t in targets]
-    assert set(table["status"]) <= STATUSES
-    for t in targets:
-        row = table.loc[t.label]
-        assert row["limit"] == pytest.approx(t.limit)
-        if _is_study_metric(t.metric):
-            assert row["status"] == "absent"
-            continue
-        # every target of the run itself names a metric the run produces
-        assert t.metric in metrics, f"calibration.toml targets {t.metric!r}, not a metric"
-        assert row["status"] in ("met", "missed"), t.label
-        assert row["value"] == pytest.approx(metrics[t.metric])
-        assert (row["status"] == "met") == t.test(metrics[t.metric])
 
 
 # --------------------------------------------------------------------------------------------

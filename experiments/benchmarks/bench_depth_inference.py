@@ -28,6 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from labkit import benchlog
+
+NAME, TITLE = "bench_depth_inference", "Monocular depth inference per 640x480 frame"
+
 BUDGET_MS = 100.0
 
 
@@ -212,4 +216,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(benchlog.run_main(NAME, TITLE, main))

@@ -15,8 +15,10 @@ import argparse
 import os
 import time
 
-from labkit import parallel, scan_experiments
+from labkit import benchlog, parallel, scan_experiments
 from labkit.experiment import load_config
+
+NAME, TITLE = "bench_parallel_studies", "A seed study serial and on a worker pool"
 
 VARIANTS = {
     "study: 6 stops": {},
@@ -57,4 +59,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(benchlog.run_main(NAME, TITLE, main))

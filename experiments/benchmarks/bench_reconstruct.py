@@ -29,6 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
+from labkit import benchlog
+
+NAME, TITLE = "bench_reconstruct", "labkit reconstruct against Open3D on the same frames"
+
 
 def _default_sequence() -> Path:
     from labkit import datasets
@@ -208,4 +212,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(benchlog.run_main(NAME, TITLE, main))

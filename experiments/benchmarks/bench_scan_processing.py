@@ -52,6 +52,11 @@ from typing import Any
 
 import numpy as np
 
+from labkit import benchlog
+
+NAME = "bench_scan_processing"
+TITLE = "The scan pipeline: labkit's against the study's on the same frames"
+
 #: the pipelines, in the table's order: (row label, kind, mesh method, config overrides);
 #: "labkit tsdf grey" is labkit's default path without the TSDF's colour
 PIPELINES = (
@@ -448,4 +453,4 @@ def main(argv: list[str] | None = None) -> list[dict]:
 
 
 if __name__ == "__main__":
-    sys.exit(0 if main() else 1)
+    sys.exit(0 if benchlog.run_main(NAME, TITLE, main) else 1)

@@ -13,8 +13,11 @@ import time
 
 import numpy as np
 
+from labkit import benchlog
 from labkit.camera import rot_z
 from labkit.sim import DepthSensorConfig, look_at, render_frame, room
+
+NAME, TITLE = "bench_sim_frame", "One simulated 640x480 frame against the 0.25 s budget"
 
 BUDGET_S = 0.25
 
@@ -53,4 +56,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(benchlog.run_main(NAME, TITLE, main))

@@ -33,7 +33,9 @@ import tempfile
 import time
 from pathlib import Path
 
-from labkit import parallel, sweep
+from labkit import benchlog, parallel, sweep
+
+NAME, TITLE = "bench_sweep", "labkit sweep on 1 and 2 Dask workers"
 
 EXPERIMENT = "calibration"
 
@@ -192,4 +194,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(benchlog.run_main(NAME, TITLE, main))

@@ -62,6 +62,12 @@ def quick_run(tmp_path_factory):
     return out, metrics, on_disk, res
 
 
+def test_quick_study_metrics_match_their_golden_values(quick_run):
+    from tests import golden_values
+
+    golden_values.check("depth-study", quick_run[1])
+
+
 def test_study_quick(quick_run):
     out, metrics, on_disk, res = quick_run
     assert on_disk == pytest.approx(metrics) or set(on_disk) == set(metrics)

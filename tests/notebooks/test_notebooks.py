@@ -37,8 +37,11 @@ def test_committed_clean_with_parameters_cell(path: Path):
 @pytest.fixture(scope="module")
 def quick_runs(request, tmp_path_factory) -> tuple[Path, dict[Path, reproduce.NotebookResult]]:
     """The notebooks this session's tests select, executed in QUICK mode as `labkit reproduce
-    --quick` runs them: two at a time on a 2-core machine, one thread each (what a notebook
-    computes does not depend on it). Returns the reports folder and each notebook's result."""
+    --quick --seeds 1` runs them: two at a time on a 2-core machine, one thread each (what a
+    notebook computes does not depend on it), each study over one seed (the seed studies'
+    intervals, their tables and targets over several seeds are tested in
+    tests/test_seed_studies.py; here each notebook only has to execute and show its tables).
+    Returns the reports folder and each notebook's result."""
     wanted = [
         item.callspec.params["path"]
         for item in request.session.items
@@ -46,7 +49,7 @@ def quick_runs(request, tmp_path_factory) -> tuple[Path, dict[Path, reproduce.No
     ]
     reports = tmp_path_factory.mktemp("quick_notebooks")
     results = reproduce._execute_all(
-        wanted, reports, quick=True, seed=0, jobs=reproduce.resolve_jobs()
+        wanted, reports, quick=True, seed=0, seeds=1, jobs=reproduce.resolve_jobs()
     )
     return reports, dict(zip(wanted, results, strict=True))
 
