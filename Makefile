@@ -11,7 +11,7 @@ endif
 export MPLBACKEND := Agg
 export PYVISTA_OFF_SCREEN := true
 
-.PHONY: setup reproduce reproduce-quick sweeps test test-fast lint lab clean
+.PHONY: setup reproduce reproduce-quick sweeps test test-fast coverage golden lint lab clean
 
 setup:
 	@bash scripts/setup.sh
@@ -37,6 +37,16 @@ test: setup lint
 ## the unit tests only (no notebooks, experiments, sweeps or real sequences): the edit-test loop
 test-fast: setup lint
 	$(PY) -m pytest -q -ra -n $(PYTEST_JOBS) --dist loadfile -m "not slow" $(PYTEST_ARGS)
+
+## the whole suite with its time, CPU time and line coverage of labkit/, recorded in
+## docs/benchmarks.md (experiments/benchmarks/bench_test_suite.py)
+coverage: setup
+	$(PY) experiments/benchmarks/bench_test_suite.py --cov --record
+
+## rewrite tests/golden/*.json from this checkout's QUICK runs: a change of numbers on purpose
+golden: setup
+	$(PY) -m pytest -q tests/test_golden.py tests/depth/test_study.py tests/test_calibration.py \
+	    -k "golden or quick_calibration" --refresh-golden
 
 lint: setup
 	$(PY) -m ruff check .

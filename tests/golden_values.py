@@ -10,10 +10,11 @@ leave room for another CPU's floating-point paths. Wall-clock times are not gold
 A metric the run has and the file lacks, or the other way round, fails too: a new or renamed
 metric is a change to review. To accept a change on purpose (and say why in the commit)::
 
-    .venv/bin/python -m pytest tests/test_golden.py tests/depth/test_study.py \\
-        tests/test_calibration.py --refresh-golden
+    make golden
 
-which rewrites the files from this run, keeping the stated tolerance of every key that stays.
+which reruns those QUICK runs with ``--refresh-golden`` (the real-data keys need the data
+root, as ``make test`` has it) and rewrites the files, keeping the stated tolerance of every
+key that stays.
 """
 
 from __future__ import annotations
@@ -92,8 +93,7 @@ def check(name: str, metrics: dict) -> None:
         GOLDEN.mkdir(exist_ok=True)
         path.write_text(json.dumps(out, indent=1, sort_keys=True) + "\n")
         return
-    how = ("refresh on purpose: .venv/bin/python -m pytest tests/test_golden.py "
-           "tests/depth/test_study.py tests/test_calibration.py --refresh-golden")
+    how = "if the change is on purpose: make golden (tests/golden_values.py)"
     assert stored, f"{path} missing; {how}"
     new, gone = sorted(set(run) - set(stored)), sorted(set(stored) - set(run))
     assert not new and not gone, f"{name}: metrics not in {path.name}: {new}; gone: {gone}; {how}"

@@ -41,8 +41,10 @@ def test_unknown_notebooks_studies_and_values_are_refused_before_any_work(tmp_pa
 def room_step(tmp_path_factory):
     out = tmp_path_factory.mktemp("studies")
     config = load_config("room-scan", quick=True, seed=0)
+    # the notebook's own call: its default studies (in QUICK mode the headline runs are left
+    # out, so this is room_step alone; test_a_headline_run... checks it)
     res = ss.run_studies("02_room_scan", config, 2, quick=True, out_dir=out,
-                         studies=["room_step"], scheduler="serial", progress=False)
+                         scheduler="serial", progress=False)
     return config, out, res
 
 
@@ -134,15 +136,14 @@ def test_a_prefixed_variant_and_a_derived_number_reach_the_targets(tmp_path):
         ss.headline_markdown(tmp_path / "nothing")
 
 
-def test_a_headline_run_over_seeds_is_the_notebooks_own_run_under_the_targets_names(tmp_path):
+def test_a_headline_run_over_seeds_is_the_notebooks_own_run_under_the_targets_names(tmp_path,
+                                                                                   room_step):
     """Seed 0 of the room scan's headline study (``labkit run room-scan`` without and with
     the sector ICP) gives the numbers notebook 02 measures on its own pan, under the names of
     the experiment's targets (``yaw_icp.`` for the ICP variant); QUICK leaves headline runs
     out unless asked for."""
-    config = load_config("room-scan", quick=True, seed=0)
-    default = ss.run_studies("02_room_scan", config, 2, quick=True, out_dir=tmp_path / "a",
-                             scheduler="serial", progress=False)
-    assert list(default.studies) == ["room_step"] and not (tmp_path / "a" / "room").exists()
+    config, default_out, default = room_step  # the notebook's default call, over 2 seeds
+    assert list(default.studies) == ["room_step"] and not (default_out / "room").exists()
     res = ss.run_studies("02_room_scan", config, [0], quick=True, out_dir=tmp_path / "b",
                          studies=["room"], scheduler="serial", progress=False)
     rig = se.open_devices("sim", "room", config)

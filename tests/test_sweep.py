@@ -427,24 +427,25 @@ def test_a_cells_log_goes_to_its_folder_not_to_the_console(tmp_path, caplog):
     assert "after the cell" in caplog.text  # propagation restored
 
 
-def test_summary_csv_has_the_same_bytes_fresh_fully_reused_and_half_reused(tmp_path):
+def test_summary_csv_has_the_same_bytes_fresh_fully_reused_and_half_reused(serial, tmp_path):
     """Times aside (they are measurements), the tables of the same sweep have the same bytes
-    whichever of its cells were reused."""
+    whichever of its cells were reused. (In this process, one cell after another: which
+    scheduler ran a cell does not change its numbers, tested above.)"""
     import shutil
 
     def timeless_bytes(folder: Path) -> bytes:
         table = pd.read_csv(folder / "summary.csv")
         return table[~table["metric"].str.startswith("time_")].to_csv(index=False).encode()
 
-    fresh = _sweep(tmp_path / "a")
-    first = (fresh.out_dir / "summary.csv").read_bytes()
-    reused = _sweep(tmp_path / "a")  # every cell skipped
+    shutil.copytree(serial.out_dir, tmp_path / "a")  # the fresh sweep
+    first = (tmp_path / "a" / "summary.csv").read_bytes()
+    reused = _sweep(tmp_path / "a", scheduler="serial")  # every cell skipped
     assert reused.count("skipped") == 4
     half = tmp_path / "b"
     shutil.copytree(tmp_path / "a", half)
     for cell in CELLS[1::2]:
         shutil.rmtree(half / "cells" / cell)
-    again = _sweep(half)
+    again = _sweep(half, scheduler="serial")
     assert again.count("skipped") == 2 and again.count("ok") == 2
     assert (tmp_path / "a" / "summary.csv").read_bytes() == first
     assert timeless_bytes(tmp_path / "a") == timeless_bytes(half)

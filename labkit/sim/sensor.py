@@ -488,6 +488,100 @@ def _world_rays(intrinsics: Intrinsics, T_world_cam: np.ndarray) -> tuple[np.nda
     return T[:3, 3].astype(np.float32), out
 
 
+def _invalid_codes(scene: Scene, hits, dirs, gt, T, cfg: DepthSensorConfig, rng) -> np.ndarray:
+    """Per pixel, why the D4xx returns no depth (:data:`INVALID_CODES`; 0: valid): beyond
+    range or under the minimum distance, outside the second imager's view, stereo occlusion,
+    grazing incidence, dark and shiny dropouts (random draws in this order)."""
+    intr = cfg.intrinsics
+    h, w = intr.height, intr.width
+    code = np.zeros(h * w, dtype=np.uint8)
+
+    def mark(mask: np.ndarray, name: str) -> None:
+        code[mask & (code == 0)] = INVALID_CODES[name]
+
+    mark(~hits.hit | (gt > cfg.max_range_m), "range")
+    mark(gt < cfg.min_z, "min_z")
+
+    # left band: outside the second imager's view (rectified pair: u2 = u - side * f B / Z)
+    uu = np.tile(np.arange(w, dtype=np.float32), h)
+    if cfg.left_band_px is None:
+        with np.errstate(divide="ignore"):
+            u2 = uu - cfg.second_imager_side * intr.fx * cfg.baseline_m / np.maximum(gt, 1e-6)
+        mark(hits.hit & ((u2 < -0.5) | (u2 > w - 0.5)), "left_band")
+    else:
+        mark(uu < cfg.left_band_px, "left_band")
+
+    # stereo occlusion: the segment from the second imager to the point is blocked
+    c2 = (T[:3, 3] + cfg.second_imager_side * cfg.baseline_m * T[:3, 0]).astype(np.float32)
+    cand = np.nonzero(code == 0)[0]
+    if cand.size:
+        blocked = scene.occluded(c2, hits.points[cand], margin_m=cfg.occlusion_margin_m)
+        code[cand[blocked]] = INVALID_CODES["stereo_occlusion"]
+
+    # grazing incidence: probabilistic ramp
+    dn = np.sqrt(_dot(dirs, dirs))
+    cos_inc = np.abs(_dot(hits.normals, dirs)) / dn
+    inc_deg = np.degrees(np.arccos(np.clip(cos_inc, 0.0, 1.0)))
+    if cfg.grazing_ramp_deg > 0:
+        p_graze = np.clip((inc_deg - cfg.grazing_angle_deg) / cfg.grazing_ramp_deg + 0.5, 0, 1)
+    else:
+        p_graze = (inc_deg >= cfg.grazing_angle_deg).astype(np.float32)
+    u_graze = rng.uniform(size=h * w).astype(np.float32)
+    mark(hits.hit & (u_graze < p_graze), "grazing")
+
+    # dark / shiny dropouts, spatially clumped with the configured marginal probability
+    n_mat = max(scene.materials, default=0) + 2
+    surf = np.zeros(n_mat, dtype=np.int8)
+    for m_id, mat in scene.materials.items():
+        surf[m_id] = SURFACE_CLASSES.index(mat.surface)
+    s_px = surf[np.where(hits.hit, hits.material_id, n_mat - 1)]
+    for name, prob in (("dark", cfg.dark_invalid_prob), ("shiny", cfg.shiny_invalid_prob)):
+        if cfg.dropout_blob_px > 0:
+            from scipy.special import ndtr
+
+            u = ndtr(_smooth_field(rng, h, w, cfg.dropout_blob_px)).ravel()
+        else:
+            u = rng.uniform(size=h * w)
+        mark(hits.hit & (s_px == SURFACE_CLASSES.index(name)) & (u < prob), name)
+
+    return code
+
+
+def _measured_depth(gt, code, cfg: DepthSensorConfig, rng) -> np.ndarray:
+    """The depth the sensor reports where ``code`` is 0: the true depth with white and
+    smooth noise, flying pixels at depth edges, quantised to the depth unit; 0 elsewhere."""
+    intr = cfg.intrinsics
+    h, w = intr.height, intr.width
+    # noise: white + smooth, total RMS = Z^2 subpixel / (f B)
+    sigma = (gt * gt) * np.float32(cfg.subpixel / (intr.fx * cfg.baseline_m))
+    f = cfg.correlated_noise_fraction
+    white = rng.standard_normal(h * w, dtype=np.float32)
+    noise = np.float32(math.sqrt(1.0 - f * f)) * white
+    if f > 0:
+        noise += np.float32(f) * _smooth_field(rng, h, w, cfg.correlated_noise_scale_px).ravel()
+    z = gt + sigma * noise
+
+    if cfg.flying_pixels:
+        import cv2
+
+        g2 = gt.reshape(h, w)
+        far = np.where(g2 > 0, g2, 0).astype(np.float32)
+        near = np.where(g2 > 0, g2, np.float32(1e9)).astype(np.float32)
+        k = np.ones((3, 3), np.uint8)
+        zmax = cv2.dilate(far, k).ravel()
+        zmin = cv2.erode(near, k).ravel()
+        edge = (zmax - zmin > cfg.flying_edge_m) & (zmin < 1e8)
+        u_fly = rng.uniform(size=h * w).astype(np.float32)
+        a = rng.uniform(size=h * w).astype(np.float32)
+        fly = edge & (u_fly < cfg.flying_pixel_prob) & (code == 0)
+        z = np.where(fly, zmin + a * (zmax - zmin), z)
+
+    if cfg.depth_units_m > 0:
+        z = np.rint(z / np.float32(cfg.depth_units_m)) * np.float32(cfg.depth_units_m)
+    depth = np.where((code == 0) & (z > 0), z, 0.0).astype(np.float32)
+    return depth
+
+
 def render_frame(
     scene: Scene,
     T_world_cam: np.ndarray,
@@ -526,84 +620,9 @@ def render_frame(
     origin, dirs = _world_rays(intr, T_world_cam)
     hits = scene.cast(origin, dirs)
     gt = np.where(hits.hit, hits.t, 0.0).astype(np.float32)
-    code = np.zeros(h * w, dtype=np.uint8)
-
-    def mark(mask: np.ndarray, name: str) -> None:
-        code[mask & (code == 0)] = INVALID_CODES[name]
-
-    mark(~hits.hit | (gt > cfg.max_range_m), "range")
-    mark(gt < cfg.min_z, "min_z")
-
-    # left band: outside the second imager's view (rectified pair: u2 = u - side * f B / Z)
-    uu = np.tile(np.arange(w, dtype=np.float32), h)
-    if cfg.left_band_px is None:
-        with np.errstate(divide="ignore"):
-            u2 = uu - cfg.second_imager_side * intr.fx * cfg.baseline_m / np.maximum(gt, 1e-6)
-        mark(hits.hit & ((u2 < -0.5) | (u2 > w - 0.5)), "left_band")
-    else:
-        mark(uu < cfg.left_band_px, "left_band")
-
-    # stereo occlusion: the segment from the second imager to the point is blocked
     T = np.asarray(T_world_cam, dtype=np.float64)
-    c2 = (T[:3, 3] + cfg.second_imager_side * cfg.baseline_m * T[:3, 0]).astype(np.float32)
-    cand = np.nonzero(code == 0)[0]
-    if cand.size:
-        blocked = scene.occluded(c2, hits.points[cand], margin_m=cfg.occlusion_margin_m)
-        code[cand[blocked]] = INVALID_CODES["stereo_occlusion"]
-
-    # grazing incidence: probabilistic ramp
-    dn = np.sqrt(_dot(dirs, dirs))
-    cos_inc = np.abs(_dot(hits.normals, dirs)) / dn
-    inc_deg = np.degrees(np.arccos(np.clip(cos_inc, 0.0, 1.0)))
-    if cfg.grazing_ramp_deg > 0:
-        p_graze = np.clip((inc_deg - cfg.grazing_angle_deg) / cfg.grazing_ramp_deg + 0.5, 0, 1)
-    else:
-        p_graze = (inc_deg >= cfg.grazing_angle_deg).astype(np.float32)
-    u_graze = rng.uniform(size=h * w).astype(np.float32)
-    mark(hits.hit & (u_graze < p_graze), "grazing")
-
-    # dark / shiny dropouts, spatially clumped with the configured marginal probability
-    n_mat = max(scene.materials, default=0) + 2
-    surf = np.zeros(n_mat, dtype=np.int8)
-    for m_id, mat in scene.materials.items():
-        surf[m_id] = SURFACE_CLASSES.index(mat.surface)
-    s_px = surf[np.where(hits.hit, hits.material_id, n_mat - 1)]
-    for name, prob in (("dark", cfg.dark_invalid_prob), ("shiny", cfg.shiny_invalid_prob)):
-        if cfg.dropout_blob_px > 0:
-            from scipy.special import ndtr
-
-            u = ndtr(_smooth_field(rng, h, w, cfg.dropout_blob_px)).ravel()
-        else:
-            u = rng.uniform(size=h * w)
-        mark(hits.hit & (s_px == SURFACE_CLASSES.index(name)) & (u < prob), name)
-
-    # noise: white + smooth, total RMS = Z^2 subpixel / (f B)
-    sigma = (gt * gt) * np.float32(cfg.subpixel / (intr.fx * cfg.baseline_m))
-    f = cfg.correlated_noise_fraction
-    white = rng.standard_normal(h * w, dtype=np.float32)
-    noise = np.float32(math.sqrt(1.0 - f * f)) * white
-    if f > 0:
-        noise += np.float32(f) * _smooth_field(rng, h, w, cfg.correlated_noise_scale_px).ravel()
-    z = gt + sigma * noise
-
-    if cfg.flying_pixels:
-        import cv2
-
-        g2 = gt.reshape(h, w)
-        far = np.where(g2 > 0, g2, 0).astype(np.float32)
-        near = np.where(g2 > 0, g2, np.float32(1e9)).astype(np.float32)
-        k = np.ones((3, 3), np.uint8)
-        zmax = cv2.dilate(far, k).ravel()
-        zmin = cv2.erode(near, k).ravel()
-        edge = (zmax - zmin > cfg.flying_edge_m) & (zmin < 1e8)
-        u_fly = rng.uniform(size=h * w).astype(np.float32)
-        a = rng.uniform(size=h * w).astype(np.float32)
-        fly = edge & (u_fly < cfg.flying_pixel_prob) & (code == 0)
-        z = np.where(fly, zmin + a * (zmax - zmin), z)
-
-    if cfg.depth_units_m > 0:
-        z = np.rint(z / np.float32(cfg.depth_units_m)) * np.float32(cfg.depth_units_m)
-    depth = np.where((code == 0) & (z > 0), z, 0.0).astype(np.float32)
+    code = _invalid_codes(scene, hits, dirs, gt, T, cfg, rng)
+    depth = _measured_depth(gt, code, cfg, rng)
 
     rgb = None
     color_intr = None

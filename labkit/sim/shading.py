@@ -22,31 +22,9 @@ def _normalize(v: np.ndarray) -> np.ndarray:
     return v / np.maximum(np.sqrt(_dot(v, v)), np.float32(1e-9))[:, None]
 
 
-def shade(scene: Scene, hits: RayHits, view_origin: np.ndarray) -> np.ndarray:
-    """Linear RGB radiance of ray hits: albedo x (ambient + shadowed Lambert) + highlights.
-
-    Parameters
-    ----------
-    scene : Scene
-    hits : RayHits
-        From :meth:`Scene.cast`.
-    view_origin : (3,) float, metres
-        Camera centre (for the specular term).
-
-    Returns
-    -------
-    (N, 3) float32, linear radiance (1 = white at unit irradiance); 0 where nothing is hit.
-    """
-    n = hits.t.shape[0]
-    out = np.zeros((n, 3), dtype=np.float32)
-    all_hit = bool(np.all(hits.hit))
-    idx = None if all_hit else np.nonzero(hits.hit)[0]
-    if idx is not None and idx.size == 0:
-        return out
-    P = hits.points if all_hit else hits.points[idx]
-    N = hits.normals if all_hit else hits.normals[idx]
-    mid = hits.material_id if all_hit else hits.material_id[idx]
-    m = P.shape[0]
+def _surface_terms(scene: Scene, P, N, mid):
+    """Per hit: albedo (textures looked up, one material at a time), specular weight and
+    shininess of its material."""
     n_mat = max(scene.materials, default=0) + 1
     lut_alb = np.zeros((n_mat, 3), np.float32)
     lut_spec = np.zeros(n_mat, np.float32)
@@ -73,6 +51,58 @@ def shade(scene: Scene, hits: RayHits, view_origin: np.ndarray) -> np.ndarray:
             if chunk.size:
                 mat = scene.materials[int(mid[chunk[0]])]
                 albedo[chunk] = mat.albedo_at(P[chunk], N[chunk])
+    return albedo, spec, shin
+
+
+def _lit(scene: Scene, light, P, N, ndl, Lu):
+    """Which hits ``light`` reaches: facing it (``ndl`` > 0) and, for a light that casts
+    shadows, with nothing between (``Lu``: the unit direction to a directional light)."""
+    m = P.shape[0]
+    lit = ndl > 0
+    if light.cast_shadows and np.any(lit):
+        li = np.nonzero(lit)[0]
+        dense = li.size > 0.8 * m  # cheaper to trace every point than to gather
+        start = P + N * np.float32(1e-4) if dense else P[li] + N[li] * np.float32(1e-4)
+        k = m if dense else li.size
+        if light.kind == "point":
+            target = np.broadcast_to(np.asarray(light.position, np.float32), (k, 3))
+            blocked = scene.occluded(start, target, margin_m=1e-3)
+        else:
+            blocked = scene.occluded_dirs(start, np.broadcast_to(Lu * np.float32(1000.0),
+                                                                 (k, 3)))
+        if dense:
+            lit &= ~blocked
+        else:
+            lit[li[blocked]] = False
+    return lit
+
+
+def shade(scene: Scene, hits: RayHits, view_origin: np.ndarray) -> np.ndarray:
+    """Linear RGB radiance of ray hits: albedo x (ambient + shadowed Lambert) + highlights.
+
+    Parameters
+    ----------
+    scene : Scene
+    hits : RayHits
+        From :meth:`Scene.cast`.
+    view_origin : (3,) float, metres
+        Camera centre (for the specular term).
+
+    Returns
+    -------
+    (N, 3) float32, linear radiance (1 = white at unit irradiance); 0 where nothing is hit.
+    """
+    n = hits.t.shape[0]
+    out = np.zeros((n, 3), dtype=np.float32)
+    all_hit = bool(np.all(hits.hit))
+    idx = None if all_hit else np.nonzero(hits.hit)[0]
+    if idx is not None and idx.size == 0:
+        return out
+    P = hits.points if all_hit else hits.points[idx]
+    N = hits.normals if all_hit else hits.normals[idx]
+    mid = hits.material_id if all_hit else hits.material_id[idx]
+    m = P.shape[0]
+    albedo, spec, shin = _surface_terms(scene, P, N, mid)
     E = np.full((m, 3), scene.ambient, dtype=np.float32)
     S = None
     sp = np.nonzero(spec > 0)[0]
@@ -93,22 +123,7 @@ def shade(scene: Scene, hits: RayHits, view_origin: np.ndarray) -> np.ndarray:
             Lu = -dvec / np.linalg.norm(dvec)
             ndl = N[:, 0] * Lu[0] + N[:, 1] * Lu[1] + N[:, 2] * Lu[2]
             atten = None
-        lit = ndl > 0
-        if light.cast_shadows and np.any(lit):
-            li = np.nonzero(lit)[0]
-            dense = li.size > 0.8 * m  # cheaper to trace every point than to gather
-            start = P + N * np.float32(1e-4) if dense else P[li] + N[li] * np.float32(1e-4)
-            k = m if dense else li.size
-            if light.kind == "point":
-                target = np.broadcast_to(np.asarray(light.position, np.float32), (k, 3))
-                blocked = scene.occluded(start, target, margin_m=1e-3)
-            else:
-                blocked = scene.occluded_dirs(start, np.broadcast_to(Lu * np.float32(1000.0),
-                                                                     (k, 3)))
-            if dense:
-                lit &= ~blocked
-            else:
-                lit[li[blocked]] = False
+        lit = _lit(scene, light, P, N, ndl, Lu if light.kind != "point" else None)
         w = np.where(lit, ndl, np.float32(0.0))
         if atten is not None:
             w *= atten

@@ -65,7 +65,15 @@ def quick_run(tmp_path_factory):
 def test_quick_study_metrics_match_their_golden_values(quick_run):
     from tests import golden_values
 
-    golden_values.check("depth-study", quick_run[1])
+    metrics = quick_run[1]
+    golden_values.check("depth-study", {k: v for k, v in metrics.items()
+                                        if not k.startswith("tum_")})
+    # the members on the real TUM frames: only where the data root has them
+    from tests.conftest import require_dataset
+
+    require_dataset("tum_rgbd")
+    golden_values.check("depth-study-tum", {k: v for k, v in metrics.items()
+                                            if k.startswith("tum_")})
 
 
 def test_study_quick(quick_run):
