@@ -197,10 +197,30 @@ def test_settings_refuse_wrong_types_with_the_toml_spelling():
         load_settings({"loop_closure": "False"})
     with pytest.raises(ConfigError, match="an integer"):
         load_settings({"icp_points": 2.5})
-    with pytest.raises(ConfigError, match="no such setting"):
+    with pytest.raises(ConfigError, match="reconstruct.toml has no key 'loop_closer'"):
         load_settings({"loop_closer": True})
     seq, p = load_settings({"loop_closure": False, "voxel_m": 0.01}, quick=True)
     assert seq["max_frames"] == 12 and p.loop_closure is False and p.voxel_m == 0.01
+    with pytest.raises(ConfigError, match="stride >= 1"):
+        load_settings({"stride": 0})
+
+
+def test_the_toml_is_the_one_home_of_the_reconstruction_defaults():
+    import dataclasses
+    import tomllib
+
+    from labkit.config import CONFIG_DIR
+    from labkit.recon.command import load_settings
+
+    with (CONFIG_DIR / "reconstruct.toml").open("rb") as fh:
+        toml = tomllib.load(fh)
+    fields = {f.name for f in dataclasses.fields(R.ReconstructionParams)}
+    assert fields <= set(toml), f"no value in reconstruct.toml: {fields - set(toml)}"
+    default = R.ReconstructionParams()
+    assert default == R.ReconstructionParams.from_config({k: toml[k] for k in fields})
+    assert default.voxel_m is None and toml["voxel_m"] == 0.0  # 0.0 there: derived
+    seq, loaded = load_settings()
+    assert loaded == default and seq == {"stride": toml["stride"], "max_frames": toml["max_frames"]}
 
 
 def test_hybrid_odometry_needs_registered_colour(loop_frames):

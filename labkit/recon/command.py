@@ -9,9 +9,10 @@ truth, ``ate_rmse_m``, ``ate_max_m``, ``rpe_trans_m``, ``rpe_rot_deg`` (TUM benc
 definitions, SE(3) Umeyama alignment, no scale) and the same for the odometry alone
 (``odometry_ate_rmse_m`` ...).
 
-Settings: ``experiments/reconstruct.toml`` (sequence keys and a ``[quick]`` table) and every
-field of :class:`labkit.recon.ReconstructionParams`, each checked against the type
-of its default.
+Settings: ``experiments/reconstruct.toml``, the one home of their defaults: how the sequence
+is read (``stride``, ``max_frames``), every field of :class:`labkit.recon.ReconstructionParams`
+and a ``[quick]`` table, loaded by :func:`labkit.config.load_config` as every experiment's TOML
+is (``--set`` checked against the type of the TOML's value).
 """
 
 from __future__ import annotations
@@ -19,19 +20,18 @@ from __future__ import annotations
 import dataclasses
 import os
 import time
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from labkit import io
-from labkit.config import CONFIG_DIR, check_type
+from labkit.config import load_config
 from labkit.errors import ConfigError
 from labkit.experiment import RunFolder, write_metrics
 from labkit.metrics import trajectory_errors
 from labkit.plots import plot_trajectory
-from labkit.recon.params import ReconstructionParams
+from labkit.recon.params import COMMAND, SEQUENCE_KEYS, ReconstructionParams
 from labkit.recon.pipeline import Reconstruction, reconstruct
 from labkit.sequences import open_sequence
 
@@ -41,9 +41,6 @@ __all__ = ["SEQUENCE_KEYS", "load_settings", "peak_rss_mb", "write_outputs", "ru
 OUTPUTS = (
     "trajectory.txt", "trajectory_odometry.txt", "mesh.ply", "cloud.ply", "trajectory.png"
 )
-
-#: keys of reconstruct.toml that describe how the sequence is read (the rest are params)
-SEQUENCE_KEYS = {"stride": 1, "max_frames": 0}
 
 
 def peak_rss_mb() -> float:
@@ -59,34 +56,20 @@ def peak_rss_mb() -> float:
 def load_settings(
     overrides: dict[str, Any] | None = None, *, quick: bool = False, config_dir: Path | None = None
 ) -> tuple[dict[str, Any], ReconstructionParams]:
-    """Sequence settings and reconstruction parameters from ``reconstruct.toml``, its
-    ``[quick]`` table when ``quick``, then ``overrides`` (unknown keys and wrong types are
-    refused, naming the key, the known keys and the TOML spelling)."""
-    path = (config_dir or CONFIG_DIR) / "reconstruct.toml"
-    raw: dict[str, Any] = {}
-    if path.is_file():
-        with path.open("rb") as fh:
-            raw = tomllib.load(fh)
-    quick_values = raw.pop("quick", {})
-    raw.pop("targets", None)  # labkit.results.load_targets reads them
-    merged = {**raw, **(quick_values if quick else {})}
-    defaults = {f.name: f.default for f in dataclasses.fields(ReconstructionParams)}
-    known = {**SEQUENCE_KEYS, **defaults}
-    for key, value in (overrides or {}).items():
-        if key not in known:
-            raise ConfigError(f"--set {key}=...: no such setting; known: {sorted(known)}")
-        merged[key] = value
-    for key in merged:
-        if key not in known:
-            raise ConfigError(f"{path}: unknown key {key!r}; known: {sorted(known)}")
-        merged[key] = check_type(key, merged[key], known[key])
-    seq = {k: merged.pop(k, v) for k, v in SEQUENCE_KEYS.items()}
+    """Sequence settings and reconstruction parameters from ``reconstruct.toml`` through
+    :func:`labkit.config.load_config`, as every experiment loads its TOML: its ``[quick]``
+    table when ``quick``, then ``overrides`` (unknown keys and wrong types are refused,
+    naming the key, the known keys and the TOML spelling)."""
+    config = load_config(COMMAND, overrides, quick=quick, config_dir=config_dir)
+    for key in ("seed", "quick"):
+        config.pop(key, None)
+    seq = {k: config.pop(k) for k in SEQUENCE_KEYS}
     if seq["stride"] < 1 or seq["max_frames"] < 0:
         raise ConfigError(
             f"stride={seq['stride']}, max_frames={seq['max_frames']}: stride >= 1, "
             "max_frames >= 0 (0: every frame)"
         )
-    return seq, ReconstructionParams.from_config(merged)
+    return seq, ReconstructionParams.from_config(config)
 
 
 def _keyframe_cloud(rec: Reconstruction):

@@ -1,4 +1,12 @@
-"""The settings of a reconstruction (:class:`ReconstructionParams`): one source of defaults."""
+"""The settings of a reconstruction (:class:`ReconstructionParams`).
+
+Their one home of defaults is ``experiments/reconstruct.toml``, read once when this module is
+imported: every field's default is the TOML's value (lengths written 0.0 there are derived
+from the scene and are ``None`` here; lists become tuples), and a field the TOML lacks, or a
+TOML key that is no field, stops the import with the file named. ``labkit reconstruct`` loads
+the same file through :func:`labkit.config.load_config` (``[quick]``, ``--set``
+type-checked), as every experiment does.
+"""
 
 from __future__ import annotations
 
@@ -6,9 +14,15 @@ import dataclasses
 import logging
 from typing import Any
 
+from labkit.config import config_path, load_config
 from labkit.errors import ConfigError
 
 log = logging.getLogger(__name__)
+
+#: the command's name, and the stem of its TOML (``experiments/reconstruct.toml``)
+COMMAND = "reconstruct"
+#: how the sequence is read: TOML keys of the command that are not reconstruction settings
+SEQUENCE_KEYS = ("stride", "max_frames")
 
 ODOMETRY_METHODS = ("dense", "icp", "hybrid", "given")
 MOTION_MODELS = ("static", "constant_velocity")
@@ -16,9 +30,43 @@ MOTION_MODELS = ("static", "constant_velocity")
 _DERIVED = ("voxel_m", "max_step_m", "tsdf_voxel_m", "keyframe_step_deg", "loop_max_angle_deg")
 
 
+def as_params_values(config: dict[str, Any]) -> dict[str, Any]:
+    """TOML values as the dataclass holds them: a derived length given as 0 (or "auto",
+    "none", "") is None, ``icp_schedule`` and ``dense_iterations`` are tuples."""
+    values = dict(config)
+    for key in _DERIVED:
+        if values.get(key) in (0, 0.0, "auto", "none", ""):
+            values[key] = None
+    if "icp_schedule" in values:
+        values["icp_schedule"] = tuple(tuple(level) for level in values["icp_schedule"])
+    if "dense_iterations" in values:
+        values["dense_iterations"] = tuple(values["dense_iterations"])
+    return values
+
+
+def _toml_defaults() -> dict[str, Any]:
+    config = load_config(COMMAND)
+    for key in ("seed", "quick", *SEQUENCE_KEYS):
+        config.pop(key, None)
+    return as_params_values(config)
+
+
+_DEFAULTS = _toml_defaults()
+
+
+def _d(name: str) -> Any:
+    """The default of field ``name``: its value in ``reconstruct.toml``."""
+    if name not in _DEFAULTS:
+        raise ConfigError(
+            f"{config_path(COMMAND)}: no value for the reconstruction setting {name!r}; every "
+            "field of ReconstructionParams needs one there (it is their one home of defaults)"
+        )
+    return _DEFAULTS[name]
+
+
 @dataclasses.dataclass(frozen=True)
 class ReconstructionParams:
-    """Every setting of :func:`reconstruct` (one source of defaults).
+    """Every setting of :func:`reconstruct` (defaults: ``experiments/reconstruct.toml``).
 
     Lengths that are ``None`` are derived from the scene (see the module docstring).
 
@@ -101,38 +149,38 @@ class ReconstructionParams:
         voxel. Finer voxels than about two pixels get under one depth sample per frame.
     """
 
-    odometry: str = "icp"
-    motion_model: str = "static"
-    icp_points: int = 6000
-    voxel_m: float | None = None
-    icp_schedule: tuple[tuple[float, int], ...] = ((4.0, 10), (1.5, 10))
-    normals_radius_voxels: float = 3.0
-    normals_max_nn: int = 30
-    min_fitness: float = 0.3
-    min_consistency: float = 0.5
-    max_step_m: float | None = None
-    max_step_deg: float = 20.0
-    local_map_keyframes: int = 4
-    keyframe_step: float = 0.05
-    keyframe_step_deg: float | None = None
-    loop_closure: bool = True
-    loop_radius: float = 0.5
-    loop_max_angle_deg: float | None = None
-    loop_min_gap: int = 5
-    loop_max_candidates: int = 3
-    loop_min_fitness: float = 0.3
-    loop_max_correction: float = 0.1
-    loop_max_correction_deg: float = 10.0
-    depth_min_m: float = 0.1
-    depth_max_m: float = 4.0
-    tsdf_voxel_m: float | None = None
-    tsdf_trunc_voxels: float = 4.0
-    tsdf_min_observations: int = 1
-    device: str = "auto"
-    dense_iterations: tuple[int, ...] = (6, 3, 1)
-    dense_depth_diff: float = 0.04
-    dense_downsample: int = 0
-    dense_voxel_px: float = 2.0
+    odometry: str = _d("odometry")
+    motion_model: str = _d("motion_model")
+    icp_points: int = _d("icp_points")
+    voxel_m: float | None = _d("voxel_m")
+    icp_schedule: tuple[tuple[float, int], ...] = _d("icp_schedule")
+    normals_radius_voxels: float = _d("normals_radius_voxels")
+    normals_max_nn: int = _d("normals_max_nn")
+    min_fitness: float = _d("min_fitness")
+    min_consistency: float = _d("min_consistency")
+    max_step_m: float | None = _d("max_step_m")
+    max_step_deg: float = _d("max_step_deg")
+    local_map_keyframes: int = _d("local_map_keyframes")
+    keyframe_step: float = _d("keyframe_step")
+    keyframe_step_deg: float | None = _d("keyframe_step_deg")
+    loop_closure: bool = _d("loop_closure")
+    loop_radius: float = _d("loop_radius")
+    loop_max_angle_deg: float | None = _d("loop_max_angle_deg")
+    loop_min_gap: int = _d("loop_min_gap")
+    loop_max_candidates: int = _d("loop_max_candidates")
+    loop_min_fitness: float = _d("loop_min_fitness")
+    loop_max_correction: float = _d("loop_max_correction")
+    loop_max_correction_deg: float = _d("loop_max_correction_deg")
+    depth_min_m: float = _d("depth_min_m")
+    depth_max_m: float = _d("depth_max_m")
+    tsdf_voxel_m: float | None = _d("tsdf_voxel_m")
+    tsdf_trunc_voxels: float = _d("tsdf_trunc_voxels")
+    tsdf_min_observations: int = _d("tsdf_min_observations")
+    device: str = _d("device")
+    dense_iterations: tuple[int, ...] = _d("dense_iterations")
+    dense_depth_diff: float = _d("dense_depth_diff")
+    dense_downsample: int = _d("dense_downsample")
+    dense_voxel_px: float = _d("dense_voxel_px")
 
     def __post_init__(self) -> None:
         if self.odometry not in ODOMETRY_METHODS:
@@ -191,12 +239,13 @@ class ReconstructionParams:
         unknown = sorted(set(config) - names)
         if unknown:
             raise ConfigError(f"unknown reconstruction settings {unknown}; known: {sorted(names)}")
-        values = dict(config)
-        for key in _DERIVED:
-            if values.get(key) in (0, 0.0, "auto", "none", ""):
-                values[key] = None
-        if "icp_schedule" in values:
-            values["icp_schedule"] = tuple(tuple(level) for level in values["icp_schedule"])
-        if "dense_iterations" in values:
-            values["dense_iterations"] = tuple(values["dense_iterations"])
+        values = as_params_values(config)
         return cls(**values)
+
+
+_FIELDS = sorted(f.name for f in dataclasses.fields(ReconstructionParams))
+if sorted(set(_DEFAULTS) - set(_FIELDS)):
+    raise ConfigError(
+        f"{config_path(COMMAND)}: {sorted(set(_DEFAULTS) - set(_FIELDS))} are no reconstruction "
+        f"settings (nor {list(SEQUENCE_KEYS)}); known: {_FIELDS}"
+    )
