@@ -19,7 +19,7 @@ __all__ = [
     "downsample",
     "merge_clouds",
     "TsdfVolume",
-    "tsdf_fuse",
+    "integrate_frames",
     "cloud_distance",
 ]
 
@@ -513,24 +513,32 @@ def canonical_mesh_arrays(V: np.ndarray, F: np.ndarray, colours: np.ndarray | No
     return out
 
 
-def tsdf_fuse(
+def integrate_frames(
+    volume: TsdfVolume,
     frames: Iterable[Frame],
+    poses: np.ndarray | None = None,
     *,
-    voxel_m: float = 0.01,
-    trunc_voxels: float = 4.0,
-    depth_max_m: float = 6.0,
-    device: str | None = "auto",
+    use: np.ndarray | None = None,
+    wrap: Any = None,
 ) -> TsdfVolume:
-    """Integrate frames (each at its ``T_world_cam``) into a :class:`TsdfVolume`.
-
-    Extract with ``volume.mesh()`` or ``volume.point_cloud()``.
-    """
-    volume = TsdfVolume(
-        voxel_m, trunc_voxels=trunc_voxels, depth_max_m=depth_max_m, device=device
-    )
-    for f in frames:
-        volume.integrate(f)
-    volume._check()
+    """Integrate ``frames`` into ``volume`` (a :class:`TsdfVolume`), each at ``poses[i]``
+    (``(N, 4, 4)``; None: each frame's own ``T_world_cam``); ``use`` (N,) bool leaves frames
+    out; ``wrap`` (e.g. a progress bar) wraps the frame iterator. The one TSDF path of labkit:
+    the scans' meshes and ``labkit reconstruct`` integrate through it. A frame without valid
+    depth is counted in ``volume.frames_skipped``; ``volume.mesh()`` raises when none was
+    integrated. Returns ``volume``."""
+    it = frames if wrap is None else wrap(frames)
+    n = 0
+    for i, frame in enumerate(it):
+        if poses is not None and i >= len(poses):
+            raise ConfigError(f"integrate_frames: more frames than the {len(poses)} poses")
+        if use is None or use[i]:
+            volume.integrate(frame, None if poses is None else poses[i])
+        n += 1
+    if poses is not None and n != len(poses):
+        raise ConfigError(f"integrate_frames: {len(poses)} poses but {n} frames")
+    if use is not None and len(use) != n:
+        raise ConfigError(f"integrate_frames: use has {len(use)} entries for {n} frames")
     return volume
 
 

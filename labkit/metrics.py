@@ -18,6 +18,7 @@ __all__ = [
     "nearest_distances",
     "reconstruction_metrics",
     "voxel_gap_pct",
+    "fragments",
     "room_box",
     "observed_volume",
     "missing_volume_pct",
@@ -109,6 +110,21 @@ def reconstruction_metrics(recon, gt_samples, tau_m: float, gt_mesh=None) -> dic
         "tau_mm": 1000 * tau_m,
         "points": int(len(rec)),
     }
+
+
+def fragments(cloud, eps_m: float = 0.004, min_points: int = 30) -> int:
+    """Number of connected pieces of a cloud (DBSCAN, ``eps_m``) with >= ``min_points``:
+    how fragmented a scan's surface is (the figure scan's "fragments"; no ground truth)."""
+    import open3d as o3d
+
+    if len(cloud.points) == 0:
+        return 0
+    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+        labels = np.asarray(cloud.cluster_dbscan(eps=eps_m, min_points=10))
+    labels = labels[labels >= 0]
+    if len(labels) == 0:
+        return 0
+    return int(np.sum(np.bincount(labels) >= min_points))
 
 
 def mesh_distances(points, mesh) -> np.ndarray:

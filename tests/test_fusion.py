@@ -42,7 +42,7 @@ def _wall_frame(z=1.0, w=160, h=120):
 
 
 def test_tsdf_of_a_flat_wall_is_not_empty_and_lies_on_it():
-    vol = fusion.tsdf_fuse([_wall_frame(1.0)], voxel_m=0.01)
+    vol = fusion.integrate_frames(fusion.TsdfVolume(0.01), [_wall_frame(1.0)])
     mesh = vol.mesh()
     z = np.asarray(mesh.vertices)[:, 2]
     assert len(z) > 5000
@@ -55,7 +55,10 @@ def test_tsdf_of_a_flat_wall_is_not_empty_and_lies_on_it():
 
 def test_tsdf_needs_frames_and_a_positive_voxel():
     with pytest.raises(ConfigError, match="no frame integrated"):
-        fusion.tsdf_fuse([])
+        fusion.integrate_frames(fusion.TsdfVolume(0.01), []).mesh()
+    with pytest.raises(ConfigError, match="2 poses but 1 frames"):
+        two = np.stack([np.eye(4)] * 2)
+        fusion.integrate_frames(fusion.TsdfVolume(0.01), [_wall_frame(1.0)], two)
     with pytest.raises(ConfigError, match="voxel_m"):
         fusion.TsdfVolume(0.0)
     with pytest.raises(ConfigError, match="CUDA"):
@@ -72,7 +75,7 @@ def test_tsdf_mesh_of_a_real_frame_lies_on_its_surface_within_one_voxel():
     require_dataset("tum_rgbd")
     frame = datasets.tum_frame("fr3_long_office")
     voxel = 0.01
-    vol = fusion.tsdf_fuse([frame], voxel_m=voxel, depth_max_m=4.0)
+    vol = fusion.integrate_frames(fusion.TsdfVolume(voxel, depth_max_m=4.0), [frame])
     mesh = vol.mesh()
     assert len(mesh.vertices) > 20000
     verts = o3d.geometry.PointCloud(mesh.vertices)

@@ -231,3 +231,16 @@ def test_drift_at_the_end_is_the_last_stop_error_per_2m():
     assert M.drift_per_2m_mm(est, true) == pytest.approx(
         np.mean([5.0 * 2.0 / L for L in (0.4, 0.8, 1.2, 1.6, 2.0)])
     )
+
+
+def test_fragments_counts_the_separate_pieces_of_a_cloud():
+    import open3d as o3d
+
+    rng = np.random.default_rng(0)
+    a = rng.uniform(0, 0.05, (400, 3))  # a 5 cm cube of points, ~7 mm apart
+    b = a + [0.5, 0, 0]  # a second one, 45 cm away
+    speck = rng.uniform(0, 0.002, (12, 3)) + [0, 0.5, 0]  # 12 points: under min_points
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.vstack([a, b, speck])))
+    assert M.fragments(cloud, eps_m=0.02) == 2
+    assert M.fragments(cloud, eps_m=0.02, min_points=10) == 3
+    assert M.fragments(o3d.geometry.PointCloud()) == 0

@@ -194,7 +194,7 @@ def test_tsdf_meshes_of_the_same_frames_are_identical_arrays():
     ]
     meshes = []
     for _ in range(2):
-        vol = fusion.tsdf_fuse(frames, voxel_m=0.02, device="cpu")
+        vol = fusion.integrate_frames(fusion.TsdfVolume(0.02, device="cpu"), frames)
         meshes.append(vol.mesh())
     for attr in ("vertices", "triangles", "vertex_normals"):
         np.testing.assert_array_equal(

@@ -12,7 +12,7 @@ from typing import Any
 import numpy as np
 
 from labkit.camera import Frame
-from labkit.errors import ConfigError
+from labkit.fusion import integrate_frames
 from labkit.recon.loops import LoopEdge, detect_loop_closures, optimize_trajectory
 from labkit.recon.odometry import OdometryResult, _progress, _volume, run_odometry
 from labkit.recon.params import ReconstructionParams
@@ -40,14 +40,9 @@ def integrate(
     give it, is half of it); ``use`` (N,) bool leaves frames out (the lost ones)."""
     p = params or ReconstructionParams()
     vol = _volume(p, tsdf_voxel_m or p.tsdf_voxel_m or 0.5 * voxel_m)
-    keep = np.ones(len(poses), bool) if use is None else np.asarray(use, bool)
-    seen = 0
-    for frame, T in zip(_progress(frames, len(poses), "TSDF", progress), poses, strict=False):
-        if keep[seen]:
-            vol.integrate(frame, T)
-        seen += 1
-    if seen != len(poses):
-        raise ConfigError(f"integrate: {len(poses)} poses but {seen} frames")
+    keep = None if use is None else np.asarray(use, bool)
+    integrate_frames(vol, frames, np.asarray(poses), use=keep,
+                     wrap=lambda it: _progress(it, len(poses), "TSDF", progress))
     return vol
 
 

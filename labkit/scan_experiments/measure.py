@@ -22,20 +22,6 @@ from labkit.sim.truth import (
 # --------------------------------------------------------------------------------------------
 
 
-def fragments(cloud, eps_m: float = 0.004, min_points: int = 30) -> int:
-    """Number of connected pieces of a cloud (DBSCAN, ``eps_m``) with >= ``min_points``."""
-    import open3d as o3d
-
-    if len(cloud.points) == 0:
-        return 0
-    with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-        labels = np.asarray(cloud.cluster_dbscan(eps=eps_m, min_points=10))
-    labels = labels[labels >= 0]
-    if len(labels) == 0:
-        return 0
-    return int(np.sum(np.bincount(labels) >= min_points))
-
-
 def _times(result: scans.ScanResult) -> dict[str, float]:
     out = {f"time_processing_{k}_s": float(v) for k, v in result.timer.times.items()}
     out["time_processing_s"] = result.timer.total
@@ -77,7 +63,7 @@ def figure_metrics(result: scans.ScanResult, truth, config: dict[str, Any]) -> d
     m["completeness_full_surface_pct"] = full["completeness_pct"]
     m["voxel_gap_pct"] = metrics.voxel_gap_pct(result.cloud, samples, config["voxel_gap_m"])
     m["voxel_gap_m"] = config["voxel_gap_m"]
-    m["fragments"] = fragments(result.cloud, 2 * config["tau_mm"] / 1000)
+    m["fragments"] = metrics.fragments(result.cloud, 2 * config["tau_mm"] / 1000)
     if result.mesh is not None and len(result.mesh.triangles):
         mp = mesh_points(result.mesh, 100_000, config["seed"])
         mm = metrics.reconstruction_metrics(mp, samples, tau, gt_mesh=mesh)

@@ -157,9 +157,10 @@ def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | 
         depth_max_m=p.depth_max_m,
         color=p.tsdf_color,
     )
-    placed = zip(frames, poses, strict=True)
-    for frame, T in progress(placed, total=len(frames), desc="fusion", unit="frame"):
-        volume.integrate(frame, T)
+    fusion.integrate_frames(
+        volume, frames, poses,
+        wrap=lambda it: progress(it, total=len(frames), desc="fusion", unit="frame"),
+    )
     if volume.frames_skipped:
         log.warning(
             "TSDF: %d of %d frames had no valid depth within depth_max_m=%g and were skipped",
