@@ -19,7 +19,7 @@ import numpy as np
 from labkit import metrics, plots
 from labkit.errors import ConfigError
 
-__all__ = ["scan_coverage", "plot_missing", "WALLS"]
+__all__ = ["scan_coverage", "plot_missing", "missing_causes", "CAUSES", "WALLS"]
 
 #: the box's four walls: (name, axis, side) with side 0 the low and 1 the high end
 WALLS = (("x min", 0, 0), ("x max", 0, 1), ("y min", 1, 0), ("y max", 1, 1))
@@ -61,6 +61,88 @@ def scan_coverage(
         grid["box"], grid["voxel_m"] = box, voxel_m
         out[f"{n} stop" if n == 1 else f"{n} stops"] = grid
     return out
+
+
+#: why a voxel in view was not observed (:func:`missing_causes`), in the order they are tested
+CAUSES = ("inside", "hidden", "no_return")
+
+
+def missing_causes(
+    grid: Mapping[str, Any],
+    poses,
+    intrinsics,
+    scene,
+    *,
+    depth_max_m: float = 6.0,
+    room_regions: Sequence[str] = ("wall", "floor", "ceiling"),
+) -> dict[str, Any]:
+    """Why each missing voxel of ``grid`` (:func:`labkit.metrics.observed_volume` of the
+    frames at ``poses``) was not observed, from the simulated scene's ground truth:
+
+    - ``inside``: its centre lies inside a closed object of the scene (a cupboard's body):
+      no camera anywhere could observe it;
+    - ``hidden``: no frame that has it in view has a free line of sight to it (the true
+      scene blocks every ray: the shadow of something nearer); another viewpoint could see it;
+    - ``no_return``: some frame looks at it unblocked, yet measured no depth there, or a
+      depth in front of it (glass, a dark or shiny surface, a grazing angle, noise).
+
+    Needs ground truth (``scene``). Every closed object mesh (no boundary edges) outside
+    ``room_regions`` counts as solid; walls, floor and ceiling bound the room and are never
+    "inside" (inside is tested by ray parity, object by object).
+
+    Returns
+    -------
+    dict: ``counts`` (cause -> voxels), ``pct`` (cause -> % of the volume in view, so that
+    they sum to the missing volume), ``cause`` (an int8 grid: -1 not missing, else the index
+    in :data:`CAUSES`)
+    """
+    import open3d as o3d
+
+    from labkit.camera import project
+
+    in_view, observed = np.asarray(grid["in_view"]), np.asarray(grid["observed"])
+    centres = np.asarray(grid["centres"]).reshape(-1, 3)
+    missing = (in_view & ~observed).ravel()
+    idx = np.flatnonzero(missing)
+    cause = np.full(missing.shape, -1, np.int8)
+    pts = centres[idx]
+    inside = np.zeros(len(idx), bool)
+    solid = [o for o in scene.objects if o.region not in room_regions]
+    for obj in solid:
+        if not obj.mesh.is_edge_manifold(allow_boundary_edges=False):
+            continue
+        rc = o3d.t.geometry.RaycastingScene()
+        rc.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(obj.mesh))
+        todo = np.flatnonzero(~inside)
+        if len(todo):
+            occ = rc.compute_occupancy(o3d.core.Tensor(pts[todo].astype(np.float32))).numpy()
+            inside[todo[occ > 0.5]] = True
+    seen_free = np.zeros(len(idx), bool)
+    w, h = intrinsics.width, intrinsics.height
+    for T in np.asarray(poses, dtype=np.float64):
+        todo = np.flatnonzero(~inside & ~seen_free)
+        if not len(todo):
+            break
+        pc = (pts[todo] - T[:3, 3]) @ T[:3, :3]
+        uv, z = project(pc, intrinsics)
+        ui, vi = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+        look = (z > 0) & (z <= depth_max_m) & (ui >= 0) & (ui < w) & (vi >= 0) & (vi < h)
+        look &= np.isfinite(ui)
+        if not look.any():
+            continue
+        sel = todo[look]
+        blocked = scene.occluded(T[:3, 3], pts[sel], margin_m=1e-3)
+        seen_free[sel[~blocked]] = True
+    cause[idx[inside]] = 0
+    cause[idx[~inside & ~seen_free]] = 1
+    cause[idx[~inside & seen_free]] = 2
+    n_view = max(int(in_view.sum()), 1)
+    counts = {c: int(np.count_nonzero(cause == k)) for k, c in enumerate(CAUSES)}
+    return {
+        "counts": counts,
+        "pct": {c: 100.0 * n / n_view for c, n in counts.items()},
+        "cause": cause.reshape(in_view.shape),
+    }
 
 
 def _wall_image(missing: np.ndarray, axis: int, side: int, band: int) -> np.ndarray:
