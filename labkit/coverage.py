@@ -19,7 +19,7 @@ import numpy as np
 from labkit import metrics, plots
 from labkit.errors import ConfigError
 
-__all__ = ["scan_coverage", "plot_missing", "missing_causes", "CAUSES", "WALLS"]
+__all__ = ["scan_coverage", "plot_missing", "missing_causes", "cause_table", "CAUSES", "WALLS"]
 
 #: the box's four walls: (name, axis, side) with side 0 the low and 1 the high end
 WALLS = (("x min", 0, 0), ("x max", 0, 1), ("y min", 1, 0), ("y max", 1, 1))
@@ -37,8 +37,9 @@ def scan_coverage(
     (default: the first stop alone and all of them), on one box (``box``, or the
     :func:`labkit.metrics.room_box` of the scan's cloud), keyed "1 stop", "2 stops", ...
 
-    Each value: :func:`labkit.metrics.observed_volume`'s grids plus ``box``, ``voxel_m`` and
-    ``missing_pct`` (what :func:`labkit.metrics.missing_volume_pct` reports)."""
+    Each value: :func:`labkit.metrics.observed_volume`'s grids plus ``box``, ``voxel_m``,
+    ``frames`` (the indices of the frames it counts) and ``missing_pct`` (what
+    :func:`labkit.metrics.missing_volume_pct` reports)."""
     stop_of = np.asarray(result.extra.get("stop_of_frame", np.zeros(len(result.frames), int)))
     n_stops = int(stop_of.max()) + 1 if len(stop_of) else 0
     wanted = sorted(set(stops)) if stops is not None else sorted({1, n_stops})
@@ -58,7 +59,7 @@ def scan_coverage(
         grid["missing_pct"] = float(
             100.0 * (1 - grid["observed"][grid["in_view"]].sum() / max(seen, 1))
         )
-        grid["box"], grid["voxel_m"] = box, voxel_m
+        grid["box"], grid["voxel_m"], grid["frames"] = box, voxel_m, keep
         out[f"{n} stop" if n == 1 else f"{n} stops"] = grid
     return out
 
@@ -143,6 +144,25 @@ def missing_causes(
         "pct": {c: 100.0 * n / n_view for c, n in counts.items()},
         "cause": cause.reshape(in_view.shape),
     }
+
+
+def cause_table(
+    coverage: Mapping[str, Mapping[str, Any]], result: Any, scene, *, depth_max_m: float = 6.0
+):
+    """:func:`missing_causes` of each entry of ``coverage`` (:func:`scan_coverage` of
+    ``result``) as a table: one row per entry ("1 stop", "2 stops", ...), the missing volume
+    and its share of each cause (% of the volume in view; they sum to ``missing_pct``).
+    Needs the simulated scene's ground truth."""
+    import pandas as pd
+
+    rows = {}
+    intr = result.frames[0].intrinsics
+    for label, g in coverage.items():
+        out = missing_causes(g, result.poses[np.asarray(g["frames"])], intr, scene,
+                             depth_max_m=depth_max_m)
+        rows[label] = {"missing_pct": g["missing_pct"],
+                       **{f"{c}_pct": v for c, v in out["pct"].items()}}
+    return pd.DataFrame.from_dict(rows, orient="index")
 
 
 def _wall_image(missing: np.ndarray, axis: int, side: int, band: int) -> np.ndarray:
