@@ -6,7 +6,7 @@ Each frame is registered against the fused model, not against a sample of points
 projective point-to-plane odometry on an image pyramid
 (``open3d.t.pipelines.odometry.rgbd_odometry_multi_scale``: every valid pixel at every
 level), with a photometric term beside the geometric one when colour is registered to depth
-(``Method.Hybrid``) and geometry alone where it is not.
+(``Method.Hybrid``, ``dense_photometric``) and geometry alone where it is not or by default.
 
 Two details matter for accuracy and are measured, not assumed:
 

@@ -165,7 +165,7 @@ class _Tracker:
                 min_fitness=params.min_fitness,
                 max_step_m=self.max_step_m,
                 max_step_deg=params.max_step_deg,
-                use_color=use_color,
+                use_color=use_color and params.dense_photometric,
             )
 
     def _predict(self, model: str) -> np.ndarray:

@@ -74,11 +74,11 @@ class ReconstructionParams:
     ----------
     odometry : {"dense", "icp", "hybrid", "given"}
         "dense" (not the default: as accurate as "icp" or a little better on the shared
-        Kinect frames, 2-3x slower, and on depth with a lattice of holes it hands every
+        Kinect frames, 1.6-2x slower, lost on the twin at 3 degrees a frame, and on depth with a lattice of holes it hands every
         frame to "icp"; docs/decisions.md): each frame registered against the TSDF model
         raycast from the last pose
-        (:mod:`labkit.recon.dense`; photometric + geometric when colour is registered,
-        geometric otherwise), a frame it loses tried by the sparse ICP path against the
+        (:mod:`labkit.recon.dense`; geometric, with a photometric term when colour is registered
+        and ``dense_photometric`` is set), a frame it loses tried by the sparse ICP path against the
         local map, then against the keyframes nearest the last pose, before it is given up.
         "icp": frame-to-model point-to-plane ICP on a sparse sample against the last
         keyframes (the fallback of "dense"). "hybrid": Open3D's frame-to-frame hybrid RGB-D
@@ -136,7 +136,14 @@ class ReconstructionParams:
     tsdf_min_observations : int
         Voxels seen fewer times are left out of the mesh.
     device : "auto", "cpu" or "cuda:0" for the TSDF volume.
-    dense_iterations : iterations per pyramid level of dense tracking, coarse to fine.
+    dense_iterations : iterations per pyramid level of dense tracking, coarse to fine
+        (Open3D's own defaults, 10, 5, 3: with 6, 3, 1 the twin's 3-degree arc drifted three
+        times as far; the shared Kinect frames moved by under 0.1 mm).
+    dense_photometric : bool
+        Add the photometric term (Open3D's ``Method.Hybrid``) where colour is registered to
+        depth. Off by default: on the two registered-colour sequences with ground truth here
+        it made tracking worse (Redwood synthetic 1.01 -> 3.23 mm ATE over 5 frames; the
+        twin's 1-degree arc 4.98 -> 27.0 mm; docs/decisions.md).
     dense_depth_diff : float
         Largest depth difference of a dense correspondence, as a fraction of the scene depth
         (0.04: 7.6 cm at 1.9 m, Open3D's 7 cm default at Kinect range).
@@ -178,6 +185,7 @@ class ReconstructionParams:
     tsdf_min_observations: int = _d("tsdf_min_observations")
     device: str = _d("device")
     dense_iterations: tuple[int, ...] = _d("dense_iterations")
+    dense_photometric: bool = _d("dense_photometric")
     dense_depth_diff: float = _d("dense_depth_diff")
     dense_downsample: int = _d("dense_downsample")
     dense_voxel_px: float = _d("dense_voxel_px")

@@ -61,10 +61,10 @@ def test_a_primed_grid_renders_the_same_depth_on_the_first_raycast_as_on_the_sec
 
 @pytest.mark.xfail(
     strict=True,
-    reason="on the twin's 16-frame arc (3 deg a frame, one wall and the floor in view) dense "
-    "tracking ends 3-6 cm off (at 640x480 sparse ICP: 4.8 mm): the photometric term on the "
-    "twin's flat textures pulls it off (1.5 cm without colour) and the raycast model matches "
-    "0.4-0.7 of the pixels (see docs/decisions.md, 'Dense tracking')",
+    reason="on the twin's 16-frame arc at 320x240 (3 deg a frame, one wall and the floor in "
+    "view) dense tracking ends 3-5 cm off (sparse ICP at 640x480: 4.8 mm): projective "
+    "association needs smaller steps (at 1 deg a frame and 640x480 it follows the arc to 5.0 "
+    "mm ATE, as sparse ICP does); see docs/decisions.md, 'Dense tracking on the twin'",
 )
 def test_dense_tracking_follows_the_twins_arc(arc_frames):
     gt = np.array([f.T_world_cam for f in arc_frames])
@@ -78,6 +78,18 @@ def test_dense_tracking_follows_the_twins_arc(arc_frames):
     assert odo.volume.voxel_m == pytest.approx(
         min(0.5 * odo.voxel_m, 2.0 * odo.scene_depth_m / arc_frames[0].intrinsics.fx)
     )
+
+
+def test_dense_tracking_follows_the_twin_at_video_rate_steps():
+    # 1 degree a frame (hand-held video moves about 0.5): projective association holds; the
+    # photometric term is off by default (docs/decisions.md, "Dense tracking on the twin")
+    frames = _frames(_arc(30, 1.0))
+    gt = np.array([f.T_world_cam for f in frames])
+    p = R.ReconstructionParams(odometry="dense", loop_closure=False)
+    assert p.dense_photometric is False and p.dense_iterations == (10, 5, 3)
+    odo = R.run_odometry(frames, p, T0=gt[0], progress=False)
+    assert odo.count("lost") == 0
+    assert trajectory_errors(odo.poses, gt)["ate_rmse_m"] < 0.015  # 9.3 mm on 2026-12-22
 
 
 def test_a_frame_dense_tracking_cannot_take_goes_to_the_sparse_path(arc_frames):
