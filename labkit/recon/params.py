@@ -75,8 +75,8 @@ class ReconstructionParams:
     odometry : {"dense", "icp", "hybrid", "given"}
         "dense" (not the default: as accurate as "icp" or a little better on the shared
         Kinect frames, 1.6-2x slower, lost on the twin at 3 degrees a frame, and on depth
-        with a lattice of holes it hands every frame to "icp"; docs/decisions.md): each frame registered against the TSDF model
-        raycast from the last pose
+        with a lattice of holes it hands every frame to "icp"; docs/decisions.md): each
+        frame registered against the TSDF model raycast from the last pose
         (:mod:`labkit.recon.dense`; geometric, with a photometric term when colour is registered
         and ``dense_photometric`` is set), a frame it loses tried by the sparse ICP path against the
         local map, then against the keyframes nearest the last pose, before it is given up.
