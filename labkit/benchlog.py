@@ -152,13 +152,16 @@ def report(
         print(f"recorded in {path}")
 
 
-def run_main(name: str, title: str, main, argv: list[str] | None = None):
+def run_main(name, title: str, main, argv: list[str] | None = None):
     """A benchmark script's entry point: ``main()`` under :func:`report`, recorded when the
     command line (``argv``, default ``sys.argv``) holds ``--record``, which is taken off
-    before ``main`` parses it. Returns what ``main`` returns."""
+    before ``main`` parses it. ``name`` may be a function of the remaining arguments (one
+    section per input, e.g. per sequence). Returns what ``main`` returns."""
     args = list(sys.argv if argv is None else argv)
     record = "--record" in args[1:]
     if record:
         sys.argv[:] = [a for a in args if a != "--record"]
-    with report(name, title, record=record, argv=args):
+    rest = [a for a in args[1:] if a != "--record"]
+    section = name(rest) if callable(name) else name
+    with report(section, title, record=record, argv=args):
         return main()

@@ -76,3 +76,15 @@ def test_a_benchmark_script_takes_record_off_its_command_line(tmp_path):
     assert "n=4 ratio 1.25" in text
     command = text[text.index("<!-- bench:bench_tiny -->"):].split("`")[1]
     assert command.startswith("python ") and command.endswith("bench_tiny.py --n 4")  # no --record
+
+
+def test_a_benchmark_can_keep_one_section_per_input(tmp_path, monkeypatch):
+    monkeypatch.setattr(benchlog, "PAGE", tmp_path / "page.md")
+    for seq in ("kitchen", "shelf"):
+        argv = ["bench_r.py", f"/data/{seq}", "--record"]
+        monkeypatch.setattr("sys.argv", list(argv))
+        benchlog.run_main(lambda args: f"bench_r.{args[0].rsplit('/', 1)[-1]}", "R",
+                          lambda seq=seq: print(f"{seq} ATE 7.0 mm"), argv=argv)
+    text = (tmp_path / "page.md").read_text()
+    assert "<!-- bench:bench_r.kitchen -->" in text and "<!-- bench:bench_r.shelf -->" in text
+    assert "kitchen ATE" in text and "shelf ATE" in text

@@ -31,7 +31,8 @@ import numpy as np
 
 from labkit import benchlog
 
-NAME, TITLE = "bench_reconstruct", "labkit reconstruct against Open3D on the same frames"
+NAME = "bench_reconstruct"
+TITLE = "labkit reconstruct against Open3D on the same frames"
 
 
 def _default_sequence() -> Path:
@@ -166,6 +167,14 @@ def open3d_dense_slam(frames, voxel_m: float = 3.0 / 512, depth_max_m: float = 3
     return np.array(poses), elapsed, int(mesh.vertex.positions.shape[0])
 
 
+def _section(args: list[str]) -> str:
+    """One section of docs/benchmarks.md per input: the sequence folder's name, or the twin."""
+    if "--twin" in args:
+        return f"{NAME}.twin"
+    given = [a for a in args if not a.startswith("-") and not a.isdigit()]
+    return f"{NAME}.{Path(given[0]).name if given else 'shelf_bin'}"
+
+
 def main() -> None:
     from labkit.sequences import open_sequence
 
@@ -212,4 +221,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    raise SystemExit(benchlog.run_main(NAME, TITLE, main))
+    raise SystemExit(benchlog.run_main(_section, TITLE, main))
