@@ -34,6 +34,58 @@ def _env_shell(sc: Scene, rng: np.random.Generator, wall_mat: Material, floor_ma
     return wall_id
 
 
+def _env_furniture(sc: Scene, env: int, W: float, jit) -> None:
+    """The foreground objects of environment ``env`` (its docstring's list), in front of the
+    far wall at ``W``; ``jit`` draws the seed's small jitters (in this order)."""
+    if env == 1:
+        panel = Material("wood_panel", (0.5, 0.34, 0.2), texture="wood",
+                         albedo2=(0.42, 0.28, 0.16), texture_scale_m=0.1, seed=11)
+        sc.add(box_minmax((-0.9, W - 0.02, 0.0), (0.9, W, 1.1)), "wall_panel", panel,
+               region="wall")
+        bottle_mat = Material("bottle_brown", tuple(np.round(panel.mean_albedo(), 3)))
+        bx = 0.1 + jit()
+        by = W - 0.25
+        sc.add(cylinder(0.035, 0.22, (bx, by, 0.0), 32), "bottle", bottle_mat)
+        sc.add(cylinder(0.014, 0.06, (bx, by, 0.22), 16), "bottle_neck", bottle_mat)
+        sc.add(box((0.6, 0.4, 0.45), (-0.8, W - 0.6, 0.225)), "side_table",
+               Material("table_white", (0.9, 0.9, 0.88)))
+        sc.meta.update(trap_object="bottle", trap_background="wall_panel")
+    elif env == 2:
+        couch = sc.add_material(Material("couch_fabric", (0.6, 0.15, 0.12), texture="noise",
+                                         albedo2=(0.45, 0.08, 0.06), texture_scale_m=0.05))
+        cx = jit(0.1)
+        sc.add(box((1.8, 0.85, 0.42), (cx, W - 0.5, 0.21)), "couch_seat", couch)
+        sc.add(box((1.8, 0.2, 0.45), (cx, W - 0.15, 0.62)), "couch_back", couch)
+        sc.add(box((0.2, 0.85, 0.25), (cx - 0.8, W - 0.5, 0.55)), "couch_arm_l", couch)
+        sc.add(box((0.2, 0.85, 0.25), (cx + 0.8, W - 0.5, 0.55)), "couch_arm_r", couch)
+        sc.add(box((0.4, 0.15, 0.35), (cx + 0.3, W - 0.35, 0.6), yaw_rad=0.2), "cushion",
+               Material("cushion", (0.95, 0.85, 0.2)))
+    elif env == 3:
+        sc.add(cylinder(0.16, 0.4, (-0.3 + jit(), W - 0.6, 0.0), 40), "bin",
+               Material("bin_blue", (0.1, 0.25, 0.7)))
+        sc.add(cylinder(0.12, 0.25, (0.5 + jit(), W - 0.4, 0.0), 32), "plant_pot",
+               Material("terracotta", (0.7, 0.35, 0.2)))
+        sc.add(_sphere(0.2, (0.5, W - 0.4, 0.45)), "plant",
+               Material("leaves", (0.15, 0.5, 0.15), texture="noise",
+                        albedo2=(0.05, 0.3, 0.05), texture_scale_m=0.03))
+    elif env == 4:
+        sc.add(box((0.5, 0.4, 0.4), (0.1 + jit(), W - 0.8, 0.2), yaw_rad=0.3), "box",
+               Material("cardboard", (0.66, 0.5, 0.32), texture="noise",
+                        albedo2=(0.5, 0.36, 0.2), texture_scale_m=0.08))
+        sc.add(cylinder(0.17, 0.45, (-0.6 + jit(), W - 0.5, 0.0), 32), "stool",
+               Material("stool_black", (0.12, 0.12, 0.12)))
+    else:
+        bag = Material("duffel_green", (0.15, 0.45, 0.25), texture="stripes",
+                       albedo2=(0.1, 0.3, 0.16), texture_scale_m=0.3)
+        bx = 0.0 + jit(0.1)
+        by = W - 0.9
+        sc.add(rod((bx - 0.3, by, 0.16), (bx + 0.3, by, 0.16), 0.16, 32), "duffel_bag", bag)
+        sc.add(_sphere(0.16, (bx - 0.3, by, 0.16)), "duffel_end_l", bag)
+        sc.add(_sphere(0.16, (bx + 0.3, by, 0.16)), "duffel_end_r", bag)
+        sc.add(box((0.35, 0.22, 0.13), (0.7, W - 0.4, 0.065)), "shoe_box",
+               Material("shoe_box", (0.9, 0.9, 0.92)))
+
+
 def depth_environments(
     seed: int = 0,
     wall_distance_m: float = 2.0,
@@ -82,53 +134,7 @@ def depth_environments(
                              albedo2=(0.38, 0.26, 0.16) if wood else (0.3, 0.3, 0.3),
                              texture_scale_m=0.2 if floor_kind != "checker" else 0.3, seed=env)
         wall_id = _env_shell(sc, rng, wall_mat, floor_mat, W, 1.8, 2.5)
-        if env == 1:
-            panel = Material("wood_panel", (0.5, 0.34, 0.2), texture="wood",
-                             albedo2=(0.42, 0.28, 0.16), texture_scale_m=0.1, seed=11)
-            sc.add(box_minmax((-0.9, W - 0.02, 0.0), (0.9, W, 1.1)), "wall_panel", panel,
-                   region="wall")
-            bottle_mat = Material("bottle_brown", tuple(np.round(panel.mean_albedo(), 3)))
-            bx = 0.1 + jit()
-            by = W - 0.25
-            sc.add(cylinder(0.035, 0.22, (bx, by, 0.0), 32), "bottle", bottle_mat)
-            sc.add(cylinder(0.014, 0.06, (bx, by, 0.22), 16), "bottle_neck", bottle_mat)
-            sc.add(box((0.6, 0.4, 0.45), (-0.8, W - 0.6, 0.225)), "side_table",
-                   Material("table_white", (0.9, 0.9, 0.88)))
-            sc.meta.update(trap_object="bottle", trap_background="wall_panel")
-        elif env == 2:
-            couch = sc.add_material(Material("couch_fabric", (0.6, 0.15, 0.12), texture="noise",
-                                             albedo2=(0.45, 0.08, 0.06), texture_scale_m=0.05))
-            cx = jit(0.1)
-            sc.add(box((1.8, 0.85, 0.42), (cx, W - 0.5, 0.21)), "couch_seat", couch)
-            sc.add(box((1.8, 0.2, 0.45), (cx, W - 0.15, 0.62)), "couch_back", couch)
-            sc.add(box((0.2, 0.85, 0.25), (cx - 0.8, W - 0.5, 0.55)), "couch_arm_l", couch)
-            sc.add(box((0.2, 0.85, 0.25), (cx + 0.8, W - 0.5, 0.55)), "couch_arm_r", couch)
-            sc.add(box((0.4, 0.15, 0.35), (cx + 0.3, W - 0.35, 0.6), yaw_rad=0.2), "cushion",
-                   Material("cushion", (0.95, 0.85, 0.2)))
-        elif env == 3:
-            sc.add(cylinder(0.16, 0.4, (-0.3 + jit(), W - 0.6, 0.0), 40), "bin",
-                   Material("bin_blue", (0.1, 0.25, 0.7)))
-            sc.add(cylinder(0.12, 0.25, (0.5 + jit(), W - 0.4, 0.0), 32), "plant_pot",
-                   Material("terracotta", (0.7, 0.35, 0.2)))
-            sc.add(_sphere(0.2, (0.5, W - 0.4, 0.45)), "plant",
-                   Material("leaves", (0.15, 0.5, 0.15), texture="noise",
-                            albedo2=(0.05, 0.3, 0.05), texture_scale_m=0.03))
-        elif env == 4:
-            sc.add(box((0.5, 0.4, 0.4), (0.1 + jit(), W - 0.8, 0.2), yaw_rad=0.3), "box",
-                   Material("cardboard", (0.66, 0.5, 0.32), texture="noise",
-                            albedo2=(0.5, 0.36, 0.2), texture_scale_m=0.08))
-            sc.add(cylinder(0.17, 0.45, (-0.6 + jit(), W - 0.5, 0.0), 32), "stool",
-                   Material("stool_black", (0.12, 0.12, 0.12)))
-        else:
-            bag = Material("duffel_green", (0.15, 0.45, 0.25), texture="stripes",
-                           albedo2=(0.1, 0.3, 0.16), texture_scale_m=0.3)
-            bx = 0.0 + jit(0.1)
-            by = W - 0.9
-            sc.add(rod((bx - 0.3, by, 0.16), (bx + 0.3, by, 0.16), 0.16, 32), "duffel_bag", bag)
-            sc.add(_sphere(0.16, (bx - 0.3, by, 0.16)), "duffel_end_l", bag)
-            sc.add(_sphere(0.16, (bx + 0.3, by, 0.16)), "duffel_end_r", bag)
-            sc.add(box((0.35, 0.22, 0.13), (0.7, W - 0.4, 0.065)), "shoe_box",
-                   Material("shoe_box", (0.9, 0.9, 0.92)))
+        _env_furniture(sc, env, W, jit)
         sc.lights = [
             Light("point", (0.0, W * 0.5, 2.35), intensity=2.0),
             Light("point", (0.3, -0.8, 1.2), intensity=0.8, cast_shadows=False),
