@@ -84,6 +84,7 @@ table = pd.DataFrame({"a": np.arange(200_000), "b": rng.normal(size=200_000)})
 print("ready", flush=True)
 while True:
     io.write_point_cloud(f"{out}/cloud.ply", pcd)
+    print("wrote", flush=True)
     results.write_table(table, out, "results")
     io.write_depth_png(f"{out}/depth.png", np.full((480, 640), 1.5, np.float32), 1000.0)
 """
@@ -107,7 +108,10 @@ def test_files_under_their_final_names_are_whole_after_random_kills(tmp_path):
             [sys.executable, "-c", _WRITER, str(out)], stdout=subprocess.PIPE, text=True
         )
         assert proc.stdout.readline().strip() == "ready"
-        time.sleep(float(rng.uniform(0.05, 1.5)))
+        # the first complete file is an event, not a time: wait for it, then kill at a seeded
+        # random moment of the loop that follows (on a slow machine as on a fast one)
+        assert proc.stdout.readline().strip() == "wrote"
+        time.sleep(float(rng.uniform(0.0, 0.8)))
         proc.kill()
         proc.wait()
         if (out / "cloud.ply").exists():
@@ -122,7 +126,7 @@ def test_files_under_their_final_names_are_whole_after_random_kills(tmp_path):
             checked += 1
         stray = [p.name for p in out.iterdir() if p.name.startswith(".")]
         assert all(atomic.is_temporary(n) for n in stray), stray
-    assert checked >= 8  # most kills leave some complete file to check
+    assert checked >= 8  # every kill came after one whole cloud.ply at least
 
 
 def test_a_linked_folder_inside_the_run_folder_is_refused_before_any_work(tmp_path):
