@@ -34,7 +34,7 @@ from pathlib import Path
 from labkit.atomic import atomic_write_text
 from labkit.errors import ConfigError
 
-__all__ = ["PAGE", "machine", "record_section", "report", "run_main"]
+__all__ = ["PAGE", "clean_report", "machine", "record_section", "report", "run_main"]
 
 #: the page the benchmarks write (``docs/benchmarks.md`` of the repository)
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
@@ -49,6 +49,16 @@ side, not absolute seconds across sections.
 """
 
 _NAME = re.compile(r"^[A-Za-z0-9_.-]+$")
+_ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
+#: log lines of the libraries a benchmark calls (Open3D's buffer reallocations ...), not its report
+_LIBRARY_LOG = re.compile(r"^\[(Open3D) (INFO|WARNING|DEBUG)\]")
+
+
+def clean_report(text: str) -> str:
+    """A benchmark's printed report as the page shows it: terminal colour codes removed and
+    the libraries' own log lines (``[Open3D INFO] ...``) left out."""
+    lines = (_ANSI.sub("", line) for line in text.splitlines())
+    return "\n".join(line for line in lines if not _LIBRARY_LOG.match(line)) + "\n"
 
 
 def machine() -> str:
@@ -103,6 +113,7 @@ def record_section(
         raise ConfigError(f"benchmark name {name!r}: letters, digits, '_', '.', '-' only")
     if not text.strip():
         raise ConfigError(f"benchmark {name!r} printed nothing: there is no report to record")
+    text = clean_report(text)
     page = Path(page) if page is not None else PAGE
     when = when or _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%d %H:%M UTC")
     new = _section(name, title, text, command, when, where or machine())

@@ -88,3 +88,13 @@ def test_a_benchmark_can_keep_one_section_per_input(tmp_path, monkeypatch):
     text = (tmp_path / "page.md").read_text()
     assert "<!-- bench:bench_r.kitchen -->" in text and "<!-- bench:bench_r.shelf -->" in text
     assert "kitchen ATE" in text and "shelf ATE" in text
+
+
+def test_colour_codes_and_library_log_lines_stay_off_the_page(tmp_path):
+    page = tmp_path / "p.md"
+    text = ("frames: 200\n\x1b[1;33m[Open3D WARNING] Could not generate full range map\x1b[0;m\n"
+            "[Open3D INFO] Reallocating 247 fragments\nlabkit icp  \x1b[1m18.3\x1b[0m frames/s\n")
+    benchlog.record_section("r", "R", text, command="x", page=page, when="d", where="m")
+    body = page.read_text()
+    assert "Open3D" not in body and "\x1b" not in body
+    assert "frames: 200\nlabkit icp  18.3 frames/s\n```" in body
