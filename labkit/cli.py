@@ -24,6 +24,9 @@ datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
                                         train the built-in monocular depth members
+train-depth --from SOURCE [--format F] [--member NAME] [--steps N] [--model-dir DIR]
+                                        fine-tune a member on your own RGB-D recording (its
+                                        depth as supervision, the last frames held out)
 reconstruct SOURCE [--format F] [--depth-scale S] [--intrinsics FILE] [--out DIR]
             [--overwrite] [--set key=value ...] [--quick] [--live]
                                         reconstruct a real RGB-D sequence (TUM, Redwood,
@@ -37,7 +40,7 @@ import sys
 from pathlib import Path
 
 from labkit.atomic import atomic_path, atomic_write_text
-from labkit.errors import LabkitError
+from labkit.errors import ConfigError, LabkitError
 from labkit.experiment import parse_value, run_experiment
 from labkit.reproduce import reproduce
 
@@ -170,6 +173,17 @@ def _cmd_devices(args: argparse.Namespace) -> int:
 
 
 def _cmd_train_depth(args: argparse.Namespace) -> int:
+    if args.source is not None:
+        from labkit.depth.finetune import finetune  # lazy: pulls torch (CLI start-up)
+
+        name = args.member or "unet_s_256x192"
+        out = Path(args.model_dir or f"reports/finetune/{Path(args.source).resolve().name}")
+        finetune(args.source, out, member=name, steps=args.steps, format=args.format,
+                 overrides=_overrides(args.set))
+        return 0
+    if args.steps is not None or args.format is not None:
+        raise ConfigError("train-depth: --steps and --format go with --from SOURCE (a "
+                          "fine-tune); a full training takes steps from --set steps=N")
     from labkit.depth.train import main as train_main  # lazy: pulls numpy (CLI start-up)
 
     return train_main(
@@ -344,7 +358,12 @@ def _add_tool_parsers(sub) -> None:
     t = sub.add_parser("train-depth", help="train the built-in monocular depth members")
     t.add_argument("--member", help="one member (default: all three)")
     t.add_argument("--quick", action="store_true", help="tiny run, written to reports/cache")
-    t.add_argument("--model-dir", help="output folder (default data/models)")
+    t.add_argument("--model-dir", help="output folder (default data/models; with --from: "
+                   "reports/finetune/<recording>)")
+    t.add_argument("--from", dest="source", metavar="SOURCE",
+                   help="fine-tune on this RGB-D recording (any layout open_sequence reads)")
+    t.add_argument("--format", help="with --from: the recording's layout (default: detected)")
+    t.add_argument("--steps", type=int, help="with --from: fine-tuning steps (default 300)")
     t.add_argument(
         "--set",
         action="append",

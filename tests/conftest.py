@@ -63,6 +63,7 @@ SLOW_FILES = (
     "tests/devices/", "tests/test_calibration.py", "tests/test_targets.py",
     "tests/test_parallel.py", "tests/test_experiment.py", "tests/test_cli.py",
     "tests/test_plots.py", "tests/test_fuzz.py", "tests/depth/test_hf.py",
+    "tests/depth/test_finetune.py",
 )
 #: fixtures that run a QUICK experiment
 SLOW_FIXTURES = frozenset({"quick_scans", "quick_runs"})
