@@ -363,7 +363,7 @@ def _add_tool_parsers(sub) -> None:
     t.add_argument("--from", dest="source", metavar="SOURCE",
                    help="fine-tune on this RGB-D recording (any layout open_sequence reads)")
     t.add_argument("--format", help="with --from: the recording's layout (default: detected)")
-    t.add_argument("--steps", type=int, help="with --from: fine-tuning steps (default 300)")
+    t.add_argument("--steps", type=int, help="with --from: fine-tuning steps (default 1000)")
     t.add_argument(
         "--set",
         action="append",

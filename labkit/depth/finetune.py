@@ -33,8 +33,11 @@ from labkit.errors import ConfigError
 
 __all__ = ["FINETUNE_STEPS", "time_split", "finetune", "ramp_metrics"]
 
-#: fine-tuning steps unless told otherwise (batch 4: 300 steps see each of 150 frames 8 times)
-FINETUNE_STEPS = 300
+#: fine-tuning steps unless told otherwise (batch 4: 1000 steps see each of 150 frames about 27
+#: times). On the shared 7-Scenes frames (0-149 train, 175-199 held out, unet_s_256x192, one
+#: CPU thread): 300 steps (74 s) took the held-out abs_rel 0.182 -> 0.145, 1000 steps (255 s)
+#: to 0.125; the ramp prior there: 0.184
+FINETUNE_STEPS = 1000
 
 
 def time_split(
