@@ -6,7 +6,6 @@ import json
 import os
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -86,7 +85,9 @@ while True:
     io.write_point_cloud(f"{out}/cloud.ply", pcd)
     print("wrote", flush=True)
     results.write_table(table, out, "results")
+    print("wrote", flush=True)
     io.write_depth_png(f"{out}/depth.png", np.full((480, 640), 1.5, np.float32), 1000.0)
+    print("wrote", flush=True)
 """
 
 
@@ -108,10 +109,11 @@ def test_files_under_their_final_names_are_whole_after_random_kills(tmp_path):
             [sys.executable, "-c", _WRITER, str(out)], stdout=subprocess.PIPE, text=True
         )
         assert proc.stdout.readline().strip() == "ready"
-        # the first complete file is an event, not a time: wait for it, then kill at a seeded
-        # random moment of the loop that follows (on a slow machine as on a fast one)
-        assert proc.stdout.readline().strip() == "wrote"
-        time.sleep(float(rng.uniform(0.0, 0.8)))
+        # kill after a seeded random number of completed files (events, not times): the
+        # writer is then inside the next file's write, whichever of the three it is, on a
+        # slow machine as on a fast one
+        for _ in range(int(rng.integers(1, 7))):
+            assert proc.stdout.readline().strip() == "wrote"
         proc.kill()
         proc.wait()
         if (out / "cloud.ply").exists():

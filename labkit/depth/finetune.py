@@ -122,13 +122,13 @@ def finetune(
     from labkit.config import load_config
     from labkit.depth.models import load_builtin, weights_sha256
     from labkit.depth.train import _fit, _member_options, _training_tensors, evaluate
-    from labkit.depth.train_data import with_defaults
+    from labkit.depth.train_data import COMMAND, with_defaults
     from labkit.sequences import open_sequence
 
     steps = FINETUNE_STEPS if steps is None else steps
     if int(steps) < 1 or not float(lr) > 0:
         raise ConfigError(f"--steps {steps}, lr={lr}: give at least one step and lr > 0")
-    config = with_defaults(load_config("train-depth", overrides))
+    config = with_defaults(load_config(COMMAND, overrides))
     opts = dataclasses.replace(
         _member_options(member, config), steps=int(steps), lr=float(lr),
         object_weight=1.0, planar_grad=1.0,  # a recording has no object masks

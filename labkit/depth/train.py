@@ -52,6 +52,7 @@ from labkit.depth.metrics import depth_metrics
 from labkit.depth.models import BUILTIN_MEMBERS, MODEL_DIR, model_from_config, weights_sha256
 from labkit.depth.train_data import (  # noqa: F401
     CACHE_DIR,
+    COMMAND,
     TRAINING_CAMERAS,
     VIGNETTE_POSES,
     _clear_pose,
@@ -579,7 +580,7 @@ def main(
     overrides: dict[str, Any] | None = None,
 ) -> int:
     """Train ``member`` (default: all three) with ``experiments/train_depth.toml``."""
-    config = load_config("train-depth", overrides, quick=quick)
+    config = load_config(COMMAND, overrides, quick=quick)
     names = [member] if member else list(config["members"])
     for n in names:
         if n not in BUILTIN_MEMBERS:

@@ -30,13 +30,15 @@ from labkit.sim import (
 
 
 CACHE_DIR = Path(__file__).resolve().parents[2] / "reports" / "cache" / "depth_train"
+#: the command's name, and the stem of its TOML (``experiments/train_depth.toml``)
+COMMAND = "train-depth"
 
 
 def default_config() -> dict[str, Any]:
     """The values of ``experiments/train_depth.toml`` (without ``[quick]``): the one source
     of train-depth defaults. :func:`train_member` and :func:`training_frames` take the keys
     a config lacks from here; this module has no defaults of its own."""
-    return load_config("train-depth")
+    return load_config(COMMAND)
 
 
 def with_defaults(config: dict[str, Any]) -> dict[str, Any]:

@@ -151,7 +151,7 @@ def run(
         **dataclasses.asdict(params),
     }
     names = (*OUTPUTS, *(("live.png",) if live else ()))
-    with RunFolder(out, "reconstruct", config, overrides, None, overwrite=overwrite, outputs=names):
+    with RunFolder(out, COMMAND, config, overrides, None, overwrite=overwrite, outputs=names):
         seq = open_sequence(
             source,
             format=format,
