@@ -5,7 +5,7 @@ import open3d as o3d
 import pytest
 
 from labkit import camera as C
-from labkit import datasets, fusion, io
+from labkit import datasets, fusion, io, sequences
 from labkit.errors import DataFormatError, DatasetNotFoundError
 from tests.conftest import require_dataset
 
@@ -23,15 +23,15 @@ def test_tum_depth_scale_convention():
 
 def test_tum_frames_load_with_their_intrinsics():
     require_dataset("tum_rgbd")
-    f3 = datasets.tum_frame("fr3_long_office")
-    f2 = datasets.tum_frame("fr2_desk", 2)
+    f3 = sequences.tum_frame("fr3_long_office")
+    f2 = sequences.tum_frame("fr2_desk", 2)
     assert f3.intrinsics.fx == 535.4 and f2.intrinsics.fx == 520.9
     assert f3.rgb.shape == (480, 640, 3) and f2.depth.dtype == np.float32
 
 
 def test_redwood_trajectory_convention_is_camera_to_world():
     require_dataset("redwood_synthetic")
-    frames = datasets.redwood_frames()
+    frames = sequences.redwood_frames()
     assert len(frames) == 5
     right = fusion.pose_consistency(frames)[4]
     wrong = [C.Frame(f.rgb, f.depth, f.intrinsics, C.invert(f.T_world_cam)) for f in frames]
@@ -42,7 +42,7 @@ def test_redwood_trajectory_convention_is_camera_to_world():
 
 def test_icl_nuim_is_right_handed_and_upright():
     require_dataset("icl_nuim")
-    frames = datasets.icl_nuim_frames()
+    frames = sequences.icl_nuim_frames()
     assert len(frames) == 5
     for f in frames:
         assert f.intrinsics.fy > 0
@@ -74,7 +74,7 @@ def test_icl_nuim_is_right_handed_and_upright():
 
 def test_pcl_kinect_frames():
     require_dataset("pcl_kinect")
-    frames = datasets.pcl_kinect_frames()
+    frames = sequences.pcl_kinect_frames()
     assert len(frames) == 3
     assert frames[0].intrinsics.fx == 525.0
     median = float(np.median(frames[0].depth[frames[0].depth > 0]))
@@ -95,12 +95,12 @@ def test_missing_dataset_error_says_where_to_put_it(monkeypatch, tmp_path):
     monkeypatch.setenv("LABKIT_DATA", str(tmp_path))
     monkeypatch.setenv("LABKIT_OFFLINE", "1")
     with pytest.raises(DatasetNotFoundError) as info:
-        datasets.redwood_frames()
+        sequences.redwood_frames()
     msg = str(info.value)
     assert str(tmp_path) in msg and "redwood_synthetic" in msg and "trajectory.log" in msg
     assert "LABKIT_OFFLINE" in msg
     with pytest.raises(DatasetNotFoundError, match="icl_nuim"):
-        datasets.icl_nuim_frames()
+        sequences.icl_nuim_frames()
 
 
 def _copy_dataset(name, tmp_path, monkeypatch):
@@ -117,17 +117,17 @@ def test_a_missing_file_of_a_dataset_is_named(monkeypatch, tmp_path):
     folder = _copy_dataset("redwood_synthetic", tmp_path, monkeypatch)
     (folder / "color" / "00003.jpg").unlink()
     with pytest.raises(DatasetNotFoundError, match=r"00003\.jpg: missing from dataset"):
-        datasets.redwood_frames()
+        sequences.redwood_frames()
     (folder / "camera_primesense.json").unlink()
     with pytest.raises(DatasetNotFoundError, match=r"camera_primesense\.json"):
-        datasets.redwood_frames()
+        sequences.redwood_frames()
 
 
 def test_tum_frame_without_its_colour_image_is_named(monkeypatch, tmp_path):
     folder = _copy_dataset("tum_rgbd", tmp_path, monkeypatch)
     (folder / "fr2_desk_2_color.png").unlink()
     with pytest.raises(DatasetNotFoundError, match=r"fr2_desk_2_color\.png"):
-        datasets.tum_frame("fr2_desk", 2)
+        sequences.tum_frame("fr2_desk", 2)
 
 
 def test_swapped_rgbd_match_lines_are_refused(monkeypatch, tmp_path):
@@ -137,9 +137,9 @@ def test_swapped_rgbd_match_lines_are_refused(monkeypatch, tmp_path):
     lines[1], lines[2] = lines[2], lines[1]
     match.write_text("\n".join(lines) + "\n")
     with pytest.raises(DataFormatError, match=r"rgbd\.match:3: .*increasing frame order"):
-        datasets.redwood_frames()
+        sequences.redwood_frames()
     d0, _ = lines[0].split()[:2]
     lines = [f"{d0} color/00004.jpg", *lines[1:]]
     match.write_text("\n".join(lines) + "\n")
     with pytest.raises(DataFormatError, match=r"rgbd\.match:1: pairs depth"):
-        datasets.redwood_frames()
+        sequences.redwood_frames()

@@ -70,10 +70,10 @@ def test_tsdf_needs_frames_and_a_positive_voxel():
 def test_tsdf_mesh_of_a_real_frame_lies_on_its_surface_within_one_voxel():
     from conftest import require_dataset
 
-    from labkit import datasets
+    from labkit import sequences
 
     require_dataset("tum_rgbd")
-    frame = datasets.tum_frame("fr3_long_office")
+    frame = sequences.tum_frame("fr3_long_office")
     voxel = 0.01
     vol = fusion.integrate_frames(fusion.TsdfVolume(voxel, depth_max_m=4.0), [frame])
     mesh = vol.mesh()

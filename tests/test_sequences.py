@@ -113,7 +113,7 @@ def test_indexing_stride_and_max_frames(tmp_path):
 
 def test_shelf_bin_frames_layout():
     folder = require_dataset("shelf_bin")
-    seq = datasets.shelf_bin_sequence()
+    seq = S.shelf_bin_sequence()
     assert seq.format == "frames" and len(seq) == 50
     assert seq.names[0] == "frame-000015" and seq.names[-1] == "frame-000113"
     assert seq.intrinsics.fx == pytest.approx(615.195, abs=1e-3)
@@ -135,7 +135,7 @@ def test_redwood_synthetic_and_icl_nuim_readers():
     seq = S.open_sequence(datasets.find("redwood_synthetic"))
     assert seq.format == "redwood" and len(seq) == 5 and seq.has_ground_truth
     assert seq.intrinsics == C.Intrinsics(640, 480, 525.0, 525.0, 319.5, 239.5)
-    for f, g in zip(seq, datasets.redwood_frames(), strict=True):
+    for f, g in zip(seq, S.redwood_frames(), strict=True):
         np.testing.assert_allclose(f.T_world_cam, g.T_world_cam, atol=1e-12)
         np.testing.assert_array_equal(f.depth, g.depth)
     require_dataset("icl_nuim")
@@ -200,7 +200,7 @@ def test_tum_association_and_slerp_ground_truth(tmp_path):
     assert seq.format == "tum" and len(seq) == 3
     np.testing.assert_allclose(seq.timestamps, [10.0, 10.5, 12.0])
     assert any("1 of 4 depth frames" in n for n in seq.notes)
-    assert seq.intrinsics == datasets.TUM_INTRINSICS["fr2"]  # from the folder name
+    assert seq.intrinsics == S.TUM_INTRINSICS["fr2"]  # from the folder name
     f0, f1, f2 = list(seq)
     assert f0.meta["color_file"].endswith("rgb/d1.png")  # 9.995, not 10.012
     assert f1.meta["color_file"].endswith("rgb/d2.png")
@@ -238,10 +238,10 @@ def test_tum_without_intrinsics_says_how_to_give_them(tmp_path):
     plain = folder.rename(tmp_path / "my_scan")
     with pytest.raises(ConfigError, match=r"intrinsics=.*--intrinsics FILE"):
         S.open_sequence(plain)
-    seq = S.open_sequence(plain, intrinsics=datasets.TUM_INTRINSICS["fr2"])
+    seq = S.open_sequence(plain, intrinsics=S.TUM_INTRINSICS["fr2"])
     assert len(seq) == 3
-    k = io.write_k_matrix(tmp_path / "K.txt", datasets.TUM_INTRINSICS["fr2"])
-    assert S.open_sequence(plain, intrinsics=k).intrinsics == datasets.TUM_INTRINSICS["fr2"]
+    k = io.write_k_matrix(tmp_path / "K.txt", S.TUM_INTRINSICS["fr2"])
+    assert S.open_sequence(plain, intrinsics=k).intrinsics == S.TUM_INTRINSICS["fr2"]
 
 
 # --------------------------------------------------------------------------------------------

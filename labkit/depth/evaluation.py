@@ -264,9 +264,9 @@ def _tum_loose(folder: Path) -> list[tuple[str, Any]]:
         stem = depth.name[: -len("_depth.png")]
         seq, _, idx = stem.rpartition("_")
         if idx.isdigit():
-            out.append((stem, datasets.tum_frame(seq, int(idx))))
+            out.append((stem, sequences.tum_frame(seq, int(idx))))
         else:
-            out.append((stem, datasets.tum_frame(stem)))
+            out.append((stem, sequences.tum_frame(stem)))
     return out
 
 
@@ -277,7 +277,7 @@ def _listed(src: Source) -> list[tuple[str, Any]] | None:
         return _tum_loose(src.path)
     if src.entry == "pcl_kinect":
         return [
-            (Path(f.meta["file"]).name.split("_depth")[0], f) for f in datasets.pcl_kinect_frames()
+            (Path(f.meta["file"]).name.split("_depth")[0], f) for f in sequences.pcl_kinect_frames()
         ]
     return None
 

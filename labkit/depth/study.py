@@ -39,7 +39,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit import datasets, results
+from labkit import datasets, results, sequences
 from labkit.atomic import atomic_path
 from labkit.camera import backproject
 from labkit.config import load_config as load_experiment_config
@@ -184,7 +184,7 @@ def tum_evaluation(ensemble, frames: list[str]) -> Any:
         return pd.DataFrame(rows)
     for item in progress(frames, desc="TUM frames", unit="frame"):
         seq, _, idx = item.partition(":")
-        f = datasets.tum_frame(seq, int(idx or 1))
+        f = sequences.tum_frame(seq, int(idx or 1))
         preds = ensemble.predict_members(f.rgb)
         disp = ensemble.merge_disparity(preds)
         merged = ensemble.merge(preds)

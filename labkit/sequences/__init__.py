@@ -55,8 +55,9 @@ The package, one file a layout: :mod:`~labkit.sequences.opening` (:func:`open_se
 :mod:`~labkit.sequences.detection`, the readers (:mod:`~labkit.sequences.tum`,
 :mod:`~labkit.sequences.redwood`, :mod:`~labkit.sequences.frames`,
 :mod:`~labkit.sequences.icl`, :mod:`~labkit.sequences.capture`,
-:mod:`~labkit.sequences.bag`), :mod:`~labkit.sequences.write` and
-:mod:`~labkit.sequences.registration` (the measured colour check); the shared
+:mod:`~labkit.sequences.bag`), :mod:`~labkit.sequences.write`,
+:mod:`~labkit.sequences.registration` (the measured colour check) and
+:mod:`~labkit.sequences.named` (the frames of :mod:`labkit.datasets`' named datasets); the shared
 :class:`Sequence`, constants and parsers in ``_base``.
 """
 
@@ -68,6 +69,13 @@ from labkit.sequences._base import (
     Sequence,
 )
 from labkit.sequences.detection import detect_format
+from labkit.sequences.named import (
+    icl_nuim_frames,
+    pcl_kinect_frames,
+    redwood_frames,
+    shelf_bin_sequence,
+    tum_frame,
+)
 from labkit.sequences.opening import open_sequence
 from labkit.sequences.registration import RegistrationCheck, check_color_registration
 from labkit.sequences.write import write_sequence
@@ -83,4 +91,9 @@ __all__ = [
     "write_sequence",
     "check_color_registration",
     "RegistrationCheck",
+    "tum_frame",
+    "redwood_frames",
+    "icl_nuim_frames",
+    "pcl_kinect_frames",
+    "shelf_bin_sequence",
 ]
