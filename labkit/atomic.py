@@ -11,7 +11,7 @@ beside it (:func:`is_temporary` recognises them).
 An existing entry that is a symbolic link is refused (:class:`labkit.errors.ConfigError`):
 writing to it would change a file outside the folder the user named.
 
-While a :class:`labkit.experiment.RunFolder` is open, each file written under it is appended
+While a :class:`labkit.runner.experiment.RunFolder` is open, each file written under it is appended
 to its journal (:func:`set_journal`), so that the run owns exactly what it wrote.
 """
 

@@ -41,8 +41,8 @@ from pathlib import Path
 
 from labkit.atomic import atomic_path, atomic_write_text
 from labkit.errors import ConfigError, LabkitError
-from labkit.experiment import parse_value, run_experiment
-from labkit.reproduce import reproduce
+from labkit.runner.experiment import parse_value, run_experiment
+from labkit.runner.reproduce import reproduce
 
 
 def _cmd_reproduce(args: argparse.Namespace) -> int:
@@ -67,7 +67,7 @@ HEADLINE_MARKERS = ("<!-- headline over seeds: begin -->", "<!-- headline over s
 
 def _cmd_headline(args: argparse.Namespace) -> int:
     from labkit.errors import ConfigError
-    from labkit.seed_studies import headline_markdown
+    from labkit.runner.seed_studies import headline_markdown
 
     table = headline_markdown(args.root)
     if args.readme:
@@ -86,7 +86,7 @@ def _cmd_headline(args: argparse.Namespace) -> int:
 
 def _cmd_intervals(args: argparse.Namespace) -> int:
     from labkit.results import markdown_table
-    from labkit.sweep import target_intervals
+    from labkit.runner.sweep import target_intervals
 
     table = target_intervals(args.sweeps)
     if args.out:
@@ -133,7 +133,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from labkit.sweep import parse_grid, run_sweep  # lazy: pulls pandas (CLI start-up)
+    from labkit.runner.sweep import parse_grid, run_sweep  # lazy: pulls pandas (CLI start-up)
 
     out = Path(args.out or f"reports/sweeps/{args.experiment}")
     result = run_sweep(
@@ -195,7 +195,7 @@ def _cmd_train_depth(args: argparse.Namespace) -> int:
 
 
 def _cmd_reconstruct(args: argparse.Namespace) -> int:
-    from labkit.recon.command import run  # lazy: pulls numpy (CLI start-up)
+    from labkit.runner.reconstruct import run  # lazy: pulls numpy (CLI start-up)
 
     out = Path(args.out or f"reports/reconstruct/{Path(args.source).resolve().name}")
     metrics = run(

@@ -7,7 +7,7 @@ differ in the last bits, and a gated ICP or a later threshold can turn such a di
 a different result. :func:`single_threaded` (a context manager and a decorator) runs a block
 on one Open3D thread and restores the previous limit afterwards; :func:`set_deterministic`
 pins the whole process. Screened Poisson is pinned separately (``n_threads=1`` in
-:func:`labkit.meshing.poisson_mesh`).
+:func:`labkit.recon.meshing.poisson_mesh`).
 
 The limit is process-wide: while a :func:`single_threaded` block runs, Open3D calls from other
 Python threads are single-threaded too.

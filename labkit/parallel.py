@@ -165,7 +165,7 @@ def thread_map(func: Callable[[Any], Any], items: Sequence[Any]) -> list[Any]:
 def apply_thread_limit() -> int | None:
     """Limit this process's Open3D (TBB), torch and OpenCV thread pools to
     ``$LABKIT_THREADS`` threads when it is set (a notebook calls this through
-    :func:`labkit.experiment.notebook_parameters`); returns the limit, or None when unset.
+    :func:`labkit.runner.experiment.notebook_parameters`); returns the limit, or None when unset.
     torch is limited now when imported already, else through ``OMP_NUM_THREADS`` (set to
     the limit), which it reads when it is imported.
 

@@ -114,7 +114,8 @@ def quick_scans(tmp_path_factory):
     ``sim``, ``config``, ``metrics``, ``out``."""
     from types import SimpleNamespace
 
-    from labkit import experiment, scan_experiments
+    from labkit.runner import experiment
+    from labkit.scans import experiments as scan_experiments
 
     cache = {}
 

@@ -51,7 +51,7 @@ def test_a_link_is_refused_and_its_target_left_alone(tmp_path):
 
 
 def test_reconstruct_refuses_a_linked_output_before_any_work(tmp_path, monkeypatch):
-    from labkit.recon import command as reconstruct
+    from labkit.runner import reconstruct
 
     elsewhere = tmp_path / "precious.ply"
     elsewhere.write_bytes(b"not yours")
@@ -132,7 +132,7 @@ def test_files_under_their_final_names_are_whole_after_random_kills(tmp_path):
 
 
 def test_a_linked_folder_inside_the_run_folder_is_refused_before_any_work(tmp_path):
-    from labkit.experiment import RunFolder
+    from labkit.runner.experiment import RunFolder
 
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()

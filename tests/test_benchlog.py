@@ -8,8 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from labkit import benchlog
 from labkit.errors import ConfigError
+from labkit.runner import benchlog
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -63,7 +63,7 @@ def test_the_machine_line_names_the_cores():
 def test_a_benchmark_script_takes_record_off_its_command_line(tmp_path):
     script = tmp_path / "bench_tiny.py"
     script.write_text(
-        "import argparse\nfrom labkit import benchlog\n"
+        "import argparse\nfrom labkit.runner import benchlog\n"
         "def main():\n"
         "    a = argparse.ArgumentParser(); a.add_argument('--n', type=int); n = a.parse_args().n\n"
         "    print(f'n={n} ratio 1.25')\n    return 0\n"

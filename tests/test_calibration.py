@@ -8,7 +8,7 @@ from labkit import calibration as cal
 from labkit import io, results
 from labkit.camera import Intrinsics
 from labkit.errors import ConfigError
-from labkit.experiment import run_experiment
+from labkit.runner.experiment import run_experiment
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,9 @@ import os
 import nbformat
 import pytest
 
-from labkit import cli, experiment, reproduce
+from labkit import cli
 from labkit.errors import ConfigError
+from labkit.runner import experiment, reproduce
 
 
 def _notebook(path, body):
@@ -211,7 +212,7 @@ def test_reproduce_summary_counts_skipped_notebooks_apart(monkeypatch, capsys):
     import argparse
 
     from labkit import cli
-    from labkit.reproduce import NotebookResult
+    from labkit.runner.reproduce import NotebookResult
 
     results = [NotebookResult("01_figure_scan", "ok", 1.0, 3, ""),
                NotebookResult("05_real_sequence", "skipped", 0.5, 0, "dataset 'shelf_bin' ...")]
@@ -225,7 +226,7 @@ def test_reproduce_summary_counts_skipped_notebooks_apart(monkeypatch, capsys):
 def test_notebook_kernels_get_transport_encryption_where_supported():
     """ipykernel >= 7.3 warns on every kernel start over plain TCP; papermill's kernel manager
     provisions CurveZMQ keys (the labkit kernelspec declares curve support)."""
-    from labkit.reproduce import _kernel_manager_options
+    from labkit.runner.reproduce import _kernel_manager_options
 
     options = _kernel_manager_options()
     if not options:
@@ -236,7 +237,7 @@ def test_notebook_kernels_get_transport_encryption_where_supported():
 def test_the_dash_comm_notice_is_dropped_and_other_papermill_records_pass():
     import logging
 
-    from labkit.reproduce import quiet_frontend_notices
+    from labkit.runner.reproduce import quiet_frontend_notices
 
     quiet_frontend_notices()
     quiet_frontend_notices()  # once is enough: no second filter

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from labkit import coverage, metrics
+from labkit import metrics
 from labkit.camera import Intrinsics
+from labkit.scans import coverage
 from labkit.sim.primitives import box_minmax
 from labkit.sim.scene import Material, Scene
 

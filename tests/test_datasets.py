@@ -5,8 +5,9 @@ import open3d as o3d
 import pytest
 
 from labkit import camera as C
-from labkit import datasets, fusion, io, sequences
+from labkit import datasets, io, sequences
 from labkit.errors import DataFormatError, DatasetNotFoundError
+from labkit.recon import fusion
 from tests.conftest import require_dataset
 
 

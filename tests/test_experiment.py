@@ -7,9 +7,10 @@ import os
 
 import pytest
 
-from labkit import cli, config, experiment, registry
+from labkit import cli, config
 from labkit.atomic import atomic_write_bytes, atomic_write_text
 from labkit.errors import ConfigError
+from labkit.runner import experiment, registry
 
 DEMO_TOML = """
 stops = 6
@@ -348,13 +349,13 @@ def test_papermill_quick_false_string_becomes_a_real_false(tmp_path):
     import nbformat
     import papermill as pm
 
-    from labkit import reproduce
+    from labkit.runner import reproduce
 
     nb = nbformat.v4.new_notebook()
     params = nbformat.v4.new_code_cell('QUICK = True\nOUT_DIR = "."\nSEED = 0')
     params.metadata["tags"] = ["parameters"]
     body = (
-        "from labkit.experiment import notebook_parameters; "
+        "from labkit.runner.experiment import notebook_parameters; "
         "QUICK, OUT_DIR, SEED = notebook_parameters(QUICK, OUT_DIR, SEED)\n"
         "import json, pathlib\n"
         "pathlib.Path(OUT_DIR, 'p.json').write_text(json.dumps([QUICK, SEED]))"

@@ -7,8 +7,8 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from labkit import fusion  # noqa: E402
 from labkit.errors import ConfigError  # noqa: E402
+from labkit.recon import fusion  # noqa: E402
 
 
 def _cloud(points, colour):

@@ -7,9 +7,10 @@ import sys
 import numpy as np
 import pytest
 
-from labkit import parallel, scan_experiments
+from labkit import parallel
 from labkit.errors import ConfigError
-from labkit.experiment import load_config
+from labkit.runner.experiment import load_config
+from labkit.scans import experiments as scan_experiments
 
 
 def _square_and_pid(x: int) -> tuple[int, int, str | None, str | None]:
@@ -112,7 +113,7 @@ def test_labkit_threads_reaches_a_torch_imported_later_without_importing_it():
 
 
 def test_side_by_side_kernels_get_one_thread_each_unless_told(monkeypatch):
-    from labkit import reproduce
+    from labkit.runner import reproduce
 
     for k in ("LABKIT_THREADS", "LABKIT_WORKERS", *parallel.THREAD_VARIABLES):
         monkeypatch.delenv(k, raising=False)

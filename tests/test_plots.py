@@ -126,7 +126,7 @@ def test_a_real_kernel_gets_a_trame_widget_and_the_png(tmp_path, monkeypatch):
     import nbformat
     from nbclient import NotebookClient
 
-    from labkit.reproduce import kernel_name
+    from labkit.runner.reproduce import kernel_name
 
     png = tmp_path / "cloud.png"
     nb = nbformat.v4.new_notebook()

@@ -191,7 +191,7 @@ def test_params_are_checked():
 
 
 def test_settings_refuse_wrong_types_with_the_toml_spelling():
-    from labkit.recon.command import load_settings
+    from labkit.runner.reconstruct import load_settings
 
     with pytest.raises(ConfigError, match="true/false"):
         load_settings({"loop_closure": "False"})
@@ -210,7 +210,7 @@ def test_the_toml_is_the_one_home_of_the_reconstruction_defaults():
     import tomllib
 
     from labkit.config import CONFIG_DIR
-    from labkit.recon.command import load_settings
+    from labkit.runner.reconstruct import load_settings
 
     with (CONFIG_DIR / "reconstruct.toml").open("rb") as fh:
         toml = tomllib.load(fh)

@@ -3,8 +3,8 @@ import open3d as o3d
 import pytest
 
 from labkit import camera as C
-from labkit import meshing, registration
 from labkit.metrics import mesh_distances
+from labkit.recon import meshing, registration
 
 
 def _room_corner(rng, n=30_000):

@@ -7,11 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from labkit import registry, scan_experiments
 from labkit.errors import ConfigError
-from labkit.experiment import CONFIG_DIR, SCAN_EXPERIMENTS
+from labkit.runner import registry
+from labkit.runner.experiment import CONFIG_DIR, SCAN_EXPERIMENTS
+from labkit.scans import experiments as scan_experiments
 
-LABKIT = Path(registry.__file__).parent
+LABKIT = Path(registry.__file__).parents[1]  # the labkit package
 
 
 def test_every_record_has_its_toml_and_a_scan_its_scan_kind():

@@ -312,7 +312,7 @@ def test_uncacheable_calls_go_straight_to_the_renderer(tmp_path):
 
 
 def test_reproduce_turns_the_cache_on_unless_told_otherwise(tmp_path, monkeypatch, capsys):
-    from labkit import reproduce
+    from labkit.runner import reproduce
 
     seen = []
     monkeypatch.setattr(reproduce, "_reproduce",

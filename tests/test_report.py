@@ -11,8 +11,8 @@ import pytest
 nbformat = pytest.importorskip("nbformat")
 pytest.importorskip("nbconvert")
 
-from labkit import report  # noqa: E402
-from labkit.reproduce import NotebookResult, clear_outputs  # noqa: E402
+from labkit.runner import report  # noqa: E402
+from labkit.runner.reproduce import NotebookResult, clear_outputs  # noqa: E402
 
 # a 1x1 PNG
 PNG = bytes.fromhex(

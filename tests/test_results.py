@@ -76,7 +76,7 @@ def test_targets_against_intervals_tell_a_miss_from_noise(tmp_path, capsys):
     from labkit import cli
     from labkit.errors import ConfigError
     from labkit.results import Target, check_targets_interval
-    from labkit.sweep import target_intervals
+    from labkit.runner.sweep import target_intervals
 
     summary = pd.DataFrame(
         [

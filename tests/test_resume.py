@@ -11,9 +11,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from labkit import cli, experiment, io, scan_experiments, scans
+from labkit import cli, io, scans
 from labkit.devices.sim import SimCamera
 from labkit.errors import ConfigError
+from labkit.runner import experiment
+from labkit.scans import experiments as scan_experiments
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -23,11 +23,12 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from labkit import registration, scans
+from labkit import scans
 from labkit.camera import Frame, Intrinsics, invert, make_pose, rot_x, rot_y, rot_z
 from labkit.errors import ConfigError
-from labkit.experiment import CONFIG_DIR, load_config
-from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
+from labkit.recon import registration
+from labkit.runner.experiment import CONFIG_DIR, load_config
+from labkit.scans.params import FigureScanParams, MobileScanParams, RoomScanParams
 
 # --------------------------------------------------------------------------------------------
 # The synthetic scene

@@ -7,8 +7,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from labkit import io, results, scan_experiments, scans
-from labkit.experiment import load_config, run_experiment
+from labkit import io, results, scans
+from labkit.runner.experiment import load_config, run_experiment
+from labkit.scans import experiments as scan_experiments
 from labkit.sim.actuators import SimServoModel
 
 PERFECT_SERVO = dict(angle_noise_std_deg=0.0, backlash_deg=0.0, speed_error_std=0.0)
@@ -273,7 +274,7 @@ def test_a_study_table_is_long_and_its_wide_form_keeps_order_counts_and_gaps():
 
 
 def test_a_study_reuses_only_a_scan_of_the_same_set_up_and_parameters():
-    from labkit.scan_params import MobileScanParams
+    from labkit.scans.params import MobileScanParams
 
     cfg = load_config("mobile-scan", quick=True)
     params = MobileScanParams.from_config(cfg)

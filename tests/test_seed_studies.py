@@ -1,4 +1,4 @@
-"""labkit.seed_studies: the notebooks' studies as sweeps over seeds. Seed 0 of a study equals
+"""labkit.runner.seed_studies: the notebooks' studies as sweeps over seeds. Seed 0 of a study equals
 the notebook's old loop over its variants, the intervals and paired headline numbers are
 those of the cells, a rerun resumes, bad input is refused before any work."""
 
@@ -9,10 +9,10 @@ import math
 import numpy as np
 import pytest
 
-from labkit import scan_experiments as se
-from labkit import seed_studies as ss
 from labkit.errors import ConfigError
-from labkit.experiment import load_config
+from labkit.runner import seed_studies as ss
+from labkit.runner.experiment import load_config
+from labkit.scans import experiments as se
 
 
 def test_seed_count_defaults_and_refusals():
@@ -159,7 +159,7 @@ def test_a_headline_run_over_seeds_is_the_notebooks_own_run_under_the_targets_na
 
 
 def test_reproduce_gives_seeds_to_the_notebooks_with_studies_over_seeds():
-    from labkit.reproduce import NOTEBOOK_DIR, notebook_parameter_names, reproduce
+    from labkit.runner.reproduce import NOTEBOOK_DIR, notebook_parameter_names, reproduce
 
     with_seeds = {p.stem for p in sorted(NOTEBOOK_DIR.glob("*.ipynb"))
                   if "SEEDS" in notebook_parameter_names(p)}
@@ -197,8 +197,8 @@ def test_headline_cli_writes_the_table_between_the_readme_markers(tmp_path, caps
 
 def test_a_failed_cell_stops_the_notebook_with_its_name_after_the_others_ran(tmp_path,
                                                                              monkeypatch):
-    from labkit import sweep
     from labkit.errors import LabkitError
+    from labkit.runner import sweep
 
     real = sweep.run_cell
 

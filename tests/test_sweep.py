@@ -1,4 +1,4 @@
-"""labkit.sweep: (grid point, seed) cells of a real experiment on Dask distributed give the
+"""labkit.runner.sweep: (grid point, seed) cells of a real experiment on Dask distributed give the
 serial run's metrics; a killed sweep resumes; failures are recorded; intervals are right.
 
 The cells are QUICK calibrations cut down to 4-5 views without supersampling (about 2 s each),
@@ -20,10 +20,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from labkit import sweep
 from labkit.cli import main
 from labkit.errors import ConfigError
-from labkit.experiment import code_hash
+from labkit.runner import sweep
+from labkit.runner.experiment import code_hash
 
 EXPERIMENT = "calibration"
 FIXED = {"supersample": 1, "min_views": 3}
@@ -416,12 +416,12 @@ def test_the_bootstrap_summary_matches_a_hand_computed_case():
 def test_a_cells_log_goes_to_its_folder_not_to_the_console(tmp_path, caplog):
     import logging
 
-    log = logging.getLogger("labkit.registration")
+    log = logging.getLogger("labkit.recon.registration")
     with caplog.at_level(logging.WARNING), sweep.cell._cell_log(tmp_path):
         log.warning("ICP refinement view 3 rejected: fitness 0.1 < 0.3")
     assert "view 3 rejected" not in caplog.text  # not repeated on the console
     assert (tmp_path / sweep.LOG_FILE).read_text() == (
-        "WARNING labkit.registration: ICP refinement view 3 rejected: fitness 0.1 < 0.3\n"
+        "WARNING labkit.recon.registration: ICP refinement view 3 rejected: fitness 0.1 < 0.3\n"
     )
     log.warning("after the cell")
     assert "after the cell" in caplog.text  # propagation restored

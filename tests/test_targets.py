@@ -11,7 +11,7 @@ import pytest
 
 from labkit import results
 from labkit.errors import ConfigError
-from labkit.experiment import EXPERIMENTS, load_config
+from labkit.runner.experiment import EXPERIMENTS, load_config
 
 STATUSES = {"met", "missed", "absent"}
 

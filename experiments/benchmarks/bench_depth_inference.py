@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-from labkit import benchlog
+from labkit.runner import benchlog
 
 NAME, TITLE = "bench_depth_inference", "Monocular depth inference per 640x480 frame"
 

@@ -1,6 +1,6 @@
 """A notebook study on one process and on a pool of workers, side by side in one run.
 
-Runs the figure scan's fragmentation variants (:func:`labkit.scan_experiments.figure_variants`,
+Runs the figure scan's fragmentation variants (:func:`labkit.scans.experiments.figure_variants`,
 QUICK config unless ``--full``) serially and on ``--workers`` processes
 (:func:`labkit.parallel.map_jobs`), checks that the two tables are identical (processing
 times aside) and prints both wall times, their ratio and the pool's start-up overhead (a pool
@@ -15,8 +15,10 @@ import argparse
 import os
 import time
 
-from labkit import benchlog, parallel, scan_experiments
-from labkit.experiment import load_config
+from labkit import parallel
+from labkit.runner import benchlog
+from labkit.runner.experiment import load_config
+from labkit.scans import experiments as scan_experiments
 
 NAME, TITLE = "bench_parallel_studies", "A seed study serial and on a worker pool"
 

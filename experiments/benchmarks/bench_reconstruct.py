@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from labkit import benchlog
+from labkit.runner import benchlog
 
 NAME = "bench_reconstruct"
 TITLE = "labkit reconstruct against Open3D on the same frames"

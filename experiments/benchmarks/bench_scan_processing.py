@@ -12,7 +12,7 @@ its peak RSS (``ru_maxrss``) is its own:
   whose accumulated odometric uncertainty (the config's model) exceeds ``icp_gate_m`` is
   refined by point-to-plane ICP (0.1 m, 50 iterations, clouds on 5 cm voxels) against the
   stops before it; normals once more on the merged cloud; screened Poisson at depth 9
-  (``poisson_depth``), trimmed and smoothed by ``labkit.meshing.poisson_mesh`` as labkit's;
+  (``poisson_depth``), trimmed and smoothed by ``labkit.recon.meshing.poisson_mesh`` as labkit's;
 - ``labkit poisson`` / ``labkit tsdf``: ``labkit.scans.mobile_scan`` replaying the frames
   on a fresh simulated rig of the same config (no rendering), ``mesh_method`` poisson (labkit's
   implementation of the study's path: full clouds, outlier removal, coarse-to-fine ICP, fused
@@ -20,7 +20,7 @@ its peak RSS (``ru_maxrss``) is its own:
   ICP, TSDF fusion of the frames).
 
 Every result is measured in the parent against one set of truth samples, as
-``labkit.scan_experiments.room_metrics`` measures a scan: cloud accuracy / completeness /
+``labkit.scans.experiments.room_metrics`` measures a scan: cloud accuracy / completeness /
 F-score at ``tau_mm``, the same on 400 000 points of the mesh, and the mesh's RMS on the
 plain walls to the true plane (``wall_rms_mm``). Printed: one table (CPU and wall seconds of
 the processing, the ratio study / labkit of each, peak RSS, frames fused per second of the
@@ -52,7 +52,7 @@ from typing import Any
 
 import numpy as np
 
-from labkit import benchlog
+from labkit.runner import benchlog
 
 NAME = "bench_scan_processing"
 TITLE = "The scan pipeline: labkit's against the study's on the same frames"
@@ -80,7 +80,7 @@ STUDY_ICP = (0.1, 50, 0.05)
 
 def mission_config(args: argparse.Namespace) -> dict[str, Any]:
     """The mobile scan's config with the command line's overrides."""
-    from labkit.experiment import load_config
+    from labkit.runner.experiment import load_config
 
     over: dict[str, Any] = {}
     if args.stops is not None:
@@ -105,7 +105,7 @@ def render_mission(config: dict[str, Any], folder: Path):
     as ``labkit.scans.acquire_stop`` does (hop, pan, unwind); returns the rig (its scene is
     the ground truth) and the number of frames."""
     from labkit import io, scans
-    from labkit.scan_experiments import make_mobile_rig
+    from labkit.scans.experiments import make_mobile_rig
 
     sim = make_mobile_rig(config)
     n = 0
@@ -165,8 +165,9 @@ def study_pipeline(frames: list, config: dict[str, Any], timer) -> tuple[Any, An
     cloud, the mesh and what it decided (ICP per stop)."""
     import open3d as o3d
 
-    from labkit import fusion, scans
-    from labkit.meshing import poisson_mesh
+    from labkit import scans
+    from labkit.recon import fusion
+    from labkit.recon.meshing import poisson_mesh
 
     n_stops = 1 + max(int(f.meta.get("rover_stop", 0)) for f in frames)
     stop_clouds = [o3d.geometry.PointCloud() for _ in range(n_stops)]
@@ -211,7 +212,7 @@ def labkit_pipeline(frames: list, config: dict[str, Any], mesh_method: str, sim,
     """labkit's ``mobile_scan`` replaying ``frames`` on ``sim``, a fresh simulated rig of the
     same config; its own stage timer is copied into ``timer``."""
     from labkit import scans
-    from labkit.scan_experiments import scan_kwargs
+    from labkit.scans.experiments import scan_kwargs
 
     with sim:
         res = scans.mobile_scan(
@@ -242,8 +243,9 @@ def run_child(kind: str, mesh_method: str, capture: str, config: dict, out: str)
     ``cloud.npy``, ``mesh.ply`` and ``info.json`` to ``out``."""
     import open3d  # noqa: F401  (imported before the clock starts)
 
-    from labkit import fusion, io, meshing, scans  # noqa: F401
-    from labkit.scan_experiments import make_mobile_rig
+    from labkit import io, scans  # noqa: F401
+    from labkit.recon import fusion, meshing  # noqa: F401
+    from labkit.scans.experiments import make_mobile_rig
 
     frames = list(io.read_capture(capture))
     sim = make_mobile_rig(config) if kind == "labkit" else None
@@ -291,7 +293,7 @@ def measure(out: Path, mesh_method: str, scene, config: dict, truth, gt_mesh) ->
     (cloud accuracy / completeness / F-score; the mesh's and its wall RMS by
     ``room_mesh_metrics``)."""
     from labkit import io, metrics
-    from labkit.scan_experiments import room_mesh_metrics
+    from labkit.scans.experiments import room_mesh_metrics
 
     cloud = np.load(out / "cloud.npy").astype(np.float64)
     tau = config["tau_mm"] / 1000

@@ -13,8 +13,8 @@ import time
 
 import numpy as np
 
-from labkit import benchlog
 from labkit.camera import rot_z
+from labkit.runner import benchlog
 from labkit.sim import DepthSensorConfig, look_at, render_frame, room
 
 NAME, TITLE = "bench_sim_frame", "One simulated 640x480 frame against the 0.25 s budget"

@@ -1,9 +1,9 @@
 """Sweep throughput on Dask distributed: 1 against N local workers, and the cost of a task.
 
 Runs the same CPU-bound sweep (QUICK calibrations cut to ``--views`` views without
-supersampling, ``--cells`` seeds) through :func:`labkit.sweep.run_sweep` on a local cluster of
-1 and of ``--workers`` single-threaded worker processes, each cluster started and warmed up
-(labkit imported in every worker) before the clock starts, and prints side by side:
+supersampling, ``--cells`` seeds) through :func:`labkit.runner.sweep.run_sweep` on a local
+cluster of 1 and of ``--workers`` single-threaded worker processes, each cluster started and
+warmed up (labkit imported in every worker) before the clock starts, and prints side by side:
 
 * cells per second on each cluster and their ratio (the parallel speed-up), with the clusters'
   start-up times apart, how many cores the workers got (their CPU seconds over the wall
@@ -33,7 +33,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from labkit import benchlog, parallel, sweep
+from labkit import parallel
+from labkit.runner import benchlog, sweep
 
 NAME, TITLE = "bench_sweep", "labkit sweep on 1 and 2 Dask workers"
 

@@ -22,7 +22,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from labkit import benchlog
+from labkit.runner import benchlog
 
 NAME, TITLE = "bench_test_suite", "The test suite (make test, make test-fast)"
 ROOT = Path(__file__).resolve().parents[2]

@@ -292,7 +292,7 @@ def default_renderer() -> Renderer:
     ``LABKIT_RENDER_CACHE_MAX_GB`` bounds the folder (default 4 GB, least recently used
     entries go first). Unset, empty, ``0`` or ``off`` (``false``, ``no``): no cache, the
     default everywhere except ``labkit reproduce``, which turns it on (see
-    :mod:`labkit.reproduce`).
+    :mod:`labkit.runner.reproduce`).
     """
     folder = os.environ.get("LABKIT_RENDER_CACHE", "").strip()
     if folder.lower() in RENDER_CACHE_OFF:
@@ -618,7 +618,7 @@ class SimRig:
     camera: SimCamera
     servo: SimPanServo
     rover: SimRover | None = None
-    #: the experiment set-up it was built from (:func:`labkit.scan_experiments.scan_setup`),
+    #: the experiment set-up it was built from (:func:`labkit.scans.experiments.scan_setup`),
     #: stamped on its scans so that a study can tell a scan of the same set-up; None if unknown
     setup: dict[str, Any] | None = None
 

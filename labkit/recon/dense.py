@@ -1,7 +1,7 @@
 """Dense frame-to-model tracking (KinectFusion's scheme on Open3D's tensor primitives).
 
 Each frame is registered against the fused model, not against a sample of points: the TSDF
-(:class:`labkit.fusion.TsdfVolume`) is raycast from the last pose
+(:class:`labkit.recon.fusion.TsdfVolume`) is raycast from the last pose
 (``VoxelBlockGrid.ray_cast``) and the frame's depth is aligned to that rendered depth by
 projective point-to-plane odometry on an image pyramid
 (``open3d.t.pipelines.odometry.rgbd_odometry_multi_scale``: every valid pixel at every
@@ -30,7 +30,7 @@ import math
 import numpy as np
 
 from labkit.camera import Frame, Intrinsics, invert, nearest_rigid
-from labkit.registration import correction_size
+from labkit.recon.registration import correction_size
 
 __all__ = [
     "DenseResult", "DenseTracker", "prime_raycast", "raycast_offset_voxels", "tracking_downsample"
@@ -125,11 +125,11 @@ def tracking_downsample(width: int) -> int:
 
 
 class DenseTracker:
-    """Registers frames against a :class:`labkit.fusion.TsdfVolume` by its raycast.
+    """Registers frames against a :class:`labkit.recon.fusion.TsdfVolume` by its raycast.
 
     Parameters
     ----------
-    volume : labkit.fusion.TsdfVolume
+    volume : labkit.recon.fusion.TsdfVolume
         The model; the caller integrates each tracked frame into it.
     intrinsics : Intrinsics of the frames
     depth_min_m, depth_max_m : depth range used, metres

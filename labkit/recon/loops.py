@@ -14,7 +14,7 @@ from labkit.determinism import single_threaded
 from labkit.recon.frames import depth_consistency
 from labkit.recon.odometry import Keyframe, OdometryResult
 from labkit.recon.params import ReconstructionParams
-from labkit.registration import pose_graph, refine_schedule
+from labkit.recon.registration import pose_graph, refine_schedule
 
 log = logging.getLogger(__name__)
 

@@ -14,7 +14,6 @@ import numpy as np
 
 from labkit.camera import Frame, Intrinsics, invert, nearest_rigid
 from labkit.errors import ConfigError
-from labkit.fusion import TsdfVolume
 from labkit.progress import progress
 from labkit.recon.frames import (
     PreparedFrame,
@@ -23,8 +22,9 @@ from labkit.recon.frames import (
     prepare_frame,
     scene_depth,
 )
+from labkit.recon.fusion import TsdfVolume
 from labkit.recon.params import ReconstructionParams
-from labkit.registration import IcpResult, correction_size, refine_schedule
+from labkit.recon.registration import IcpResult, correction_size, refine_schedule
 
 log = logging.getLogger(__name__)
 
@@ -83,7 +83,7 @@ class OdometryResult:
     states : per frame "ok", "recovered" (dense lost it, sparse ICP took it), "relocalised"
         (taken against an older keyframe) or "lost"
     frame_times_s : (N,) seconds each frame took to track (and, dense, to fuse)
-    volume : the dense tracker's model (a labkit.fusion.TsdfVolume), None otherwise
+    volume : the dense tracker's model (a labkit.recon.fusion.TsdfVolume), None otherwise
     """
 
     poses: np.ndarray

@@ -12,11 +12,11 @@ from typing import Any
 import numpy as np
 
 from labkit.camera import Frame
-from labkit.fusion import integrate_frames
+from labkit.recon.fusion import integrate_frames
 from labkit.recon.loops import LoopEdge, detect_loop_closures, optimize_trajectory
 from labkit.recon.odometry import OdometryResult, _progress, _volume, run_odometry
 from labkit.recon.params import ReconstructionParams
-from labkit.registration import correction_size
+from labkit.recon.registration import correction_size
 
 log = logging.getLogger(__name__)
 
@@ -35,7 +35,7 @@ def integrate(
     progress: bool | None = None,
     tsdf_voxel_m: float | None = None,
 ):
-    """A :class:`labkit.fusion.TsdfVolume` of ``frames`` at ``poses`` (frame for frame);
+    """A :class:`labkit.recon.fusion.TsdfVolume` of ``frames`` at ``poses`` (frame for frame);
     ``voxel_m`` is the ICP voxel (the TSDF voxel, unless ``tsdf_voxel_m`` or the params
     give it, is half of it); ``use`` (N,) bool leaves frames out (the lost ones)."""
     p = params or ReconstructionParams()
@@ -55,7 +55,7 @@ class Reconstruction:
     poses : (N, 4, 4) final T_world_cam per frame
     odometry : OdometryResult (its ``poses`` before loop closure)
     loop_edges : every loop edge tried (``accepted`` says which were used)
-    volume : labkit.fusion.TsdfVolume
+    volume : labkit.recon.fusion.TsdfVolume
     timings : seconds per stage (``odometry``, ``loop_closure``, ``tsdf``, ``total``)
     reintegrated : whether the TSDF was rebuilt after the pose graph moved frames
     loop_check : the model-residual check of the closure (``kept`` False: it was undone)

@@ -20,7 +20,7 @@ The three share one skeleton of stages, each a plain function a notebook cell ca
 3. :func:`place_frames`: every frame and cloud at its final pose;
 4. :func:`fuse` and :func:`scan_mesh`: the fused cloud and the mesh.
 
-Parameters come from one frozen dataclass per procedure (:mod:`labkit.scan_params`), built
+Parameters come from one frozen dataclass per procedure (:mod:`labkit.scans.params`), built
 from the experiment's TOML, which is their one source of defaults; keywords override single
 values with ``--set``'s type checks. The room and mobile scans mesh by the study's screened
 Poisson of the fused cloud (``mesh_method="poisson"``) or by a TSDF volume of the frames at
@@ -37,11 +37,6 @@ three procedures, :mod:`~labkit.scans.figure`, :mod:`~labkit.scans.room` and
 :mod:`~labkit.scans.mobile`.
 """
 
-from labkit.scan_params import (
-    FigureScanParams,
-    MobileScanParams,
-    RoomScanParams,
-)
 from labkit.scans.capture import (
     capture_pan,
 )
@@ -68,6 +63,11 @@ from labkit.scans.panorama import (
     Panorama,
     acquire_panorama,
     place_frames,
+)
+from labkit.scans.params import (
+    FigureScanParams,
+    MobileScanParams,
+    RoomScanParams,
 )
 from labkit.scans.refine import (
     refine_views,

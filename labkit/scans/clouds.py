@@ -5,9 +5,10 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from labkit import fusion, parallel
+from labkit import parallel
 from labkit.camera import Frame
-from labkit.scan_params import (
+from labkit.recon import fusion
+from labkit.scans.params import (
     MobileScanParams,
     PanCloudParams,
     RoomScanParams,
@@ -62,7 +63,7 @@ def pan_clouds(
 
 def view_clouds(frames: list[Frame], p: RoomScanParams | MobileScanParams) -> list[Any]:
     """The per-view clouds of a room or mobile scan's pan: labkit's registration clouds at
-    ``registration_voxel_m`` (:func:`labkit.fusion.registration_cloud`: one pass over the
+    ``registration_voxel_m`` (:func:`labkit.recon.fusion.registration_cloud`: one pass over the
     image, normals from the pixel grid, no outlier removal) when the mesh is a TSDF
     (``mesh_method="tsdf"``: the surface comes from the frames, the clouds only register
     them), else the study's full clouds (:func:`pan_clouds`)."""

@@ -5,14 +5,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from labkit import fusion
 from labkit.camera import Frame
-from labkit.scan_params import (
-    FigureScanParams,
-)
+from labkit.recon import fusion
 from labkit.scans.capture import _check_replayed, _replay_queue
 from labkit.scans.clouds import figure_frame_cloud
 from labkit.scans.panorama import acquire_panorama, place_frames
+from labkit.scans.params import (
+    FigureScanParams,
+)
 from labkit.scans.results import ScanResult, Timer, _params, _result, _sim_time
 from labkit.scans.surface import mesh_cloud
 
@@ -35,7 +35,7 @@ def figure_scan(
 ) -> ScanResult:
     """The figure (object) scan: ``stops`` views at ``360 / stops`` deg around the object.
 
-    Parameters mirror Study A (:class:`labkit.scan_params.FigureScanParams`, values in
+    Parameters mirror Study A (:class:`labkit.scans.params.FigureScanParams`, values in
     ``experiments/figure_scan.toml``; keywords override single ones): the rig geometry
     (radius 0.375 m, eccentricity 35 mm, height 0.165 m, digital angle = 360 - servo angle)
     lives in ``rig`` (:class:`labkit.rig.TurntableRig`); settling; normals by hybrid search;

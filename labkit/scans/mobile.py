@@ -11,16 +11,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit import fusion, registration
 from labkit.camera import Frame, invert
 from labkit.errors import ConfigError
 from labkit.progress import progress
-from labkit.scan_params import (
-    MobileScanParams,
-)
+from labkit.recon import fusion, registration
 from labkit.scans.capture import _check_replayed, _replay_queue
 from labkit.scans.clouds import _sector_voxels, view_clouds
 from labkit.scans.panorama import Panorama, acquire_panorama, place_frames
+from labkit.scans.params import (
+    MobileScanParams,
+)
 from labkit.scans.results import ScanResult, Timer, _params, _result, _settle, _sim_time
 from labkit.scans.surface import check_mesh_options, fuse_and_mesh
 
@@ -103,7 +103,7 @@ def acquire_stop(
         max_iterations=p.sector_icp_iterations,
         min_fitness=p.sector_icp_min_fitness,
         max_correction_deg=p.sector_icp_max_correction_deg,
-        against=__import__("os").environ.get("AG","previous"),
+        against="previous",  # each sector against the one before it (the study's sector-to-sector)
         **_sector_voxels(p),
         yaw_pivot=(T_odo @ mount)[:3],
         close_loop=p.pan_stops * p.pan_step_deg >= 360.0 - 1e-6,
@@ -255,14 +255,14 @@ def panorama_aligner(p: MobileScanParams) -> Callable[..., registration.IcpResul
     ``align(source, target, init, *, max_correction_m, max_correction_deg, label)``.
 
     The study's path (``mesh_method="poisson"``): coarse-to-fine ICP (:func:`icp_levels`,
-    :func:`labkit.registration.refine_multiscale`): both clouds down-sampled again at each
+    :func:`labkit.recon.registration.refine_multiscale`): both clouds down-sampled again at each
     level, target normals estimated at each, the source thinned to at most
     :data:`STUDY_ICP_SOURCE_POINTS` points per level (without it the 1.25 cm level of a
     panorama, 0.65 M source points, was 85 % of the path's ICP time). labkit's (``"tsdf"``):
     the clouds come at ``registration_voxel_m`` with their normals; the source is
     down-sampled once to ``icp_voxel_m`` and the same thresholds are run on these two
     clouds, coarse to fine, each level stopping when converged
-    (:func:`labkit.registration.refine_schedule`), none finer than the target's point
+    (:func:`labkit.recon.registration.refine_schedule`), none finer than the target's point
     spacing; the fitness gate is the coarsest level's, as on the study's path.
     """
     levels = icp_levels(
@@ -357,7 +357,7 @@ def mobile_scan(
     """Hop and spin: ``stops`` panoramas ``hop_m`` apart, placed by odometry and refined by
     gated ICP, then a pose graph over the stops; the rover returns to the start.
 
-    Parameters: :class:`labkit.scan_params.MobileScanParams` (values in
+    Parameters: :class:`labkit.scans.params.MobileScanParams` (values in
     ``experiments/mobile_scan.toml``; keywords override single ones). The stages:
     :func:`acquire_stop` per stop (devices), :func:`register_panoramas` (pure),
     :func:`place_frames`, :func:`fuse` and the mesh (:func:`scan_mesh`). The rover drives

@@ -8,8 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit import fusion, registration
 from labkit.errors import ConfigError
+from labkit.recon import fusion, registration
 
 if TYPE_CHECKING:
     pass
@@ -21,7 +21,7 @@ if TYPE_CHECKING:
 def _icp_pair(
     source, target, voxel_m: float | None, source_voxel_m: float | None = None, **refine_kw
 ) -> registration.IcpResult:
-    """Gated :func:`labkit.registration.refine` of ``source`` to ``target`` from the
+    """Gated :func:`labkit.recon.registration.refine` of ``source`` to ``target`` from the
     identity, both voxel down-sampled to ``voxel_m`` when given (normals on the target, where
     it has none), or only the source to ``source_voxel_m``."""
     if voxel_m:

@@ -9,10 +9,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit import registration
 from labkit.camera import Frame
 from labkit.errors import ConfigError
-from labkit.scan_params import (
+from labkit.recon import registration
+from labkit.scans.params import (
     ScanParams,
 )
 
@@ -56,13 +56,13 @@ class ScanResult:
     poses : (N, 4, 4) final ``T_world_cam`` per frame (after any refinement)
     believed_poses : (N, 4, 4) poses from the commanded angles / odometry
     true_poses : (N, 4, 4) or None, ground truth (simulator only)
-    icp : list of :class:`labkit.registration.IcpResult` (empty without ICP)
+    icp : list of :class:`labkit.recon.registration.IcpResult` (empty without ICP)
     log : human-readable notes (rejected refinements, ...)
     timer : per-stage processing times
     time_acquisition_sim_s : simulated servo, settling and drive time (None on real hardware)
     extra : procedure-specific results (stop poses, uncertainties, ...)
     mesh_method : what made ``mesh``: "poisson" or "tsdf" (None without a mesh)
-    params : the procedure's parameters (:mod:`labkit.scan_params`)
+    params : the procedure's parameters (:mod:`labkit.scans.params`)
     """
 
     frames: list[Frame]

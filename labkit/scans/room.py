@@ -9,12 +9,12 @@ import numpy as np
 
 from labkit.camera import Frame
 from labkit.errors import ConfigError
-from labkit.scan_params import (
-    RoomScanParams,
-)
 from labkit.scans.capture import _check_replayed, _replay_queue
 from labkit.scans.clouds import _sector_voxels, view_clouds
 from labkit.scans.panorama import acquire_panorama, place_frames
+from labkit.scans.params import (
+    RoomScanParams,
+)
 from labkit.scans.results import ScanResult, Timer, _params, _result, _sim_time
 from labkit.scans.surface import check_mesh_options, fuse_and_mesh
 
@@ -48,7 +48,7 @@ def room_scan(
 ) -> ScanResult:
     """The room scan: a full 360 deg pan at ``step_deg`` (10, 20 or 30 deg), pure yaw placement.
 
-    Parameters: :class:`labkit.scan_params.RoomScanParams` (values in
+    Parameters: :class:`labkit.scans.params.RoomScanParams` (values in
     ``experiments/room_scan.toml``; keywords override single ones). Depth is truncated at
     ``depth_max_m``; each view is voxel down-sampled and cleaned by statistical outlier
     removal retuned for sparse wall-scale data (the report gives both 2 and 50 neighbours

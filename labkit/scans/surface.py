@@ -9,16 +9,16 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit import fusion
 from labkit.camera import Frame
 from labkit.errors import ConfigError
-from labkit.meshing import poisson_mesh
 from labkit.progress import progress
-from labkit.scan_params import (
+from labkit.recon import fusion
+from labkit.recon.meshing import poisson_mesh
+from labkit.scans.clouds import _pan_cloud_kw, pan_clouds
+from labkit.scans.params import (
     MobileScanParams,
     RoomScanParams,
 )
-from labkit.scans.clouds import _pan_cloud_kw, pan_clouds
 from labkit.scans.results import ScanResult, Timer
 
 if TYPE_CHECKING:
@@ -146,7 +146,7 @@ def fuse_and_mesh(
 
 def tsdf_volume(frames: Sequence[Frame], poses: np.ndarray, p: RoomScanParams | MobileScanParams):
     """Every frame integrated at its final pose (``poses``) into a
-    :class:`labkit.fusion.TsdfVolume` of the scan's ``tsdf_voxel_m`` / ``tsdf_trunc_voxels``
+    :class:`labkit.recon.fusion.TsdfVolume` of the scan's ``tsdf_voxel_m`` / ``tsdf_trunc_voxels``
     / ``depth_max_m``."""
     poses = np.asarray(poses, dtype=np.float64)
     if poses.shape != (len(frames), 4, 4):

@@ -1,22 +1,18 @@
 """Scene cards: a top-down figure of a twin room, its furniture named, and where the rover
-stands (the figures of ``docs/scenes.md``).
-
-``python -m labkit.sim.cards docs/figures`` writes ``room_top.png`` and ``office_top.png``
-there (the rover's stops from ``experiments/mobile_scan.toml``).
+stands (the figures of ``docs/scenes.md``, written by
+``python -m labkit.scans.experiments.cards docs/figures``).
 """
 
 from __future__ import annotations
 
-import sys
 from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
 
 from labkit import plots
-from labkit.registry import MOBILE_SCAN
 
-__all__ = ["plot_top_view", "write_cards"]
+__all__ = ["plot_top_view"]
 
 
 def plot_top_view(scene, path=None, *, stops_xy: Sequence[Sequence[float]] = (), title=None):
@@ -77,25 +73,3 @@ def _base_name(name: str) -> str:
     while len(parts) > 1 and (parts[-1] in _PARTS or parts[-1].isdigit() and parts[-2] in _PARTS):
         parts = parts[:-2] if parts[-1].isdigit() else parts[:-1]
     return "_".join(parts)
-
-
-def write_cards(folder) -> list[Path]:
-    """The figures of ``docs/scenes.md`` into ``folder``."""
-    from labkit.config import load_config
-    from labkit.sim import scenes
-
-    cfg = load_config(MOBILE_SCAN.name)
-    x0, y0, _ = cfg["start"]
-    stops = [(x0 + k * cfg["hop_m"], y0) for k in range(4)]
-    folder = Path(folder)
-    return [
-        plot_top_view(scenes.room(0), folder / "room_top.png",
-                      title="room (notebook 02), from above: object, height"),
-        plot_top_view(scenes.office_room(0), folder / "office_top.png", stops_xy=stops,
-                      title="office (notebook 03), from above: object, height; 4 stops"),
-    ]
-
-
-if __name__ == "__main__":  # pragma: no cover
-    for p in write_cards(sys.argv[1] if len(sys.argv) > 1 else "docs/figures"):
-        print(p)

@@ -15,7 +15,7 @@ from labkit.camera import Frame, Intrinsics
 from labkit.depth import evaluation as ev
 from labkit.depth import metrics as mt
 from labkit.errors import ConfigError, DatasetNotFoundError, LabkitWarning
-from labkit.experiment import run_experiment
+from labkit.runner.experiment import run_experiment
 from labkit.sequences import write_sequence
 from tests.conftest import require_dataset
 

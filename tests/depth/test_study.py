@@ -12,7 +12,7 @@ pytest.importorskip("torch")
 from labkit.depth import align as al  # noqa: E402
 from labkit.depth.study import camera_poses, oracle_prediction  # noqa: E402
 from labkit.errors import ConfigError  # noqa: E402
-from labkit.experiment import run_experiment  # noqa: E402
+from labkit.runner.experiment import run_experiment  # noqa: E402
 
 
 def test_camera_moves_forward_at_the_study_speed():

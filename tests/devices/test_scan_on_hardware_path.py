@@ -5,11 +5,12 @@ servo driver talking to the ESP32 firmware emulator over a pseudo-terminal."""
 import numpy as np
 import pytest
 
-from labkit import scan_experiments, scans
+from labkit import scans
 from labkit.devices.emulators import ServoEmulator
 from labkit.devices.realsense import RealSenseCamera, record_frames
 from labkit.devices.serial_servo import SerialPanServo
 from labkit.rig import PanRig
+from labkit.scans import experiments as scan_experiments
 from labkit.sim import scenes
 
 

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from labkit import reproduce
+from labkit.runner import reproduce
 
 NOTEBOOKS = reproduce.notebooks()
 IN_CI = os.environ.get("CI", "").lower() in ("1", "true", "yes")

@@ -9,9 +9,9 @@ o3d = pytest.importorskip("open3d")
 
 from labkit import recon as R  # noqa: E402
 from labkit import sim  # noqa: E402
-from labkit.fusion import TsdfVolume  # noqa: E402
 from labkit.metrics import trajectory_errors  # noqa: E402
 from labkit.recon.dense import DenseTracker, prime_raycast, raycast_offset_voxels  # noqa: E402
+from labkit.recon.fusion import TsdfVolume  # noqa: E402
 from tests.test_reconstruction import _arc, _twin_frames  # noqa: E402
 
 

@@ -3,7 +3,7 @@
 Each study of notebooks 01-04 (the figure scan's fragmentation variants, the room scan's
 pan step, static against mobile, the drift of a long traverse, the headline runs of each
 experiment) is a list of :class:`Variant` s of one ``labkit run`` experiment. Running a study
-over seeds is one :func:`labkit.sweep.run_sweep` per variant (a cell per seed, each its own
+over seeds is one :func:`labkit.runner.sweep.run_sweep` per variant (a cell per seed, each its own
 run folder ``<out>/<study>/<variant>/cells/default/seed-<n>/``, resumable: a cell already
 complete with the same config is read back), on one Dask client for the whole notebook
 (:func:`run_studies`). The same seed gives the same numbers as the notebook's own loop over
@@ -12,7 +12,7 @@ the variants did: seed ``s`` of a variant is ``labkit run EXPERIMENT --seed s --
 What comes back (:class:`StudiesResult`):
 
 * :meth:`StudiesResult.summary`: per variant and metric the mean, std, n and the 95 %
-  percentile-bootstrap interval of the mean (:func:`labkit.sweep.bootstrap_ci`);
+  percentile-bootstrap interval of the mean (:func:`labkit.runner.sweep.bootstrap_ci`);
 * :meth:`StudiesResult.table`: the study's wide table, a row per variant, a column per metric
   (the mean over the seeds), with ``<metric> ci_low`` / ``ci_high`` columns when there are
   two seeds or more;
@@ -39,14 +39,14 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
-from labkit import sweep
 from labkit.atomic import atomic_path
 from labkit.errors import ConfigError, LabkitError
-from labkit.experiment import load_config
 from labkit.parallel import resolve_workers
-from labkit.registry import DEPTH_STUDY
 from labkit.results import check_targets_interval, load_targets
-from labkit.scan_experiments import (
+from labkit.runner import sweep
+from labkit.runner.experiment import load_config
+from labkit.runner.registry import DEPTH_STUDY
+from labkit.scans.experiments import (
     DRIFT_KEYS,
     DRIFT_VARIANTS,
     FIGURE_SCAN,
@@ -441,7 +441,7 @@ def run_studies(
         seed; QUICK numbers are not the headline ones, and leaving them out keeps the QUICK
         suite short).
     scheduler, workers
-        As :func:`labkit.sweep.run_sweep`; one process (``LABKIT_WORKERS=1``) runs the cells
+        As :func:`labkit.runner.sweep.run_sweep`; one process (``LABKIT_WORKERS=1``) runs the cells
         serially in this one.
     strict
         Raise when a cell failed, after all have run (a table would otherwise lack that

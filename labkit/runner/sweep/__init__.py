@@ -2,7 +2,7 @@
 distributed, one long-form table of all cells' metrics and a summary with 95 % intervals.
 
 A cell is one ``labkit run EXPERIMENT --seed N --set key=value ...`` (:func:`run_cell`: the
-experiment's function through :func:`labkit.experiment.run_experiment`, into its own run
+experiment's function through :func:`labkit.runner.experiment.run_experiment`, into its own run
 folder ``OUT/cells/<point>/seed-<N>/`` with ``metrics.json`` and ``run.json``). The cells
 share nothing, so :func:`run_sweep` hands them to Dask distributed:
 
@@ -39,17 +39,18 @@ Outputs (``out_dir``)
 Resuming: a rerun with the same ``out_dir`` skips every cell whose ``run.json`` says ``ok``
 for the same experiment and effective config (:func:`config_hash` of the recorded config,
 seed and ``quick`` included) and the same labkit source
-(:func:`labkit.experiment.code_hash`), and reads its ``metrics.json`` back; a cell that was
+(:func:`labkit.runner.experiment.code_hash`), and reads its ``metrics.json`` back; a cell that was
 killed, failed, has another config or was run by other code is run again from scratch (its
 previous outputs are removed first, as ``labkit run --overwrite`` does).
 
-The package: :mod:`~labkit.sweep.plan` (seeds, grid, cells), :mod:`~labkit.sweep.cell` (one
-cell's run), :mod:`~labkit.sweep.running` (serial or on Dask), :mod:`~labkit.sweep.tables`
-(metrics and the summary over seeds), :mod:`~labkit.sweep.run` (:func:`run_sweep`) and
-:mod:`~labkit.sweep.targets` (targets against their intervals).
+The package: :mod:`~labkit.runner.sweep.plan` (seeds, grid, cells),
+:mod:`~labkit.runner.sweep.cell` (one cell's run), :mod:`~labkit.runner.sweep.running` (serial
+or on Dask), :mod:`~labkit.runner.sweep.tables` (metrics and the summary over seeds),
+:mod:`~labkit.runner.sweep.run` (:func:`run_sweep`) and :mod:`~labkit.runner.sweep.targets`
+(targets against their intervals).
 """
 
-from labkit.sweep._common import (  # noqa: F401
+from labkit.runner.sweep._common import (  # noqa: F401
     ERROR_FILE,
     LOG_FILE,
     SERIAL,
@@ -57,25 +58,25 @@ from labkit.sweep._common import (  # noqa: F401
     CellOutcome,
     SweepResult,
 )
-from labkit.sweep.cell import (
+from labkit.runner.sweep.cell import (
     pinned_threads,
     run_cell,
 )
-from labkit.sweep.plan import (
+from labkit.runner.sweep.plan import (
     config_hash,
     parse_grid,
     parse_seeds,
     plan_cells,
 )
-from labkit.sweep.run import (
+from labkit.runner.sweep.run import (
     run_sweep,
 )
-from labkit.sweep.tables import (
+from labkit.runner.sweep.tables import (
     bootstrap_ci,
     cells_table,
     summarise,
 )
-from labkit.sweep.targets import target_intervals  # noqa: F401
+from labkit.runner.sweep.targets import target_intervals  # noqa: F401
 
 __all__ = [
     "SERIAL",

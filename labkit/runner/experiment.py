@@ -1,6 +1,6 @@
 """Experiment plumbing: run folders and the runner.
 
-Every experiment is a record of :mod:`labkit.registry` whose function
+Every experiment is a record of :mod:`labkit.runner.registry` whose function
 ``run(config: dict, out_dir: Path) -> dict`` writes its figures and artefacts under
 ``out_dir`` and returns a flat dict of named numbers and strings, which
 :func:`run_experiment` writes to ``out_dir/metrics.json``. ``config`` holds the TOML values
@@ -47,7 +47,6 @@ from pathlib import Path
 from typing import Any
 
 from labkit import config as _config
-from labkit import registry
 from labkit.atomic import (
     atomic_path,
     atomic_write_text,
@@ -55,7 +54,7 @@ from labkit.atomic import (
     is_temporary,
     set_journal,
 )
-from labkit.config import (  # noqa: F401  (re-exported: labkit.experiment's config API)
+from labkit.config import (  # noqa: F401  (re-exported: labkit.runner.experiment's config API)
     CONFIG_DIR,
     TOML_SPELLING,
     check_limits,
@@ -66,8 +65,9 @@ from labkit.config import (  # noqa: F401  (re-exported: labkit.experiment's con
 from labkit.datasets import REPO_ROOT
 from labkit.errors import ConfigError
 from labkit.results import check_targets, load_targets, metrics_rows, write_table
+from labkit.runner import registry
 
-#: every experiment by name (:mod:`labkit.registry`)
+#: every experiment by name (:mod:`labkit.runner.registry`)
 EXPERIMENTS = registry.EXPERIMENTS
 
 #: experiments that keep their raw frames in ``DIR/frames`` and can be resumed from them:
@@ -156,7 +156,7 @@ def write_metrics(out_dir: Path, metrics: dict[str, Any]) -> Path:
 
 
 def resolve(name: str):
-    """The function of experiment ``name`` (:func:`labkit.registry.get`)."""
+    """The function of experiment ``name`` (:func:`labkit.runner.registry.get`)."""
     return registry.get(name).load()
 
 
@@ -191,7 +191,7 @@ def code_hash() -> str:
     """SHA-256 of the labkit package's own source (every ``labkit/**/*.py``, by relative path
     and content; read once per process): two runs with equal hashes ran the same code, with
     or without git, committed or not. A sweep reuses a cell's earlier run only under it."""
-    root = Path(__file__).resolve().parent
+    root = Path(__file__).resolve().parents[1]  # the labkit package
     h = hashlib.sha256()
     for path in sorted(root.rglob("*.py")):
         h.update(path.relative_to(root).as_posix().encode() + b"\0")

@@ -11,20 +11,20 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-from labkit.experiment import (
+from labkit.parallel import (
+    restore_environ,
+    restore_library_threads,
+    set_library_threads,
+)
+from labkit.runner.experiment import (
     SCAN_EXPERIMENTS,
     atomic_write_text,
     code_hash,
     resolve,
     run_experiment,
 )
-from labkit.parallel import (
-    restore_environ,
-    restore_library_threads,
-    set_library_threads,
-)
-from labkit.sweep._common import ERROR_FILE, LOG_FILE, Cell, CellOutcome
-from labkit.sweep.plan import config_hash
+from labkit.runner.sweep._common import ERROR_FILE, LOG_FILE, Cell, CellOutcome
+from labkit.runner.sweep.plan import config_hash
 
 log = logging.getLogger(__name__)
 

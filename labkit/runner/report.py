@@ -150,7 +150,7 @@ def write_report(
     wall_s: float | None = None,
 ) -> Path:
     """Write ``reports/index.html`` for the notebooks of one run (``results``:
-    :class:`labkit.reproduce.NotebookResult`, in order) and their HTML pages
+    :class:`labkit.runner.reproduce.NotebookResult`, in order) and their HTML pages
     (``reports/html/``); returns the index's path. ``jobs``: notebooks that ran at once;
     ``wall_s``: the run's wall time (the notebooks' own times add up to more when several ran
     at once)."""

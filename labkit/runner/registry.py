@@ -2,10 +2,10 @@
 
 ``labkit run NAME``, ``labkit sweep NAME``, the notebooks' run folders and the seed studies
 find an experiment here and call its function as ``run(config, out_dir, **options)``
-(:func:`labkit.experiment.run_experiment`). Each name is spelt once, beside the experiment's
+(:func:`labkit.runner.experiment.run_experiment`). Each name is spelt once, beside the experiment's
 own code (``EXPERIMENT`` of its module, or of a scan's parameters class), and collected here;
 nothing else in labkit spells one (a test reads the source). A scan's record points at its
-:class:`labkit.scan_experiments.ScanKind` (parameters, rig, procedure, metrics).
+:class:`labkit.scans.experiments.ScanKind` (parameters, rig, procedure, metrics).
 """
 
 from __future__ import annotations
@@ -14,9 +14,10 @@ import dataclasses
 from collections.abc import Callable
 from typing import Any
 
-from labkit import calibration, scan_experiments
+from labkit import calibration
 from labkit.depth import evaluation, study_results
 from labkit.errors import ConfigError
+from labkit.scans import experiments as scan_experiments
 
 __all__ = [
     "Experiment", "EXPERIMENTS", "get", "scan_names", "CALIBRATION", "FIGURE_SCAN",
@@ -48,7 +49,7 @@ class Experiment:
         return f"{self.name.replace('-', '_')}.toml"
 
     def scan_kind(self):
-        """The :class:`labkit.scan_experiments.ScanKind` of a scan (None otherwise)."""
+        """The :class:`labkit.scans.experiments.ScanKind` of a scan (None otherwise)."""
         if not self.keeps_frames:
             return None
         return scan_experiments.scan_kind(self.name)

@@ -15,8 +15,8 @@ from labkit.parallel import (
     restore_environ,
 )
 from labkit.progress import progress as _progress
-from labkit.sweep._common import SERIAL, Cell, CellOutcome
-from labkit.sweep.cell import _write_error, run_cell
+from labkit.runner.sweep._common import SERIAL, Cell, CellOutcome
+from labkit.runner.sweep.cell import _write_error, run_cell
 
 # --------------------------------------------------------------------------------------------
 # Running the cells

@@ -7,16 +7,16 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from labkit.experiment import (
+from labkit.runner.experiment import (
     _utc_now,
     atomic_write_text,
     check_out_dir,
 )
-from labkit.sweep._common import CellOutcome, SweepResult
-from labkit.sweep.cell import _previous
-from labkit.sweep.plan import parse_seeds, plan_cells
-from labkit.sweep.running import _execute
-from labkit.sweep.tables import _manifest, cells_table, summarise
+from labkit.runner.sweep._common import CellOutcome, SweepResult
+from labkit.runner.sweep.cell import _previous
+from labkit.runner.sweep.plan import parse_seeds, plan_cells
+from labkit.runner.sweep.running import _execute
+from labkit.runner.sweep.tables import _manifest, cells_table, summarise
 
 # --------------------------------------------------------------------------------------------
 # The sweep
@@ -42,7 +42,7 @@ def run_sweep(
     Parameters
     ----------
     experiment
-        A name of :data:`labkit.experiment.EXPERIMENTS` (``labkit run``'s experiments).
+        A name of :data:`labkit.runner.experiment.EXPERIMENTS` (``labkit run``'s experiments).
     grid
         ``{config key: [values]}``; the cells are the product of the values (in key order)
         times the seeds. ``{}``: one point, the config itself.

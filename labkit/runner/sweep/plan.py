@@ -12,13 +12,13 @@ from pathlib import Path
 from typing import Any
 
 from labkit.errors import ConfigError
-from labkit.experiment import (
+from labkit.runner.experiment import (
     check_type,
     load_config,
     parse_value,
     resolve,
 )
-from labkit.sweep._common import _NOT_GRID, TABLE_COLUMNS, Cell
+from labkit.runner.sweep._common import _NOT_GRID, TABLE_COLUMNS, Cell
 
 # --------------------------------------------------------------------------------------------
 # Parsing and planning
@@ -83,7 +83,7 @@ def _split_values(text: str) -> list[str]:
 
 def parse_grid(items: Iterable[str]) -> dict[str, list]:
     """The grid of ``--grid key=v1,v2`` items: each value parsed as TOML
-    (:func:`labkit.experiment.parse_value`; lists keep their commas: ``crop=[1, 2],[3, 4]``).
+    (:func:`labkit.runner.experiment.parse_value`; lists keep their commas: ``crop=[1, 2],[3, 4]``).
 
     Raises
     ------

@@ -37,7 +37,7 @@ from labkit.errors import ConfigError
 __all__ = ["PAGE", "clean_report", "machine", "record_section", "report", "run_main"]
 
 #: the page the benchmarks write (``docs/benchmarks.md`` of the repository)
-PAGE = Path(__file__).resolve().parents[1] / "docs" / "benchmarks.md"
+PAGE = Path(__file__).resolve().parents[2] / "docs" / "benchmarks.md"
 
 _HEADER = """# Benchmarks
 

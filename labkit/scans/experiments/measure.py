@@ -7,7 +7,7 @@ from typing import Any
 import numpy as np
 
 from labkit import metrics, scans
-from labkit.meshing import mesh_points
+from labkit.recon.meshing import mesh_points
 from labkit.sim.sensor import DepthSensorConfig
 from labkit.sim.truth import (
     figure_truth,

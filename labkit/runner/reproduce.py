@@ -5,7 +5,7 @@ project's virtual environment by the set-up) with the parameters ``QUICK``, ``OU
 ``SEED`` injected into its ``parameters`` cell. Executed copies go to
 ``reports/notebooks/``, figures and tables to ``reports/figures/NN_name/`` (what an earlier
 run left there is removed first), and the run ends with ``reports/index.html``
-(:mod:`labkit.report`), which links them all. A notebook that stops on a
+(:mod:`labkit.runner.report`), which links them all. A notebook that stops on a
 :class:`~labkit.errors.DatasetNotFoundError` is reported as skipped with that message.
 
 Notebooks are independent (each writes only its own folder), so they run two at a time on a
@@ -37,7 +37,7 @@ from typing import Any
 
 from labkit.atomic import atomic_write_text
 from labkit.errors import ConfigError
-from labkit.experiment import REPO_ROOT
+from labkit.runner.experiment import REPO_ROOT
 
 NOTEBOOK_DIR = REPO_ROOT / "notebooks"
 REPORTS_DIR = REPO_ROOT / "reports"
@@ -135,7 +135,7 @@ def execute(
 ) -> NotebookResult:
     """Execute one notebook; failures are returned as results, skips recognised. ``seeds``:
     the ``SEEDS`` parameter of a notebook that has one (its studies over seeds,
-    :mod:`labkit.seed_studies`); None leaves the notebook's default."""
+    :mod:`labkit.runner.seed_studies`); None leaves the notebook's default."""
     import papermill as pm
 
     quiet_frontend_notices()
@@ -394,7 +394,7 @@ def _reproduce(
         reports / "summary.json",
         json.dumps([dataclasses.asdict(r) for r in results], indent=2) + "\n",
     )
-    from labkit.report import write_report
+    from labkit.runner.report import write_report
 
     report = write_report(results, reports, quick=quick, seed=seed, jobs=jobs, wall_s=wall)
     print(f"report: {report}", flush=True)

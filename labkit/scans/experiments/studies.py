@@ -11,15 +11,15 @@ import numpy as np
 from labkit import scans
 from labkit.errors import ConfigError
 from labkit.parallel import map_jobs
-from labkit.scan_experiments.measure import _figure_truth, figure_metrics
-from labkit.scan_experiments.records import (
+from labkit.scans.experiments.measure import _figure_truth, figure_metrics
+from labkit.scans.experiments.records import (
     ROOM_SCAN,
     ScanKind,
     figure_scan_sim,
     scan_kind,
     scan_sim,
 )
-from labkit.scan_experiments.setup import (
+from labkit.scans.experiments.setup import (
     _room_scene,
     _scene,
     _scene_name,

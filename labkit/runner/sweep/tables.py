@@ -8,8 +8,8 @@ from typing import Any
 
 from labkit.errors import ConfigError
 from labkit.results import _is_number
-from labkit.sweep._common import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CellOutcome
-from labkit.sweep.plan import _label
+from labkit.runner.sweep._common import BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED, CellOutcome
+from labkit.runner.sweep.plan import _label
 
 # --------------------------------------------------------------------------------------------
 # Tables

@@ -2,22 +2,22 @@
 figures, and the studies of what Study A only guessed.
 
 ``python -m labkit run figure-scan | room-scan | mobile-scan`` finds the scan's record in
-:mod:`labkit.registry` and calls its :meth:`ScanKind.run` with the values of
+:mod:`labkit.runner.registry` and calls its :meth:`ScanKind.run` with the values of
 ``experiments/<name>.toml``; the notebooks call the same building blocks stage by stage.
 
-The package: :mod:`~labkit.scan_experiments.setup` (rigs, scenes),
-:mod:`~labkit.scan_experiments.measure` (ground truth and metrics),
-:mod:`~labkit.scan_experiments.figures`, :mod:`~labkit.scan_experiments.records` (one
+The package: :mod:`~labkit.scans.experiments.setup` (rigs, scenes),
+:mod:`~labkit.scans.experiments.measure` (ground truth and metrics),
+:mod:`~labkit.scans.experiments.figures`, :mod:`~labkit.scans.experiments.records` (one
 :class:`ScanKind` per scan, the devices, the runs) and
-:mod:`~labkit.scan_experiments.studies` (the notebooks' studies).
+:mod:`~labkit.scans.experiments.studies` (the notebooks' studies).
 """
 
-from labkit.scan_experiments.figures import (  # noqa: F401
+from labkit.scans.experiments.figures import (  # noqa: F401
     plot_views,
     render_clouds,
     render_mesh,
 )
-from labkit.scan_experiments.measure import (  # noqa: F401
+from labkit.scans.experiments.measure import (  # noqa: F401
     MISSING_VOXEL_M,
     coverage_metrics,
     figure_metrics,
@@ -25,7 +25,7 @@ from labkit.scan_experiments.measure import (  # noqa: F401
     room_mesh_metrics,
     room_metrics,
 )
-from labkit.scan_experiments.records import (  # noqa: F401
+from labkit.scans.experiments.records import (  # noqa: F401
     FIGURE_SCAN,
     FRAMES_DIR,
     MOBILE_SCAN,
@@ -45,7 +45,7 @@ from labkit.scan_experiments.records import (  # noqa: F401
     scan_kwargs,
     scan_sim,
 )
-from labkit.scan_experiments.setup import (  # noqa: F401
+from labkit.scans.experiments.setup import (  # noqa: F401
     depth_config,
     figure_geometry,
     make_figure_rig,
@@ -56,7 +56,7 @@ from labkit.scan_experiments.setup import (  # noqa: F401
     room_geometry,
     scan_setup,
 )
-from labkit.scan_experiments.studies import (  # noqa: F401
+from labkit.scans.experiments.studies import (  # noqa: F401
     DRIFT_KEYS,
     DRIFT_VARIANTS,
     FIGURE_VARIANT_KEYS,

@@ -9,7 +9,7 @@ from labkit.camera import realsense_preset
 from labkit.devices.sim import SimRig
 from labkit.errors import ConfigError
 from labkit.rig import PanRig, RoverPanRig, TurntableRig
-from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
+from labkit.scans.params import FigureScanParams, MobileScanParams, RoomScanParams
 from labkit.sim import scenes
 from labkit.sim.sensor import DepthSensorConfig
 

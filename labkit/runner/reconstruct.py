@@ -3,7 +3,7 @@
 The folder gets ``trajectory.txt`` (TUM format, the final poses), ``trajectory_odometry.txt``
 (before loop closure), ``mesh.ply`` (TSDF), ``cloud.ply`` (the keyframes' ICP clouds at their
 final poses), ``trajectory.png``, ``run.json`` (config, versions, status, outputs with SHA-256; see
-:class:`labkit.experiment.RunFolder`) and ``metrics.json``: ``frames``, ``keyframes``,
+:class:`labkit.runner.experiment.RunFolder`) and ``metrics.json``: ``frames``, ``keyframes``,
 ``loop_edges``, ``time_per_frame_s``, ``mesh_vertices`` and, where the sequence has ground
 truth, ``ate_rmse_m``, ``ate_max_m``, ``rpe_trans_m``, ``rpe_rot_deg`` (TUM benchmark
 definitions, SE(3) Umeyama alignment, no scale) and the same for the odometry alone
@@ -28,11 +28,11 @@ import numpy as np
 from labkit import io
 from labkit.config import load_config
 from labkit.errors import ConfigError
-from labkit.experiment import RunFolder, write_metrics
 from labkit.metrics import trajectory_errors
 from labkit.plots import plot_trajectory
 from labkit.recon.params import COMMAND, SEQUENCE_KEYS, ReconstructionParams
 from labkit.recon.pipeline import Reconstruction, reconstruct
+from labkit.runner.experiment import RunFolder, write_metrics
 from labkit.sequences import open_sequence
 
 __all__ = ["SEQUENCE_KEYS", "load_settings", "peak_rss_mb", "write_outputs", "run"]
@@ -134,7 +134,7 @@ def run(
 ) -> dict[str, Any]:
     """Open ``source`` with :func:`labkit.sequences.open_sequence`, reconstruct it and write
     the run folder ``out_dir`` (owned by the run: ``run.json``, see
-    :class:`labkit.experiment.RunFolder`; a folder holding a previous run is refused unless
+    :class:`labkit.runner.experiment.RunFolder`; a folder holding a previous run is refused unless
     ``overwrite``); returns the metrics. ``live``: a :class:`labkit.recon.live.LiveView`
     while it fuses, rewriting ``live.png`` in the folder (and a widget in Jupyter)."""
     t0 = time.perf_counter()

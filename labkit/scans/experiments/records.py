@@ -14,14 +14,14 @@ from labkit import io, results, scans
 from labkit.atomic import atomic_write_text
 from labkit.devices import open_camera, open_rover, open_servo
 from labkit.errors import ConfigError
-from labkit.scan_experiments.figures import _write_outputs
-from labkit.scan_experiments.measure import (
+from labkit.scans.experiments.figures import _write_outputs
+from labkit.scans.experiments.measure import (
     _figure_truth,
     figure_metrics,
     mobile_metrics,
     room_metrics,
 )
-from labkit.scan_experiments.setup import (
+from labkit.scans.experiments.setup import (
     _scene_name,
     figure_geometry,
     make_figure_rig,
@@ -31,7 +31,7 @@ from labkit.scan_experiments.setup import (
     mobile_geometry,
     room_geometry,
 )
-from labkit.scan_params import FigureScanParams, MobileScanParams, RoomScanParams
+from labkit.scans.params import FigureScanParams, MobileScanParams, RoomScanParams
 
 # --------------------------------------------------------------------------------------------
 # The scan experiments: one record each
@@ -59,7 +59,7 @@ class ScanKind:
     ----------
     key : the procedure's short name ("figure", "room", "mobile"): ``scans.<key>_scan``, the
         output files' stem
-    params : the parameters dataclass (:mod:`labkit.scan_params`); its ``EXPERIMENT`` is the
+    params : the parameters dataclass (:mod:`labkit.scans.params`); its ``EXPERIMENT`` is the
         experiment's name (``labkit run NAME``, ``experiments/<name>.toml``)
     geometry : config -> the rig geometry the code assumes (simulated and real alike)
     make_sim : (config, scene=None) -> the simulated rig
@@ -223,7 +223,7 @@ def open_devices(
 
 def scan_kwargs(config: dict[str, Any], experiment: str | ScanKind) -> dict[str, Any]:
     """``{"params": ...}``: the keyword of ``scans.<experiment>_scan`` for a loaded config,
-    its parameters dataclass (:mod:`labkit.scan_params`), which refuses a config key that
+    its parameters dataclass (:mod:`labkit.scans.params`), which refuses a config key that
     nothing reads. Extra keywords after it override single parameters."""
     return {"params": scan_kind(experiment).params.from_config(config)}
 
