@@ -228,10 +228,47 @@ def test_notebook_kernels_get_transport_encryption_where_supported():
     provisions CurveZMQ keys (the labkit kernelspec declares curve support)."""
     from labkit.runner.reproduce import _kernel_manager_options
 
-    options = _kernel_manager_options()
-    if not options:
+    manager = _kernel_manager_options()["kernel_manager_class"]
+    if "transport_encryption" not in manager.class_trait_names():
         pytest.skip("this jupyter_client has no transport encryption")
-    assert options["kernel_manager_class"]().transport_encryption == "auto"
+    assert manager().transport_encryption == "auto"
+
+
+def test_a_finished_kernel_is_shut_down_without_an_interrupt():
+    """jupyter_client sends SIGINT before every shutdown request; a kernel busy with a message
+    then prints "KeyboardInterrupt caught in kernel." into a run that went well. labkit's
+    manager shuts a real kernel down with no SIGINT, and the kernel still stops."""
+    import asyncio
+    import signal
+
+    from labkit.runner.reproduce import _kernel_manager_options
+
+    async def run() -> tuple[list[int], bool]:
+        km = _kernel_manager_options()["kernel_manager_class"](kernel_name="python3")
+        sent: list[int] = []
+        send = km._async_signal_kernel
+
+        async def record(signum):
+            sent.append(signum)
+            await send(signum)
+
+        km._async_signal_kernel = record
+        await km.start_kernel()
+        kc = km.client()
+        kc.start_channels()
+        try:
+            await kc.wait_for_ready(timeout=120)
+            await km.interrupt_kernel()  # an interrupt asked for still reaches the kernel
+            kc.stop_channels()
+            await km.shutdown_kernel()
+        finally:
+            kc.stop_channels()
+            if await km.is_alive():
+                await km.shutdown_kernel(now=True)
+        return sent, await km.is_alive()
+
+    sent, alive = asyncio.run(run())
+    assert sent == [signal.SIGINT] and not alive
 
 
 def test_the_dash_comm_notice_is_dropped_and_other_papermill_records_pass():

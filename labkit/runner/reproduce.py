@@ -82,22 +82,35 @@ def quiet_frontend_notices() -> None:
 
 
 def _kernel_manager_options() -> dict[str, Any]:
-    """papermill's ``kernel_manager_class``: a kernel manager that gives the kernel CurveZMQ
-    keys where its kernelspec supports them (ipykernel 7.3 and later warn on every start
-    over plain TCP: "Kernel is running over TCP without encryption"); empty where this
-    jupyter_client has no transport encryption."""
-    from jupyter_client.manager import AsyncKernelManager
+    """papermill's ``kernel_manager_class``: :class:`_QuietShutdownKernelManager`, which
 
-    if "transport_encryption" not in AsyncKernelManager.class_trait_names():
-        return {}
+    - gives the kernel CurveZMQ keys where its kernelspec supports them (ipykernel 7.3 and
+      later warn on every start over plain TCP: "Kernel is running over TCP without
+      encryption"; nothing changes where this jupyter_client has no transport encryption);
+    - sends no interrupt before the shutdown request of a kernel that finished its notebook.
+      jupyter_client interrupts (SIGINT) every kernel it shuts down, to stop a busy one; a
+      kernel that is handling a message at that moment logs "KeyboardInterrupt caught in
+      kernel." to the terminal of a run that went well. A kernel that does not stop within
+      ``shutdown_wait_time`` is still terminated and then killed.
+    """
+    from jupyter_client.manager import AsyncKernelManager
     from traitlets import default
 
-    class EncryptedKernelManager(AsyncKernelManager):
-        @default("transport_encryption")
-        def _default_transport_encryption(self) -> str:
-            return "auto"
+    encryption = "transport_encryption" in AsyncKernelManager.class_trait_names()
 
-    return {"kernel_manager_class": EncryptedKernelManager}
+    class _QuietShutdownKernelManager(AsyncKernelManager):
+        async def _async_interrupt_kernel(self) -> None:
+            if self.shutting_down:
+                return
+            await super()._async_interrupt_kernel()
+
+        if encryption:
+
+            @default("transport_encryption")
+            def _default_transport_encryption(self) -> str:
+                return "auto"
+
+    return {"kernel_manager_class": _QuietShutdownKernelManager}
 
 
 def kernel_name() -> str:
