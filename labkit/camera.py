@@ -16,29 +16,7 @@ from typing import Any
 import numpy as np
 
 from labkit.errors import ConfigError
-from labkit.poses import (  # noqa: F401  (camera.<pose helper> is their old home)
-    _EXACT_DEVIATION,
-    _LAST_ROW_TOL,
-    POSE_TOLERANCE,
-    _check_pose,
-    _nearest_rotations,
-    _orthonormalize,
-    _pose_problems,
-    apply,
-    compose,
-    invert,
-    look_at,
-    make_pose,
-    nearest_rigid,
-    orthonormalize_pose,
-    orthonormalize_poses,
-    rot_x,
-    rot_y,
-    rot_z,
-    rotation,
-    rotation_deviation,
-    yaw_of,
-)
+from labkit.poses import _check_pose, apply
 
 __all__ = [
     "Intrinsics",
@@ -49,21 +27,7 @@ __all__ = [
     "backproject",
     "to_pointcloud",
     "project",
-    "make_pose",
-    "compose",
-    "invert",
-    "nearest_rigid",
-    "look_at",
-    "rotation",
-    "rot_x",
-    "rot_y",
-    "rot_z",
-    "yaw_of",
-    "apply",
     "left_handed_to_opencv",
-    "orthonormalize_pose",
-    "orthonormalize_poses",
-    "rotation_deviation",
 ]
 
 

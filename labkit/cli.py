@@ -40,8 +40,9 @@ import sys
 from pathlib import Path
 
 from labkit.atomic import atomic_path, atomic_write_text
+from labkit.config import parse_value
 from labkit.errors import ConfigError, LabkitError
-from labkit.runner.experiment import parse_value, run_experiment
+from labkit.runner.experiment import run_experiment
 from labkit.runner.reproduce import reproduce
 
 

@@ -61,7 +61,7 @@ def _check_pose(T: np.ndarray, name: str) -> None:
         raise ConfigError(
             f"{name}: the rotation block is not orthonormal: max |R R^T - I| = {dev:.3g} "
             f"(tolerance {POSE_TOLERANCE:g}). Fix: project it with "
-            "labkit.camera.orthonormalize_pose(T)"
+            "labkit.poses.orthonormalize_pose(T)"
         )
 
 

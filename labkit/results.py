@@ -49,7 +49,7 @@ __all__ = [
     "targets_markdown",
 ]
 
-#: the experiments' TOML files (as :data:`labkit.runner.experiment.CONFIG_DIR`)
+#: the experiments' TOML files (as :data:`labkit.config.CONFIG_DIR`)
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "experiments"
 
 #: the key columns of a long-form results table, then ``value``

@@ -14,7 +14,7 @@ OpenCV (x right, y down, z forward); poses are 4x4 camera-to-world ``T_world_cam
 degrees only at this boundary (``*_deg``), radians inside. Every camera these rigs produce has
 zero roll: its x axis is horizontal. A *yaw* is the heading of the optical axis projected on
 the floor, from +x towards +y (counter-clockwise seen from above), as
-:func:`labkit.camera.yaw_of` measures it; a *tilt* is the angle of the optical axis below the
+:func:`labkit.poses.yaw_of` measures it; a *tilt* is the angle of the optical axis below the
 horizontal (positive looks down).
 
 Every rig has the same two pose methods, angle first and base pose second:
@@ -33,8 +33,8 @@ import math
 
 import numpy as np
 
-from labkit.camera import compose, look_at, make_pose, rot_z  # look_at: re-exported
 from labkit.errors import ConfigError
+from labkit.poses import compose, look_at, make_pose, rot_z  # look_at: re-exported
 
 __all__ = [
     "REPORT_TURNTABLE_EULER_DEG",

@@ -114,6 +114,7 @@ def quick_scans(tmp_path_factory):
     ``sim``, ``config``, ``metrics``, ``out``."""
     from types import SimpleNamespace
 
+    from labkit.config import load_config
     from labkit.runner import experiment
     from labkit.scans import experiments as scan_experiments
 
@@ -121,7 +122,7 @@ def quick_scans(tmp_path_factory):
 
     def get(name: str):
         if name not in cache:
-            cfg = experiment.load_config(name, quick=True, seed=0)
+            cfg = load_config(name, quick=True, seed=0)
             out = tmp_path_factory.mktemp(name)
             result, sim, _ = scan_experiments.scan_sim(name, cfg)
             m = scan_experiments.finish_run(name, result, sim, cfg, out)

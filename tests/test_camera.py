@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from labkit import camera as C
+from labkit import poses as ps
 from labkit.errors import ConfigError
 
 
@@ -73,13 +74,13 @@ def test_pointcloud_colours_and_world_transform():
     depth = np.ones((3, 4), np.float32)
     rgb = np.zeros((3, 4, 3), np.uint8)
     rgb[..., 0] = 255
-    T = C.make_pose(C.rot_z(math.pi / 2), [1.0, 2.0, 3.0])
+    T = ps.make_pose(ps.rot_z(math.pi / 2), [1.0, 2.0, 3.0])
     frame = C.Frame(rgb, depth, intr, T)
     pcd = frame.to_pointcloud()
     assert len(pcd.points) == 12
     np.testing.assert_allclose(np.asarray(pcd.colors)[:, 0], 1.0)
     cam_pts, _ = frame.points(world=False)
-    np.testing.assert_allclose(np.asarray(pcd.points), C.apply(T, cam_pts))
+    np.testing.assert_allclose(np.asarray(pcd.points), ps.apply(T, cam_pts))
 
 
 def test_frame_validation():
@@ -93,19 +94,19 @@ def test_frame_validation():
 
 
 def test_pose_helpers():
-    T = C.make_pose(C.rotation([1, 1, 0], 0.7), [0.3, -0.2, 1.0])
-    np.testing.assert_allclose(C.compose(T, C.invert(T)), np.eye(4), atol=1e-12)
-    np.testing.assert_allclose(C.rot_z(math.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
+    T = ps.make_pose(ps.rotation([1, 1, 0], 0.7), [0.3, -0.2, 1.0])
+    np.testing.assert_allclose(ps.compose(T, ps.invert(T)), np.eye(4), atol=1e-12)
+    np.testing.assert_allclose(ps.rot_z(math.pi / 2) @ [1, 0, 0], [0, 1, 0], atol=1e-12)
     # yaw of a camera looking along +y in a z-up world
     R = np.column_stack([[1, 0, 0], [0, 0, -1], [0, 1, 0]])  # x right, y down(-z), z fwd(+y)
-    assert math.isclose(C.yaw_of(C.make_pose(R)), math.pi / 2, abs_tol=1e-12)
-    Ry = C.make_pose(C.rot_z(0.4) @ R)
-    assert math.isclose(C.yaw_of(Ry), math.pi / 2 + 0.4, abs_tol=1e-12)
+    assert math.isclose(ps.yaw_of(ps.make_pose(R)), math.pi / 2, abs_tol=1e-12)
+    Ry = ps.make_pose(ps.rot_z(0.4) @ R)
+    assert math.isclose(ps.yaw_of(Ry), math.pi / 2 + 0.4, abs_tol=1e-12)
 
 
 def test_left_handed_conversion_is_proper():
     K = np.array([[481.2, 0, 319.5], [0, -480.0, 239.5], [0, 0, 1]])
-    T = C.make_pose(C.rotation([0.2, 1, 0.1], 0.5), [0.1, 0.2, -2.0])
+    T = ps.make_pose(ps.rotation([0.2, 1, 0.1], 0.5), [0.1, 0.2, -2.0])
     intr, poses = C.left_handed_to_opencv(K, [T], 640, 480)
     assert intr.fy == 480.0
     assert np.linalg.det(poses[0][:3, :3]) == pytest.approx(1.0)
@@ -113,8 +114,8 @@ def test_left_handed_conversion_is_proper():
     z = 2.0
     p_lh = np.array([(100 - 319.5) / 481.2 * z, (50 - 239.5) / -480.0 * z, z])
     p_rh = np.array([(100 - 319.5) / 481.2 * z, (50 - 239.5) / 480.0 * z, z])
-    w_lh = C.apply(T, p_lh[None])[0]
-    w_rh = C.apply(poses[0], p_rh[None])[0]
+    w_lh = ps.apply(T, p_lh[None])[0]
+    w_rh = ps.apply(poses[0], p_rh[None])[0]
     np.testing.assert_allclose(w_rh, w_lh * [1, -1, 1], atol=1e-12)
 
 
@@ -123,7 +124,7 @@ def test_left_handed_conversion_is_proper():
 
 def _tilted(deviation: float) -> np.ndarray:
     """A rigid pose whose rotation block is scaled so that max |R R^T - I| ~ deviation."""
-    T = C.make_pose(C.rotation((1, 2, 3), 0.7), [0.1, -0.2, 1.5])
+    T = ps.make_pose(ps.rotation((1, 2, 3), 0.7), [0.1, -0.2, 1.5])
     T[:3, :3] *= math.sqrt(1.0 + deviation)
     return T
 
@@ -131,10 +132,10 @@ def _tilted(deviation: float) -> np.ndarray:
 def test_orthonormalize_pose_exact_pose_unchanged():
     import warnings
 
-    T = C.make_pose(C.rot_z(0.3), [1, 2, 3])
+    T = ps.make_pose(ps.rot_z(0.3), [1, 2, 3])
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        out = C.orthonormalize_pose(T)
+        out = ps.orthonormalize_pose(T)
     assert out.dtype == np.float64 and out is not T
     np.testing.assert_array_equal(out, T)
 
@@ -144,43 +145,43 @@ def test_orthonormalize_pose_projects_small_deviation_with_warning():
 
     T = _tilted(1e-4)
     with pytest.warns(LabkitWarning, match=r"cam\.txt.*1e-04|cam\.txt.*0\.0001") as rec:
-        out = C.orthonormalize_pose(T, name="cam.txt")
+        out = ps.orthonormalize_pose(T, name="cam.txt")
     assert len(rec) == 1
-    assert C.rotation_deviation(out) < 1e-12
+    assert ps.rotation_deviation(out) < 1e-12
     assert np.linalg.det(out[:3, :3]) == pytest.approx(1.0, abs=1e-12)
     np.testing.assert_array_equal(out[:3, 3], T[:3, 3])
     # the nearest rotation of s * R is R
-    np.testing.assert_allclose(out[:3, :3], C.rotation((1, 2, 3), 0.7), atol=1e-12)
+    np.testing.assert_allclose(out[:3, :3], ps.rotation((1, 2, 3), 0.7), atol=1e-12)
     C.Frame(None, np.ones((2, 2), np.float32), C.Intrinsics(2, 2, 1, 1, 0.5, 0.5), out)
 
 
 def test_orthonormalize_pose_refuses_large_deviation_and_reflections():
     with pytest.raises(ConfigError, match=r"cam\.txt.*0\.1"):
-        C.orthonormalize_pose(_tilted(0.1), name="cam.txt")
+        ps.orthonormalize_pose(_tilted(0.1), name="cam.txt")
     mirror = np.diag([1.0, -1.0, 1.0, 1.0])
     with pytest.raises(ConfigError, match="reflection"):
-        C.orthonormalize_pose(mirror)
-    bad_row = C.make_pose(t=[0, 0, 1])
+        ps.orthonormalize_pose(mirror)
+    bad_row = ps.make_pose(t=[0, 0, 1])
     bad_row[3, 0] = 0.5
     with pytest.raises(ConfigError, match="last row"):
-        C.orthonormalize_pose(bad_row)
+        ps.orthonormalize_pose(bad_row)
 
 
 def test_orthonormalize_poses_warns_once_for_the_whole_array():
     from labkit.errors import LabkitWarning
 
     Ts = np.stack([_tilted(0.0) if i % 3 else _tilted(2e-4) for i in range(30)])
-    Ts[1:3] = C.make_pose(C.rot_x(0.2))  # exact
+    Ts[1:3] = ps.make_pose(ps.rot_x(0.2))  # exact
     with pytest.warns(LabkitWarning) as rec:
-        out = C.orthonormalize_poses(Ts, name="traj.log")
+        out = ps.orthonormalize_poses(Ts, name="traj.log")
     assert len(rec) == 1
     msg = str(rec[0].message)
     assert "traj.log" in msg and "10 of 30" in msg and "0.0002" in msg
-    assert np.all(C.rotation_deviation(out) < 1e-12)
+    assert np.all(ps.rotation_deviation(out) < 1e-12)
     np.testing.assert_array_equal(out[1], Ts[1])
     Ts[7] = _tilted(0.05)
     with pytest.raises(ConfigError, match=r"traj\.log \(f7\).*0\.05"):
-        C.orthonormalize_poses(Ts, name="traj.log", labels=[f"f{i}" for i in range(30)])
+        ps.orthonormalize_poses(Ts, name="traj.log", labels=[f"f{i}" for i in range(30)])
 
 
 def test_frame_pose_check_states_deviation_and_fix():

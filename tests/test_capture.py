@@ -18,6 +18,7 @@ import pytest
 
 from labkit import camera as C
 from labkit import io
+from labkit import poses as ps
 from labkit.errors import CaptureWriteError, ConfigError, DataFormatError, LabkitWarning
 
 INTR = C.Intrinsics(8, 6, 5.0, 5.0, 3.5, 2.5)
@@ -29,7 +30,7 @@ def _frame(i: int, rgb: bool = True) -> C.Frame:
         rng.integers(0, 256, (6, 8, 3), dtype=np.uint8) if rgb else None,
         np.round(rng.uniform(0.5, 2, (6, 8)), 3).astype(np.float32),
         INTR,
-        C.make_pose(C.rot_z(0.1 * i), [i, 0, 0]),
+        ps.make_pose(ps.rot_z(0.1 * i), [i, 0, 0]),
         timestamp=i / 30,
         meta={"stop": i},
     )

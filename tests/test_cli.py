@@ -4,7 +4,7 @@ import os
 import nbformat
 import pytest
 
-from labkit import cli
+from labkit import cli, config
 from labkit.errors import ConfigError
 from labkit.runner import experiment, reproduce
 
@@ -51,25 +51,25 @@ def test_parameters_are_injected(tmp_path):
 
 def test_config_overrides_and_quick_section(tmp_path):
     (tmp_path / "demo.toml").write_text("stops = 6\nradius_m = 0.375\n[quick]\nstops = 3\n")
-    cfg = experiment.load_config("demo", {"radius_m": 0.4}, quick=True, config_dir=tmp_path)
+    cfg = config.load_config("demo", {"radius_m": 0.4}, quick=True, config_dir=tmp_path)
     assert cfg == {"stops": 3, "radius_m": 0.4, "quick": True, "seed": 0}
     with pytest.raises(ConfigError, match="no key 'radius'.*radius_m"):
-        experiment.load_config("demo", {"radius": 1}, config_dir=tmp_path)
-    assert experiment.parse_value("[10, 20]") == [10, 20]
-    assert experiment.parse_value("true") is True
-    assert experiment.parse_value("sim") == "sim"
+        config.load_config("demo", {"radius": 1}, config_dir=tmp_path)
+    assert config.parse_value("[10, 20]") == [10, 20]
+    assert config.parse_value("true") is True
+    assert config.parse_value("sim") == "sim"
 
 
 def test_a_config_seed_is_honoured(tmp_path):
     """A TOML ``seed`` (train-depth has one) and ``--set seed=`` reach the config; an explicit
     ``seed`` argument wins, and one that contradicts ``--set seed=`` is refused."""
     (tmp_path / "demo.toml").write_text("seed = 3\nsteps = 2\n")
-    assert experiment.load_config("demo", config_dir=tmp_path)["seed"] == 3
-    assert experiment.load_config("demo", {"seed": 5}, config_dir=tmp_path)["seed"] == 5
-    assert experiment.load_config("demo", seed=7, config_dir=tmp_path)["seed"] == 7
-    assert experiment.load_config("demo", {"seed": 7}, seed=7, config_dir=tmp_path)["seed"] == 7
+    assert config.load_config("demo", config_dir=tmp_path)["seed"] == 3
+    assert config.load_config("demo", {"seed": 5}, config_dir=tmp_path)["seed"] == 5
+    assert config.load_config("demo", seed=7, config_dir=tmp_path)["seed"] == 7
+    assert config.load_config("demo", {"seed": 7}, seed=7, config_dir=tmp_path)["seed"] == 7
     with pytest.raises(ConfigError, match="seed=7 and --set seed=5 disagree"):
-        experiment.load_config("demo", {"seed": 5}, seed=7, config_dir=tmp_path)
+        config.load_config("demo", {"seed": 5}, seed=7, config_dir=tmp_path)
 
 
 def test_metrics_json_is_flat_and_finite(tmp_path):

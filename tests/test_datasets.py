@@ -6,6 +6,7 @@ import pytest
 
 from labkit import camera as C
 from labkit import datasets, io, sequences
+from labkit import poses as ps
 from labkit.errors import DataFormatError, DatasetNotFoundError
 from labkit.recon import fusion
 from tests.conftest import require_dataset
@@ -35,7 +36,7 @@ def test_redwood_trajectory_convention_is_camera_to_world():
     frames = sequences.redwood_frames()
     assert len(frames) == 5
     right = fusion.pose_consistency(frames)[4]
-    wrong = [C.Frame(f.rgb, f.depth, f.intrinsics, C.invert(f.T_world_cam)) for f in frames]
+    wrong = [C.Frame(f.rgb, f.depth, f.intrinsics, ps.invert(f.T_world_cam)) for f in frames]
     inverted = fusion.pose_consistency(wrong)[4]
     assert right < 0.01, right  # about 6 mm
     assert inverted > 0.03, inverted
@@ -52,7 +53,7 @@ def test_icl_nuim_is_right_handed_and_upright():
         assert f.T_world_cam[1, 1] > 0.9
     # upright image: the top rows of frame 0 lie above its bottom rows in the world
     pts, _, pix = C.backproject(frames[0].depth, frames[0].intrinsics)
-    world = C.apply(frames[0].T_world_cam, pts)
+    world = ps.apply(frames[0].T_world_cam, pts)
     top, bottom = world[pix[:, 1] < 60, 1].mean(), world[pix[:, 1] > 420, 1].mean()
     assert top < bottom - 0.3
     # the poses agree: frames 3 and 4 overlap frame 0 to about 1.5 cm (median); and with
@@ -66,7 +67,7 @@ def test_icl_nuim_is_right_handed_and_upright():
         pts, _, _ = C.backproject(f.depth, f.intrinsics, stride=4)
         mirrored.append(
             o3d.geometry.PointCloud(
-                o3d.utility.Vector3dVector(C.apply(f.T_world_cam, pts * [1, -1, 1]))
+                o3d.utility.Vector3dVector(ps.apply(f.T_world_cam, pts * [1, -1, 1]))
             )
         )
     d = np.asarray(mirrored[1].compute_point_cloud_distance(mirrored[0]))

@@ -80,12 +80,12 @@ def test_a_set_value_of_the_wrong_type_is_refused_with_the_toml_spelling(
     demo, key, text, spelling
 ):
     with pytest.raises(ConfigError, match=f"--set {key}=") as info:
-        experiment.load_config("demo", {key: experiment.parse_value(text)})
+        config.load_config("demo", {key: config.parse_value(text)})
     assert spelling in str(info.value)
 
 
 def test_right_types_pass_and_an_int_is_fine_for_a_float(demo):
-    cfg = experiment.load_config("demo", {"step_deg": 30, "mesh": False, "crop": [0.1, 0.2]})
+    cfg = config.load_config("demo", {"step_deg": 30, "mesh": False, "crop": [0.1, 0.2]})
     assert cfg["step_deg"] == 30.0 and isinstance(cfg["step_deg"], float)
     assert cfg["mesh"] is False and cfg["crop"] == [0.1, 0.2]
 
@@ -101,22 +101,22 @@ def test_right_types_pass_and_an_int_is_fine_for_a_float(demo):
 )
 def test_out_of_range_values_are_refused_naming_key_value_and_range(demo, key, value, message):
     with pytest.raises(ConfigError, match=message):
-        experiment.load_config("demo", {key: value})
+        config.load_config("demo", {key: value})
 
 
 def test_a_bad_limits_table_is_named(tmp_path):
     (tmp_path / "bad.toml").write_text("stops = 6\n[limits]\nstops = 1\n")
     with pytest.raises(ConfigError, match=r"\[limits\] stops = 1: give \[min, max\]"):
-        experiment.load_config("bad", config_dir=tmp_path)
+        config.load_config("bad", config_dir=tmp_path)
     (tmp_path / "bad.toml").write_text("stops = 6\n[limits]\nstpos = [1, 2]\n")
     with pytest.raises(ConfigError, match="names 'stpos'"):
-        experiment.load_config("bad", config_dir=tmp_path)
+        config.load_config("bad", config_dir=tmp_path)
 
 
 @pytest.mark.parametrize("name", sorted(experiment.EXPERIMENTS) + ["train-depth"])
 def test_shipped_configs_are_in_their_own_limits(name):
     for quick in (False, True):
-        experiment.load_config(name, quick=quick)
+        config.load_config(name, quick=quick)
 
 
 def test_stops_zero_is_refused_before_any_work(tmp_path, capsys, monkeypatch):
@@ -386,6 +386,6 @@ def test_a_negative_seed_is_refused_with_the_spelling_to_use():
     """numpy's generators raise deep inside the first draw ("expected non-negative
     integer"); the config says which seed and what to give instead."""
     with pytest.raises(ConfigError, match=r"calibration: seed=-1: give a non-negative"):
-        experiment.load_config("calibration", seed=-1)
+        config.load_config("calibration", seed=-1)
     with pytest.raises(ConfigError, match=r"room-scan: seed=-2: give a non-negative"):
-        experiment.load_config("room-scan", quick=True, seed=-2)
+        config.load_config("room-scan", quick=True, seed=-2)

@@ -26,8 +26,9 @@ import numpy as np
 import pytest
 
 from labkit import io
-from labkit.camera import POSE_TOLERANCE, Frame, Intrinsics
+from labkit.camera import Frame, Intrinsics
 from labkit.errors import LabkitError
+from labkit.poses import POSE_TOLERANCE
 
 FUZZ_EXAMPLES = 40
 

@@ -6,6 +6,7 @@ import pytest
 
 from labkit import camera as C
 from labkit import io
+from labkit import poses as ps
 from labkit.errors import ConfigError, DataFormatError
 
 
@@ -93,7 +94,7 @@ def _random_poses(rng, n):
     out = []
     for _ in range(n):
         axis = rng.normal(size=3)
-        out.append(C.make_pose(C.rotation(axis, rng.uniform(-3, 3)), rng.normal(size=3)))
+        out.append(ps.make_pose(ps.rotation(axis, rng.uniform(-3, 3)), rng.normal(size=3)))
     return np.array(out)
 
 
@@ -127,7 +128,7 @@ def test_capture_session_keeps_frames_written_before_a_fault(tmp_path, rng):
             rng.integers(0, 256, (6, 8, 3), dtype=np.uint8),
             np.round(rng.uniform(0.5, 2, (6, 8)), 3).astype(np.float32),
             intr,
-            C.make_pose(C.rot_z(0.1 * i), [i, 0, 0]),
+            ps.make_pose(ps.rot_z(0.1 * i), [i, 0, 0]),
             timestamp=i / 30,
             meta={"angle_deg": 30 * i},
         )

@@ -158,7 +158,7 @@ def _render_box_room(T_world_cam, intr, block=None):
 
 
 def _pan(intr, centre, views=12, block=None):
-    from labkit.camera import look_at
+    from labkit.poses import look_at
 
     depths, poses = [], []
     for k in range(views):

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 from labkit import parallel
+from labkit.config import load_config
 from labkit.errors import ConfigError
-from labkit.runner.experiment import load_config
 from labkit.scans import experiments as scan_experiments
 
 

@@ -12,9 +12,10 @@ o3d = pytest.importorskip("open3d")
 
 from labkit import recon as R  # noqa: E402
 from labkit import sim  # noqa: E402
-from labkit.camera import Intrinsics, invert, make_pose, rot_z  # noqa: E402
+from labkit.camera import Intrinsics  # noqa: E402
 from labkit.errors import ConfigError  # noqa: E402
 from labkit.metrics import align_umeyama, trajectory_errors  # noqa: E402
+from labkit.poses import invert, make_pose, rot_z  # noqa: E402
 
 # ------------------------------------------------------------------------------------------
 # trajectory metrics

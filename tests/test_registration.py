@@ -2,7 +2,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from labkit import camera as C
+from labkit import poses as ps
 from labkit.metrics import mesh_distances
 from labkit.recon import meshing, registration
 
@@ -20,7 +20,7 @@ def _room_corner(rng, n=30_000):
 
 def test_gated_icp_recovers_a_small_offset(rng):
     target = _room_corner(rng)
-    true = C.make_pose(C.rot_z(np.radians(1.0)), [0.02, -0.015, 0.01])
+    true = ps.make_pose(ps.rot_z(np.radians(1.0)), [0.02, -0.015, 0.01])
     source = o3d.geometry.PointCloud(target).transform(np.linalg.inv(true))
     res = registration.refine(
         source, target, np.eye(4), threshold_m=0.1, max_iterations=50, max_correction_m=0.05
@@ -33,7 +33,7 @@ def test_gated_icp_recovers_a_small_offset(rng):
 
 def test_refinement_larger_than_the_uncertainty_is_rejected(rng):
     target = _room_corner(rng)
-    true = C.make_pose(None, [0.04, 0.0, 0.0])
+    true = ps.make_pose(None, [0.04, 0.0, 0.0])
     source = o3d.geometry.PointCloud(target).transform(np.linalg.inv(true))
     res = registration.refine(source, target, np.eye(4), threshold_m=0.1, max_correction_m=0.02)
     assert not res.accepted
@@ -51,12 +51,12 @@ def test_low_fitness_is_rejected(rng):
 def test_pose_graph_spreads_a_loop_closure_error():
     # three nodes on a line; odometry says 1 m steps, a loop edge says node 2 is at 1.9 m
     info = np.eye(6) * 100
-    odo = [C.make_pose(None, [i * 1.0, 0, 0]) for i in range(3)]
-    step = C.make_pose(None, [1.0, 0, 0])
+    odo = [ps.make_pose(None, [i * 1.0, 0, 0]) for i in range(3)]
+    step = ps.make_pose(None, [1.0, 0, 0])
     edges = [
         (0, 1, step, info, False),
         (1, 2, step, info, False),
-        (0, 2, C.make_pose(None, [1.9, 0, 0]), info * 10, True),
+        (0, 2, ps.make_pose(None, [1.9, 0, 0]), info * 10, True),
     ]
     out = registration.pose_graph(odo, edges)
     np.testing.assert_allclose(out[0], np.eye(4), atol=1e-9)
@@ -84,7 +84,7 @@ def test_multiscale_icp_refines_beyond_the_coarse_level(rng):
     clean = _room_corner(rng, 60_000)
     noisy = np.asarray(clean.points) + rng.normal(0, 0.005, (len(clean.points), 3))
     target = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(noisy))
-    true = C.make_pose(C.rot_z(np.radians(1.5)), [0.03, -0.02, 0.01])
+    true = ps.make_pose(ps.rot_z(np.radians(1.5)), [0.03, -0.02, 0.01])
     src_pts = np.asarray(clean.points) + rng.normal(0, 0.005, (len(clean.points), 3))
     source = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(src_pts)).transform(
         np.linalg.inv(true)

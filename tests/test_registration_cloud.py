@@ -14,8 +14,9 @@ import pytest
 
 o3d = pytest.importorskip("open3d")
 
-from labkit.camera import Frame, Intrinsics, make_pose, rot_x, rot_z  # noqa: E402
+from labkit.camera import Frame, Intrinsics  # noqa: E402
 from labkit.errors import ConfigError  # noqa: E402
+from labkit.poses import make_pose, rot_x, rot_z  # noqa: E402
 from labkit.recon import fusion  # noqa: E402
 
 W, H = 320, 240

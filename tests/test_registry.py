@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from labkit.config import CONFIG_DIR
 from labkit.errors import ConfigError
 from labkit.runner import registry
-from labkit.runner.experiment import CONFIG_DIR, SCAN_EXPERIMENTS
+from labkit.runner.experiment import SCAN_EXPERIMENTS
 from labkit.scans import experiments as scan_experiments
 
 LABKIT = Path(registry.__file__).parents[1]  # the labkit package

@@ -12,6 +12,7 @@ import numpy as np
 import pytest
 
 from labkit import cli, io, scans
+from labkit.config import load_config
 from labkit.devices.sim import SimCamera
 from labkit.errors import ConfigError
 from labkit.runner import experiment
@@ -108,7 +109,7 @@ def test_a_killed_room_scan_resumes_to_the_metrics_of_an_uninterrupted_run(
 @pytest.mark.parametrize("k", [0, 2, 5])
 def test_replayed_frames_leave_the_twin_where_the_captures_would_have(k, monkeypatch):
     cfg = {
-        **experiment.load_config("room-scan", quick=True),
+        **load_config("room-scan", quick=True),
         "width": 64,
         "height": 48,
         "mesh": False,
@@ -128,7 +129,7 @@ def test_replayed_frames_leave_the_twin_where_the_captures_would_have(k, monkeyp
 
 
 def test_replay_reads_back_the_saved_pngs_exactly(tmp_path):
-    cfg = {**experiment.load_config("mobile-scan", quick=True), "width": 64, "height": 48}
+    cfg = {**load_config("mobile-scan", quick=True), "width": 64, "height": 48}
     cfg |= {"stops": 2, "pan_stops": 2, "mesh": False}
     with scan_experiments.scan_frames(
         tmp_path, "mobile-scan", cfg, save_frames=True, resume=False
@@ -153,7 +154,7 @@ def test_replay_reads_back_the_saved_pngs_exactly(tmp_path):
 
 
 def test_a_capture_of_another_scan_is_refused(tmp_path):
-    cfg = {**experiment.load_config("room-scan", quick=True), "width": 64, "height": 48}
+    cfg = {**load_config("room-scan", quick=True), "width": 64, "height": 48}
     cfg["mesh"] = False
     with scan_experiments.scan_frames(
         tmp_path, "room-scan", cfg, save_frames=True, resume=False
@@ -173,7 +174,7 @@ def test_a_capture_of_another_scan_is_refused(tmp_path):
 
 def _failed_run(out: Path, name: str = "room-scan", **overrides) -> None:
     """A run folder left by a failed run (no work done)."""
-    config = experiment.load_config(name, overrides, quick=True)
+    config = load_config(name, overrides, quick=True)
     folder = experiment.RunFolder(out, name, config, overrides, 0).prepare()
     folder.finish(CableCut("gone"))
 
@@ -207,7 +208,7 @@ def test_resume_refusals(tmp_path):
 
 def test_a_finished_run_is_not_resumed(tmp_path):
     out = tmp_path / "ok"
-    config = experiment.load_config("room-scan", quick=True)
+    config = load_config("room-scan", quick=True)
     experiment.RunFolder(out, "room-scan", config, {}, 0).prepare().finish()
     with pytest.raises(ConfigError, match="finished .status ok"):
         experiment.run_experiment("room-scan", out, quick=True, resume=True)

@@ -3,8 +3,8 @@ import math
 import numpy as np
 import pytest
 
-from labkit.camera import apply, invert, yaw_of
 from labkit.errors import ConfigError
+from labkit.poses import apply, invert, yaw_of
 from labkit.rig import (
     PanRig,
     RoverPanRig,
@@ -187,9 +187,9 @@ def test_the_old_rover_rig_argument_order_fails_clearly():
 
 
 def test_rig_look_at_is_the_one_look_at():
-    import labkit.camera
+    import labkit.poses
     import labkit.sim
 
-    assert look_at is labkit.camera.look_at is labkit.sim.look_at
+    assert look_at is labkit.poses.look_at is labkit.sim.look_at
     T = look_at([0.0, 0.0, 1.0], [2.0, 1.0, 0.5])
     assert T[2, 0] == pytest.approx(0.0, abs=1e-15)  # zero roll: the x axis is horizontal

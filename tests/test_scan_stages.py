@@ -24,10 +24,11 @@ import open3d as o3d
 import pytest
 
 from labkit import scans
-from labkit.camera import Frame, Intrinsics, invert, make_pose, rot_x, rot_y, rot_z
+from labkit.camera import Frame, Intrinsics
+from labkit.config import CONFIG_DIR, load_config
 from labkit.errors import ConfigError
+from labkit.poses import invert, make_pose, rot_x, rot_y, rot_z
 from labkit.recon import registration
-from labkit.runner.experiment import CONFIG_DIR, load_config
 from labkit.scans.params import FigureScanParams, MobileScanParams, RoomScanParams
 
 # --------------------------------------------------------------------------------------------

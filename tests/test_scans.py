@@ -8,7 +8,8 @@ import pandas as pd
 import pytest
 
 from labkit import io, results, scans
-from labkit.runner.experiment import load_config, run_experiment
+from labkit.config import load_config
+from labkit.runner.experiment import run_experiment
 from labkit.scans import experiments as scan_experiments
 from labkit.sim.actuators import SimServoModel
 

@@ -9,9 +9,9 @@ import math
 import numpy as np
 import pytest
 
+from labkit.config import load_config
 from labkit.errors import ConfigError
 from labkit.runner import seed_studies as ss
-from labkit.runner.experiment import load_config
 from labkit.scans import experiments as se
 
 

@@ -9,6 +9,7 @@ import pytest
 
 from labkit import camera as C
 from labkit import datasets, io
+from labkit import poses as ps
 from labkit import sequences as S
 from labkit.errors import ConfigError, DataFormatError, DatasetNotFoundError, LabkitWarning
 from tests.conftest import require_dataset
@@ -18,7 +19,7 @@ INTR = C.Intrinsics(80, 60, 70.0, 71.0, 39.25, 29.75)
 
 def _poses(n: int) -> list[np.ndarray]:
     return [
-        C.make_pose(C.rotation((1.0, 2.0, 0.5 + i), 0.1 + 0.3 * i), [0.2 * i, -0.1 * i, 0.05])
+        ps.make_pose(ps.rotation((1.0, 2.0, 0.5 + i), 0.1 + 0.3 * i), [0.2 * i, -0.1 * i, 0.05])
         for i in range(n)
     ]
 
@@ -185,10 +186,10 @@ def _tum_folder(tmp_path):
     )
     axis = np.array([1.0, -2.0, 0.5])
     gt = [
-        (9.95, C.make_pose(C.rotation(axis, 0.2), [0, 0, 0])),
-        (10.05, C.make_pose(C.rotation(axis, 0.6), [1, 2, 3])),
-        (10.45, C.make_pose(C.rot_x(0.0), [0, 0, 1])),
-        (10.55, C.make_pose(C.rot_x(1.0), [0, 0, 2])),
+        (9.95, ps.make_pose(ps.rotation(axis, 0.2), [0, 0, 0])),
+        (10.05, ps.make_pose(ps.rotation(axis, 0.6), [1, 2, 3])),
+        (10.45, ps.make_pose(ps.rot_x(0.0), [0, 0, 1])),
+        (10.55, ps.make_pose(ps.rot_x(1.0), [0, 0, 2])),
     ]
     io.write_tum_trajectory(folder / "groundtruth.txt", [t for t, _ in gt], [T for _, T in gt])
     return folder, axis
@@ -205,9 +206,9 @@ def test_tum_association_and_slerp_ground_truth(tmp_path):
     assert f0.meta["color_file"].endswith("rgb/d1.png")  # 9.995, not 10.012
     assert f1.meta["color_file"].endswith("rgb/d2.png")
     # the midpoints, by hand: half the rotation angle about the same axis, half the path
-    np.testing.assert_allclose(f0.T_world_cam[:3, :3], C.rotation(axis, 0.4), atol=1e-12)
+    np.testing.assert_allclose(f0.T_world_cam[:3, :3], ps.rotation(axis, 0.4), atol=1e-12)
     np.testing.assert_allclose(f0.T_world_cam[:3, 3], [0.5, 1.0, 1.5], atol=1e-12)
-    np.testing.assert_allclose(f1.T_world_cam, C.make_pose(C.rot_x(0.5), [0, 0, 1.5]), atol=1e-12)
+    np.testing.assert_allclose(f1.T_world_cam, ps.make_pose(ps.rot_x(0.5), [0, 0, 1.5]), atol=1e-12)
     # 12.0 lies outside the ground truth's span: no pose, NaN in ground_truth, identity frame
     np.testing.assert_array_equal(seq.gt_valid, [True, True, False])
     assert np.isnan(seq.ground_truth[2]).all() and np.isfinite(seq.ground_truth[:2]).all()
@@ -359,7 +360,7 @@ def test_frames_sentinel_and_7scenes_colour(tmp_path):
 
 def test_capture_ground_truth_rule(tmp_path):
     frames = _frames(3)
-    believed = [C.compose(C.make_pose(t=[0.01, 0, 0]), f.T_world_cam) for f in frames]
+    believed = [ps.compose(ps.make_pose(t=[0.01, 0, 0]), f.T_world_cam) for f in frames]
     with io.CaptureWriter(tmp_path / "plain") as w:
         for f, T in zip(frames, believed, strict=True):
             w.add(C.Frame(f.rgb, f.depth, f.intrinsics, T, f.timestamp))

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 
 from labkit import results
+from labkit.config import load_config
 from labkit.errors import ConfigError
-from labkit.runner.experiment import EXPERIMENTS, load_config
+from labkit.runner.experiment import EXPERIMENTS
 
 STATUSES = {"met", "missed", "absent"}
 

@@ -16,8 +16,8 @@ import os
 import time
 
 from labkit import parallel
+from labkit.config import load_config
 from labkit.runner import benchlog
-from labkit.runner.experiment import load_config
 from labkit.scans import experiments as scan_experiments
 
 NAME, TITLE = "bench_parallel_studies", "A seed study serial and on a worker pool"

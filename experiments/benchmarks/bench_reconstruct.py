@@ -48,7 +48,7 @@ def _default_sequence() -> Path:
 def open3d_pipeline(frames, voxel_m, depth_max_m):
     import open3d as o3d
 
-    from labkit.camera import invert
+    from labkit.poses import invert
 
     o3c = o3d.core
     odo = o3d.pipelines.odometry

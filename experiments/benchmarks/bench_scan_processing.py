@@ -80,7 +80,7 @@ STUDY_ICP = (0.1, 50, 0.05)
 
 def mission_config(args: argparse.Namespace) -> dict[str, Any]:
     """The mobile scan's config with the command line's overrides."""
-    from labkit.runner.experiment import load_config
+    from labkit.config import load_config
 
     over: dict[str, Any] = {}
     if args.stops is not None:

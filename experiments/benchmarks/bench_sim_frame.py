@@ -13,7 +13,7 @@ import time
 
 import numpy as np
 
-from labkit.camera import rot_z
+from labkit.poses import rot_z
 from labkit.runner import benchlog
 from labkit.sim import DepthSensorConfig, look_at, render_frame, room
 

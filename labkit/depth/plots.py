@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
-from labkit.camera import rot_x, rot_y
 from labkit.plots import render_point_cloud, save
+from labkit.poses import rot_x, rot_y
 
 __all__ = [
     "panels",

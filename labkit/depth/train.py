@@ -534,7 +534,7 @@ def train_member(
 ) -> dict[str, Any]:
     """Train one built-in member, write its weights and model card; return the card.
 
-    ``config`` is a train-depth config (:func:`labkit.runner.experiment.load_config`); the keys it
+    ``config`` is a train-depth config (:func:`labkit.config.load_config`); the keys it
     lacks take the values of ``experiments/train_depth.toml`` (:func:`with_defaults`).
     ``train_data`` / ``heldout_data`` default to :func:`training_frames` of the config.
     """

@@ -8,12 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from labkit.atomic import atomic_write_text
-from labkit.camera import orthonormalize_poses
 from labkit.errors import (
     ConfigError,
     DataFormatError,
 )
 from labkit.io._common import PathLike, _need_file, _read_text
+from labkit.poses import orthonormalize_poses
 
 # --------------------------------------------------------------------------------------------
 # Trajectories
@@ -121,7 +121,7 @@ def read_redwood_log(path: PathLike) -> tuple[list[tuple[int, ...]], np.ndarray]
     """Read a Redwood ``.log`` trajectory: per pose a metadata line and 4 matrix rows.
 
     Rotation blocks that are orthonormal only to a few digits are projected onto the nearest
-    rotation with a :class:`LabkitWarning` (:func:`labkit.camera.orthonormalize_poses`).
+    rotation with a :class:`LabkitWarning` (:func:`labkit.poses.orthonormalize_poses`).
 
     Returns
     -------

@@ -29,7 +29,8 @@ import math
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, invert, nearest_rigid
+from labkit.camera import Frame, Intrinsics
+from labkit.poses import invert, nearest_rigid
 from labkit.recon.registration import correction_size
 
 __all__ = [

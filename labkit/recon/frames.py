@@ -9,8 +9,9 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, backproject, invert
+from labkit.camera import Frame, Intrinsics, backproject
 from labkit.errors import ConfigError
+from labkit.poses import invert
 
 log = logging.getLogger(__name__)
 

@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, invert, pixel_rays
+from labkit.camera import Frame, Intrinsics, pixel_rays
 from labkit.errors import ConfigError
+from labkit.poses import invert
 
 __all__ = [
     "fuse_point_clouds",

@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from labkit.atomic import atomic_write_bytes
-from labkit.camera import invert
+from labkit.poses import invert
 
 __all__ = ["LiveView", "in_notebook", "project_points", "shade"]
 

@@ -9,8 +9,9 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from labkit.camera import Intrinsics, invert
+from labkit.camera import Intrinsics
 from labkit.determinism import single_threaded
+from labkit.poses import invert
 from labkit.recon.frames import depth_consistency
 from labkit.recon.odometry import Keyframe, OdometryResult
 from labkit.recon.params import ReconstructionParams

@@ -12,8 +12,9 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, invert, nearest_rigid
+from labkit.camera import Frame, Intrinsics
 from labkit.errors import ConfigError
+from labkit.poses import invert, nearest_rigid
 from labkit.progress import progress
 from labkit.recon.frames import (
     PreparedFrame,

@@ -13,9 +13,9 @@ import math
 
 import numpy as np
 
-from labkit.camera import rotation
 from labkit.determinism import single_threaded
 from labkit.errors import ConfigError
+from labkit.poses import rotation
 
 __all__ = [
     "IcpResult",

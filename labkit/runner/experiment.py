@@ -4,8 +4,8 @@ Every experiment is a record of :mod:`labkit.runner.registry` whose function
 ``run(config: dict, out_dir: Path) -> dict`` writes its figures and artefacts under
 ``out_dir`` and returns a flat dict of named numbers and strings, which
 :func:`run_experiment` writes to ``out_dir/metrics.json``. ``config`` holds the TOML values
-with ``--set`` overrides applied (:func:`labkit.config.load_config`, re-exported here with
-:func:`check_type` and :func:`check_limits`), plus ``quick`` (bool) and ``seed`` (int).
+with ``--set`` overrides applied (:func:`labkit.config.load_config`), plus ``quick`` (bool)
+and ``seed`` (int).
 
 Run folders
 -----------
@@ -54,14 +54,7 @@ from labkit.atomic import (
     is_temporary,
     set_journal,
 )
-from labkit.config import (  # noqa: F401  (re-exported: labkit.runner.experiment's config API)
-    CONFIG_DIR,
-    TOML_SPELLING,
-    check_limits,
-    check_type,
-    load_config,
-    parse_value,
-)
+from labkit.config import load_config
 from labkit.datasets import REPO_ROOT
 from labkit.errors import ConfigError
 from labkit.results import check_targets, load_targets, metrics_rows, write_table

@@ -40,11 +40,11 @@ from pathlib import Path
 from typing import Any
 
 from labkit.atomic import atomic_path
+from labkit.config import load_config
 from labkit.errors import ConfigError, LabkitError
 from labkit.parallel import resolve_workers
 from labkit.results import check_targets_interval, load_targets
 from labkit.runner import sweep
-from labkit.runner.experiment import load_config
 from labkit.runner.registry import DEPTH_STUDY
 from labkit.scans.experiments import (
     DRIFT_KEYS,

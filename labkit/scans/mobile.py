@@ -11,8 +11,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit.camera import Frame, invert
+from labkit.camera import Frame
 from labkit.errors import ConfigError
+from labkit.poses import invert
 from labkit.progress import progress
 from labkit.recon import fusion, registration
 from labkit.scans.capture import _check_replayed, _replay_queue

@@ -8,7 +8,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from labkit.camera import Frame, invert
+from labkit.camera import Frame
+from labkit.poses import invert
 from labkit.recon import registration
 from labkit.scans.capture import capture_pan
 from labkit.scans.refine import refine_views

@@ -3,7 +3,7 @@ experiment's TOML, which is the one source of their defaults.
 
 ``experiments/figure_scan.toml`` (``room_scan.toml``, ``mobile_scan.toml``) holds every value;
 :meth:`ScanParams.defaults` reads it, :meth:`ScanParams.from_config` takes a loaded config
-(:func:`labkit.runner.experiment.load_config`) and refuses a key that nothing reads (a mistyped key
+(:func:`labkit.config.load_config`) and refuses a key that nothing reads (a mistyped key
 must not fall back to a default silently), and :meth:`ScanParams.replace` changes named
 values with the type checks of ``--set``. The dataclasses carry no default values of their
 own, so no value can disagree with the TOML.

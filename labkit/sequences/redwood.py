@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 
 from labkit import io
-from labkit.camera import Intrinsics, orthonormalize_poses
+from labkit.camera import Intrinsics
 from labkit.errors import DataFormatError, LabkitWarning
+from labkit.poses import orthonormalize_poses
 from labkit.sequences._base import (
     DEFAULT_DEPTH_SCALES,
     NOMINAL_FPS,

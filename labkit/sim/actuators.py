@@ -20,8 +20,8 @@ from typing import Literal
 
 import numpy as np
 
-from labkit.camera import make_pose, rot_z
 from labkit.errors import ConfigError
+from labkit.poses import make_pose, rot_z
 
 __all__ = ["SimServoModel", "SimRoverModel", "make_rng"]
 

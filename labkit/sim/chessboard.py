@@ -13,8 +13,9 @@ import math
 
 import numpy as np
 
-from labkit.camera import Intrinsics, invert, make_pose, project, rotation
+from labkit.camera import Intrinsics, project
 from labkit.errors import ConfigError
+from labkit.poses import invert, make_pose, rotation
 from labkit.progress import progress
 from labkit.sim.actuators import make_rng
 from labkit.sim.scene import Light, Material, Scene, plane_quad

@@ -41,8 +41,9 @@ from typing import Any
 
 import numpy as np
 
-from labkit.camera import Frame, Intrinsics, make_pose, pixel_rays, realsense_preset
+from labkit.camera import Frame, Intrinsics, pixel_rays, realsense_preset
 from labkit.errors import ConfigError
+from labkit.poses import make_pose
 from labkit.sim.actuators import make_rng
 from labkit.sim.scene import SURFACE_CLASSES, Scene
 from labkit.sim.shading import (  # noqa: F401
@@ -478,7 +479,7 @@ def _world_rays(intrinsics: Intrinsics, T_world_cam: np.ndarray) -> tuple[np.nda
     if not np.allclose(R64 @ R64.T, np.eye(3), atol=1e-5) or np.linalg.det(R64) < 0:
         raise ConfigError(
             "T_world_cam: the rotation block is not a proper rotation; build poses with "
-            "labkit.camera.make_pose or labkit.sim.look_at"
+            "labkit.poses.make_pose or labkit.sim.look_at"
         )
     d_cam = camera_rays(intrinsics)
     R = T[:3, :3].astype(np.float32)

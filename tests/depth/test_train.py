@@ -306,7 +306,7 @@ def test_the_toml_is_the_one_source_of_defaults(tmp_path):
     import inspect
 
     import labkit.depth.train as tr
-    from labkit.runner.experiment import load_config
+    from labkit.config import load_config
 
     defaults = tr.default_config()
     assert defaults == load_config("train-depth")

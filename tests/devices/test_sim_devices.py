@@ -5,9 +5,10 @@ import numpy as np
 import pytest
 
 import labkit.devices as devices
-from labkit.camera import Frame, Intrinsics, apply, invert, yaw_of
+from labkit.camera import Frame, Intrinsics
 from labkit.devices.sim import GroundTruth, SimCamera, SimPanServo, SimRig, SimRover
 from labkit.errors import ConfigError, DeviceError
+from labkit.poses import apply, invert, yaw_of
 from labkit.rig import PanRig, RoverPanRig, TurntableRig
 from labkit.sim.actuators import SimRoverModel, SimServoModel
 

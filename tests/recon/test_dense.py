@@ -120,7 +120,7 @@ def test_dense_settings_are_checked():
 
 
 def test_nearest_rigid_projects_a_sheared_rotation_and_keeps_the_translation():
-    from labkit.camera import nearest_rigid, rotation
+    from labkit.poses import nearest_rigid, rotation
 
     T = np.eye(4)
     T[:3, :3] = rotation([0.3, -1.0, 0.2], 0.7) @ (np.eye(3) + 1e-3 * np.arange(9).reshape(3, 3))

@@ -10,8 +10,8 @@ import pytest
 o3d = pytest.importorskip("open3d")
 
 from labkit import recon as R  # noqa: E402
-from labkit.camera import make_pose, rot_z  # noqa: E402
 from labkit.metrics import trajectory_errors  # noqa: E402
+from labkit.poses import make_pose, rot_z  # noqa: E402
 from labkit.recon.loopcheck import check_loop_closure, overlapping_pairs  # noqa: E402
 
 

@@ -220,7 +220,7 @@ def test_scenes_pickle_and_copy():
 
 
 def test_office_room_adds_furniture_off_the_rovers_line_and_leaves_its_stops_clear():
-    from labkit.runner.experiment import load_config
+    from labkit.config import load_config
 
     base, sc = room(0), office_room(0)
     assert len(sc.objects) > len(base.objects) and sc.name == "office_0"

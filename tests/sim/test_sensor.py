@@ -6,8 +6,9 @@ import cv2
 import numpy as np
 import pytest
 
-from labkit.camera import Frame, Intrinsics, realsense_preset, rot_z
+from labkit.camera import Frame, Intrinsics, realsense_preset
 from labkit.errors import ConfigError
+from labkit.poses import rot_z
 from labkit.sim import (
     INVALID_CODES,
     ColorCameraConfig,

@@ -11,13 +11,9 @@ from collections.abc import Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
+from labkit.config import check_type, load_config, parse_value
 from labkit.errors import ConfigError
-from labkit.runner.experiment import (
-    check_type,
-    load_config,
-    parse_value,
-    resolve,
-)
+from labkit.runner.experiment import resolve
 from labkit.runner.sweep._common import _NOT_GRID, TABLE_COLUMNS, Cell
 
 # --------------------------------------------------------------------------------------------
@@ -83,7 +79,7 @@ def _split_values(text: str) -> list[str]:
 
 def parse_grid(items: Iterable[str]) -> dict[str, list]:
     """The grid of ``--grid key=v1,v2`` items: each value parsed as TOML
-    (:func:`labkit.runner.experiment.parse_value`; lists keep their commas: ``crop=[1, 2],[3, 4]``).
+    (:func:`labkit.config.parse_value`; lists keep their commas: ``crop=[1, 2],[3, 4]``).
 
     Raises
     ------

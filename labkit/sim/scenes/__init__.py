@@ -19,7 +19,7 @@ The package: :mod:`~labkit.sim.scenes.objects` (the figurine, the bunny),
 (Study B's five) and :mod:`~labkit.sim.scenes.random` (training rooms and vignettes).
 """
 
-from labkit.camera import look_at  # re-exported: labkit.sim.look_at
+from labkit.poses import look_at  # re-exported: labkit.sim.look_at
 from labkit.sim.scenes._common import (
     CROP_BOX_MAX,
     CROP_BOX_MIN,

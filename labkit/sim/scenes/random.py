@@ -7,8 +7,8 @@ from collections.abc import Iterator
 
 import numpy as np
 
-from labkit.camera import look_at  # re-exported: labkit.sim.look_at
 from labkit.errors import ConfigError
+from labkit.poses import look_at  # re-exported: labkit.sim.look_at
 from labkit.sim.scene import Light, Material, Scene, box, box_minmax, cylinder, rod
 from labkit.sim.scenes._common import _SALT_TEST, _SALT_TRAIN, _SALT_VIGNETTE, _plane
 from labkit.sim.scenes.objects import _sphere
