@@ -130,3 +130,39 @@ def test_experiments_are_not_looked_up_by_name():
         if "globals()[" in text or '__import__("' in text:
             offenders.append(str(path.relative_to(PACKAGE)))
     assert not offenders, offenders
+
+
+MAX_FUNCTION_CODE_LINES = 80
+
+
+def _code_lines(node: ast.AST, lines: list[str]) -> int:
+    """Lines of code of a function: its lines less blank lines, comments and its docstring."""
+    skip = set()
+    body = getattr(node, "body", [])
+    if body and isinstance(body[0], ast.Expr) and isinstance(getattr(body[0], "value", None),
+                                                             ast.Constant):
+        skip = set(range(body[0].lineno, body[0].end_lineno + 1))
+    return sum(
+        1
+        for i in range(node.lineno, node.end_lineno + 1)
+        if i not in skip and lines[i - 1].strip() and not lines[i - 1].strip().startswith("#")
+    )
+
+
+def test_no_function_over_80_lines_of_code():
+    long = {}
+    for path in PACKAGE.rglob("*.py"):
+        text = path.read_text()
+        lines = text.splitlines()
+        for node in ast.walk(ast.parse(text)):
+            if isinstance(node, ast.FunctionDef | ast.AsyncFunctionDef):
+                n = _code_lines(node, lines)
+                if n > MAX_FUNCTION_CODE_LINES:
+                    long[f"{path.relative_to(PACKAGE)}:{node.lineno} {node.name}"] = n
+    assert not long, f"functions over {MAX_FUNCTION_CODE_LINES} lines of code: {long}"
+
+
+def test_the_line_count_leaves_out_docstring_comments_and_blanks():
+    src = 'def f():\n    """doc\n    more"""\n    # note\n\n    x = 1\n    return x\n'
+    node = ast.parse(src).body[0]
+    assert _code_lines(node, src.splitlines()) == 3  # def, x = 1, return
