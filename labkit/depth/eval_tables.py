@@ -25,8 +25,8 @@ ALL, SENSOR, DATASETS_MEAN = "all", "sensor", "datasets_mean"
 
 
 
-def _kinds(models: list[str], ens) -> dict[str, str]:
-    kinds = {m.name: m.output_kind for m in ens.members}
+def _kinds(models: list[str], kinds: dict[str, str]) -> dict[str, str]:
+    """Each model's output kind (``kinds``: by model name), the priors' beside them."""
     out = {m: kinds.get(m, "relative_depth") for m in models}
     out.update({p: "relative_depth" for p in PRIORS})
     return out

@@ -353,14 +353,36 @@ def disparity_like(pred: np.ndarray, kind: str) -> np.ndarray:
     return np.asarray(pred, np.float32) if kind == "relative_disparity" else _flip(pred)
 
 
-def _outputs(ens, models: list[str], rgb: np.ndarray, top_over_bottom: float) -> dict:
+class ModelSet:
+    """The built-in ensemble (its members predict once per image, merged for ``ensemble``) and
+    the models loaded from folders (``models`` entries that are paths:
+    :func:`labkit.depth.provenance.model_folder`), each under its label."""
+
+    def __init__(self, ens, folders: dict[str, Any] | None = None):
+        self.ens = ens
+        self.folders = dict(folders or {})
+        self.names = [*ens.names, *self.folders]
+        self.kinds = {m.name: m.output_kind for m in ens.members}
+        self.kinds.update({k: t.model.output_kind for k, t in self.folders.items()})
+
+    def predict(self, rgb: np.ndarray, models: list[str]) -> tuple[list, dict[str, np.ndarray]]:
+        """The ensemble members' raw outputs and every model's, by name."""
+        member_preds = self.ens.predict_members(rgb)
+        by_name = dict(zip(self.ens.names, member_preds, strict=True))
+        for label, trained in self.folders.items():
+            if label in models:
+                by_name[label] = trained.model.predict(rgb)
+        return member_preds, by_name
+
+
+def _outputs(mset: ModelSet, models: list[str], rgb: np.ndarray, top_over_bottom: float) -> dict:
     """``{model: (kind, depth-like, disparity-like)}`` for the models and both priors."""
     shape = rgb.shape[:2]
     out: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
+    ens = mset.ens
     if any(m not in PRIORS for m in models):
-        member_preds = ens.predict_members(rgb)
-        by_name = dict(zip(ens.names, member_preds, strict=True))
-        kinds = {m.name: m.output_kind for m in ens.members}
+        member_preds, by_name = mset.predict(rgb, models)
+        kinds = mset.kinds
         for m in models:
             if m == "ensemble":
                 out[m] = (
@@ -460,19 +482,55 @@ def evaluate_image(
 # --------------------------------------------------------------------------------------------
 
 
-def _check_models(config: dict[str, Any], ens) -> list[str]:
-    models = [str(m) for m in config["models"]]
+def _model_set(config: dict[str, Any], ens) -> tuple[ModelSet, list[str]]:
+    """The models of ``config["models"]``: ``ensemble``, built-in members by name, and model
+    folders by path (labelled ``<member>@<folder>``); their labels in order."""
+    from labkit.depth.provenance import model_folder
+
     known = ["ensemble", *ens.names]
-    bad = [m for m in models if m not in known]
+    folders, models, bad = {}, [], []
+    for entry in (str(m) for m in config["models"]):
+        if entry in known:
+            models.append(entry)
+        elif Path(entry).expanduser().exists():
+            trained = model_folder(entry, threads=int(config["threads"]))
+            if trained.label in folders or trained.label in known:
+                raise ConfigError(f"models: two models are labelled {trained.label!r}; rename "
+                                  f"the folder {entry!r}")
+            folders[trained.label] = trained
+            models.append(trained.label)
+        else:
+            bad.append(entry)
     if bad:
         raise ConfigError(
-            f"models: unknown {bad}; choose from {known} (the priors {list(PRIORS)} are "
-            "always evaluated)"
+            f"models: unknown {bad}; choose from {known} or give a model folder's path "
+            f"(train-depth --from writes one; the priors {list(PRIORS)} are always evaluated)"
         )
+    return ModelSet(ens, folders), models
+
+
+def _check_leaks(config: dict[str, Any], mset: ModelSet, models: list[str], srcs) -> list[str]:
+    """Refuse (or, with ``allow_training_sources``, name) every source a model learnt from."""
+    from labkit.depth.models import MODEL_DIR, model_card
+    from labkit.depth.provenance import TrainedModel, leak_message, leaks
+
+    folder = Path(config.get("model_dir") or MODEL_DIR)
+    used = [
+        TrainedModel(m.name, m, model_card(m.name, folder), folder / f"{m.name}.json")
+        for m in mset.ens.members
+        if "ensemble" in models or m.name in models
+    ]
+    used += [mset.folders[k] for k in models if k in mset.folders]
+    found = leaks(used, [(s.name, s.path) for s in srcs])
+    if found and not bool(config.get("allow_training_sources", False)):
+        raise ConfigError(leak_message(found))
+    return sorted({f"{m.label}:{name}" for m, name, _p, _t in found})
+
+
+def _check_alignments(config: dict[str, Any]) -> None:
     bad = [a for a in config["alignments"] if a not in ALIGNMENTS]
     if bad or not config["alignments"]:
         raise ConfigError(f"alignments={list(config['alignments'])}: choose from {ALIGNMENTS}")
-    return models
 
 
 def _wall_scales(src: Source, ens, models, config) -> dict[str, float] | None:
@@ -585,9 +643,12 @@ def run(
     out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     srcs, skipped = resolve_sources(config)
-    ens = _ensemble(config)
-    models = _check_models(config, ens)
+    _check_alignments(config)
+    ens, models = _model_set(config, _ensemble(config))
+    leaked = _check_leaks(config, ens, models, srcs)
     rows, panels, notes = [], [], [f"{s}: in no data root, skipped" for s in skipped]
+    notes += [f"{pair}: scored on a recording it was trained on (allow_training_sources)"
+              for pair in leaked]
     clock = {"predict_s": 0.0}
     evaluated = []
     for src in srcs:
@@ -610,7 +671,7 @@ def run(
     srcs = evaluated
     per_image = results.tidy(rows, KEYS)
     rendered = {s.name: s.rendered for s in srcs}
-    summary = summarise(per_image, rendered, _kinds(models, ens))
+    summary = summarise(per_image, rendered, _kinds(models, ens.kinds))
     wins = win_table(per_image, rendered)
     headline = _headline(config, models)
     results.write_table(per_image, out_dir, "per_image")
@@ -626,6 +687,7 @@ def run(
         n_sources=len(srcs),
         sources=",".join(s.name for s in srcs),
         sources_skipped=",".join(skipped),
+        training_sources_evaluated=",".join(leaked),
         headline=":".join(headline),
         time_predict_s=clock["predict_s"],
         time_eval_s=time.perf_counter() - t0,

@@ -1,7 +1,8 @@
 """Fine-tuning a built-in depth member on your own RGB-D recording.
 
 ``python -m labkit train-depth --from SOURCE [--format F] [--member NAME] [--steps N]``: any
-recording :func:`labkit.sequences.open_sequence` reads, its depth as the supervision. The
+recording :func:`labkit.sequences.open_sequence` reads (a path, or a dataset name of a data
+root), its depth as the supervision. The
 frames are split in time, not at random, so that the held-out frames are not the neighbours of
 training frames: the last ``heldout_fraction`` of the recording is held out, the
 ``gap_fraction`` before it is left out, and the rest trains (200 frames, the defaults: frames
@@ -14,7 +15,9 @@ per-image least-squares alignment as :func:`labkit.depth.train.evaluate`, beside
 ramp prior and the best constant. The output folder holds ``<member>.pt`` and its model card
 ``<member>.json`` (the training source, the split, the steps, the time, the metrics before and
 after, the weights' SHA-256), which :func:`labkit.depth.models.load_builtin` loads with
-``model_dir=`` that folder.
+``model_dir=`` that folder and ``depth-eval`` evaluates by path (``--set models=[...,"DIR"]``);
+``depth-eval`` refuses to score it on the recording it learnt from
+(:mod:`labkit.depth.provenance`).
 """
 
 from __future__ import annotations
@@ -119,6 +122,7 @@ def finetune(
     the model card written to ``out_dir``."""
     import torch
 
+    from labkit import datasets
     from labkit.config import load_config
     from labkit.depth.models import load_builtin, weights_sha256
     from labkit.depth.train import _fit, _member_options, _training_tensors, evaluate
@@ -133,6 +137,8 @@ def finetune(
         _member_options(member, config), steps=int(steps), lr=float(lr),
         object_weight=1.0, planar_grad=1.0,  # a recording has no object masks
     )
+    if str(source) in datasets.DATASETS:  # a named dataset of a data root
+        source = datasets.require(str(source))
     seq = open_sequence(source, format=format or "auto")
     frames = list(seq)
     train_idx, held_idx = time_split(len(frames), heldout_fraction, gap_fraction)

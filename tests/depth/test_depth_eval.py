@@ -224,7 +224,7 @@ def _synthetic_sequence(folder, n=3):
         depth = np.repeat(depth, 64, axis=1)
         rgb = np.zeros((48, 64, 3), np.uint8)
         rgb[..., 0] = (40 + 200 * depth / 2.0).astype(np.uint8)
-        rgb[:, :, 1] = 30 * k
+        rgb[:, :, 1] = (30 * k) % 256
         frames.append(Frame(rgb, depth, intr, timestamp=k / 30))
     return write_sequence(folder, frames, "frames")
 
@@ -322,3 +322,44 @@ def test_a_source_without_a_usable_image_is_listed_as_skipped_with_why(tmp_path)
     )
     with pytest.warns(LabkitWarning), pytest.raises(DatasetNotFoundError, match="no source left"):
         ev.run(cfg, tmp_path / "out2")
+
+
+# --------------------------------------------------------------------------------------------
+# a model is not scored on what it learnt from
+# --------------------------------------------------------------------------------------------
+
+
+def test_a_fine_tuned_model_is_refused_on_its_own_recording_and_scored_elsewhere(tmp_path):
+    pytest.importorskip("torch")
+    from labkit.depth.finetune import finetune
+
+    trained_on = _synthetic_sequence(tmp_path / "kitchen", n=24)
+    elsewhere = _synthetic_sequence(tmp_path / "office", n=2)
+    card = finetune(trained_on, tmp_path / "ft", member="dilated_cnn_128x96", steps=2,
+                    verbose=False)
+    assert card["training_sources"] == [str(trained_on.resolve())]
+    base = dict(models=["ensemble", str(tmp_path / "ft")], alignments=["lsq_disparity"],
+                grid_images=0, min_valid_px=100)
+    with pytest.raises(ConfigError, match=r"dilated_cnn_128x96@ft was trained on .*kitchen.*"
+                                          r"source 'kitchen'.*allow_training_sources=true"):
+        ev.run(ev.load_config(quick=True, sources=[str(trained_on)], **base), tmp_path / "o1")
+    # a folder inside the training recording is the same recording
+    with pytest.raises(ConfigError, match="was trained on"):
+        ev.run(ev.load_config(quick=True, sources=[str(trained_on / ".")], **base),
+               tmp_path / "o2")
+    res = ev.run(ev.load_config(quick=True, sources=[str(elsewhere)], **base), tmp_path / "o3")
+    assert set(res.per_image["model"]) == {"ensemble", "dilated_cnn_128x96@ft", "constant", "ramp"}
+    assert res.metrics["training_sources_evaluated"] == ""
+    told = ev.run(ev.load_config(quick=True, sources=[str(trained_on)],
+                                 allow_training_sources=True, **base), tmp_path / "o4")
+    assert told.metrics["training_sources_evaluated"] == "dilated_cnn_128x96@ft:kitchen"
+    assert any("trained on" in n for n in told.notes)
+
+
+def test_a_model_folder_with_several_weights_files_is_refused(tmp_path):
+    folder = tmp_path / "two"
+    folder.mkdir()
+    (folder / "a.pt").write_bytes(b"")
+    (folder / "b.pt").write_bytes(b"")
+    with pytest.raises(ConfigError, match=r"holds 2 weights files.*name the \.pt file"):
+        ev.run(ev.load_config(quick=True, models=[str(folder)]), tmp_path / "out")
