@@ -34,7 +34,16 @@ import numpy as np
 from labkit.atomic import atomic_path, atomic_write_text
 from labkit.errors import ConfigError
 
-__all__ = ["FINETUNE_STEPS", "time_split", "finetune", "ramp_metrics"]
+__all__ = [
+    "FINETUNE_STEPS",
+    "time_split",
+    "finetune",
+    "ramp_metrics",
+    "card_table",
+    "card_metrics",
+    "card_targets",
+    "heldout_figure",
+]
 
 #: fine-tuning steps unless told otherwise (batch 4: 1000 steps see each of 150 frames about 27
 #: times). On the shared 7-Scenes frames (0-149 train, 175-199 held out, unet_s_256x192, one
@@ -161,6 +170,7 @@ def finetune(
         "name": member,
         "fine_tuned_from": f"builtin:{member}",
         "training_sources": [str(Path(source).resolve())],
+        "format": format,
         "color_registered": bool(seq.color_registered),
         "split": {"frames": len(frames), "train": [int(train_idx[0]), int(train_idx[-1])],
                   "heldout": [int(held_idx[0]), int(held_idx[-1])],
@@ -178,3 +188,111 @@ def finetune(
               f"{before['abs_rel']:.3f} -> {after['abs_rel']:.3f} (ramp prior "
               f"{card['heldout_ramp']['abs_rel']:.3f}); {train_time:.0f} s; wrote {out}")
     return card
+
+
+# --------------------------------------------------------------------------------------------
+# what a fine-tune measured: the card as a table, flat metrics, a held-out frame
+# --------------------------------------------------------------------------------------------
+
+
+def card_table(card: dict[str, Any]):
+    """The held-out metrics of a fine-tune's model card, one row each: the built-in member
+    (before), the fine-tuned member (after), the vertical ramp prior and the best constant
+    depth; ``abs_rel``, ``rmse_m``, ``delta1`` and abs_rel's change against the built-in."""
+    import pandas as pd
+
+    before, after, ramp = card["heldout_before"], card["heldout_after"], card["heldout_ramp"]
+    rows = {
+        f"{card['name']}, built-in (before)": before,
+        f"{card['name']}, fine-tuned ({card['steps']} steps)": after,
+        "vertical ramp prior": ramp,
+        "best constant depth": {k: before[f"baseline_{k}"] for k in ("abs_rel", "rmse", "delta1")},
+    }
+    table = pd.DataFrame(
+        {
+            "abs_rel": {k: v["abs_rel"] for k, v in rows.items()},
+            "rmse_m": {k: v["rmse"] for k, v in rows.items()},
+            "delta1": {k: v["delta1"] for k, v in rows.items()},
+        }
+    )
+    table["abs_rel_vs_before_pct"] = 100.0 * (table["abs_rel"] / before["abs_rel"] - 1.0)
+    first, last = card["split"]["heldout"]
+    table.index.name = f"held-out frames {first}-{last}"
+    return table
+
+
+def card_metrics(card: dict[str, Any]) -> dict[str, Any]:
+    """Flat metrics of a fine-tune (``finetune_*``): held-out abs_rel before, after and of the
+    ramp prior, the drop in % (> 0: better), the gain over the ramp (> 0: the fine-tuned member
+    beats it), steps and training time."""
+    b = float(card["heldout_before"]["abs_rel"])
+    a = float(card["heldout_after"]["abs_rel"])
+    r = float(card["heldout_ramp"]["abs_rel"])
+    return {
+        "finetune_abs_rel_before": b,
+        "finetune_abs_rel_after": a,
+        "finetune_abs_rel_ramp": r,
+        "finetune_abs_rel_drop_pct": 100.0 * (1.0 - a / b),
+        "finetune_abs_rel_gain_vs_ramp": r - a,
+        "finetune_steps": int(card["steps"]),
+        "finetune_train_time_s": float(card["train_time_s"]),
+        "finetune_frames_train": int(card["split"]["train"][1] - card["split"]["train"][0] + 1),
+        "finetune_frames_heldout": int(card["split"]["heldout"][1]
+                                       - card["split"]["heldout"][0] + 1),
+    }
+
+
+def card_targets(card: dict[str, Any]):
+    """:func:`card_metrics` against the fine-tuning targets of ``experiments/train_depth.toml``
+    (:func:`labkit.results.check_targets`)."""
+    from labkit.depth.train_data import COMMAND
+    from labkit.results import check_targets, load_targets
+
+    return check_targets(card_metrics(card), load_targets(COMMAND))
+
+
+def heldout_figure(card: dict[str, Any], model_dir: str | Path, path: str | Path | None = None,
+                   which: int = -1, max_depth_m: float = 10.0):
+    """One held-out frame of a fine-tune: colour, the recording's depth, the built-in member's
+    and the fine-tuned member's aligned predictions (per-image least squares, as the card's
+    metrics), each titled with its abs_rel on that frame."""
+    import matplotlib.pyplot as plt
+
+    from labkit import plots
+    from labkit.depth.align import align_lsq_depth, align_lsq_disparity
+    from labkit.depth.metrics import depth_metrics
+    from labkit.depth.models import load_builtin
+    from labkit.sequences import open_sequence
+
+    first, last = card["split"]["heldout"]
+    index = list(range(first, last + 1))[which]
+    seq = open_sequence(card["training_sources"][0], format=card.get("format") or "auto")
+    data = _frames_data([seq[index]], card["training_sources"][0])
+    rgb, gt = data["rgb"][0], data["depth"][0]
+
+    def aligned(model):
+        pred = model.predict(rgb)
+        if model.output_kind == "relative_disparity":
+            return align_lsq_disparity(pred, gt, max_depth_m=max_depth_m).apply(pred)
+        return np.clip(align_lsq_depth(pred, gt).apply(pred), 1e-3, max_depth_m)
+
+    name = card["name"]
+    maps = {"built-in": aligned(load_builtin(name)),
+            "fine-tuned": aligned(load_builtin(name, model_dir=model_dir))}
+    vmax = float(np.percentile(gt[gt > 0], 99)) if np.any(gt > 0) else max_depth_m
+    fig, axes = plt.subplots(1, 4, figsize=(14, 3.2))
+    axes[0].imshow(rgb)
+    axes[0].set_title(f"{name}, held-out frame {index}")
+    axes[1].imshow(plots.depth_colormap(gt, vmax))
+    axes[1].set_title("recorded depth")
+    for ax, (label, depth) in zip(axes[2:], maps.items(), strict=True):
+        ax.imshow(plots.depth_colormap(np.where(gt > 0, depth, 0.0), vmax))
+        ax.set_title(f"{label}: abs_rel {depth_metrics(depth, gt)['abs_rel']:.3f}")
+    for ax in axes:
+        ax.axis("off")
+    fig.tight_layout()
+    plots.save(fig, path)
+    if path is None:
+        return fig
+    plt.close(fig)
+    return Path(path)

@@ -43,3 +43,16 @@ def test_a_fine_tune_writes_weights_that_load_back_with_its_card(tmp_path):
     frames = list(open_sequence(src))[43:]
     held = {"rgb": np.stack([f.rgb for f in frames]), "depth": np.stack([f.depth for f in frames])}
     assert evaluate(model, held)["abs_rel"] == pytest.approx(after, rel=1e-6)
+    # what the notebook shows: the card as metrics, a table, targets and a held-out frame
+    from labkit.depth.finetune import card_metrics, card_table, card_targets, heldout_figure
+
+    m = card_metrics(saved)
+    assert m["finetune_abs_rel_drop_pct"] == pytest.approx(100 * (1 - after / before))
+    assert m["finetune_frames_train"] == 36 and m["finetune_frames_heldout"] == 7
+    table = card_table(saved)
+    assert table["abs_rel"].iloc[:2].tolist() == [before, after]
+    assert table["abs_rel_vs_before_pct"].iloc[0] == 0.0
+    assert set(card_targets(saved).index) == {"finetune_abs_rel_drop_pct >= 30",
+                                              "finetune_abs_rel_gain_vs_ramp > 0"}
+    png = heldout_figure(saved, tmp_path / "model", tmp_path / "heldout.png")
+    assert png.stat().st_size > 10_000
