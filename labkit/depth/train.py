@@ -483,6 +483,13 @@ def _model_card(opts: _Options, config: dict[str, Any], model, wpath: Path, run:
             "n_vignettes": int(config["n_vignettes"]),
             "vignette_views": int(config["vignette_views"]),
             "n_level_vignettes": int(config["n_level_vignettes"]),
+            "families": {f: [int(config[f"n_{f}"]), int(config[f"{f}_views"])]
+                         for f in ("clutter", "corridor") if int(config[f"n_{f}"])},
+            "degradations": (
+                {k.removeprefix("degrade_"): config[k] for k in sorted(config)
+                 if k.startswith("degrade_")} if float(config["degrade_p"]) > 0 else None
+            ),
+            "init_from": str(config.get("init_from") or "") or None,
             "n_frames": int(run["n_frames"]),
             "render_size": [int(config["render_width"]), int(config["render_height"])],
             "camera": str(config["camera"]),
@@ -552,6 +559,12 @@ def train_member(
         heldout_data = training_frames(config, "test")
     t_render = time.perf_counter() - t_render
     model = model_from_config(opts.spec)
+    init = str(config.get("init_from") or "")
+    if init:  # start from trained weights: the shipped member's ("builtin") or a folder's
+        from labkit.depth.models import load_builtin
+
+        start = load_builtin(name, None if init == "builtin" else init)
+        model.net.load_state_dict(start.net.state_dict())
     X, T, O = _training_tensors(model, train_data, opts.weighted)
     net, curve, train_time = _fit(model, X, T, O, rng, opts, verbose)
     heldout, by_kind = _heldout_metrics(model, heldout_data)

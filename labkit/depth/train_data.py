@@ -210,6 +210,93 @@ def render_dataset(
     return data
 
 
+#: the ``room`` code of a family scene's frames: ``-offset - seed`` (negative like vignettes')
+FAMILY_ROOM_CODES = {"clutter": 10_000_000, "corridor": 20_000_000}
+
+
+def render_family(
+    family: str,
+    n: int,
+    views: int,
+    seed: int,
+    split: str = "train",
+    size: tuple[int, int] = (256, 192),
+    cache_dir: Path | None = CACHE_DIR,
+    camera: str = "D435i",
+) -> dict[str, np.ndarray]:
+    """Frames of ``n`` scenes of a :data:`labkit.sim.scenes.families.FAMILIES` family (seeds
+    ``seed + i``), ``views`` poses each (:func:`~labkit.sim.scenes.families.family_pose`), as
+    :func:`render_dataset` returns them (cached the same way)."""
+    from labkit.sim.scenes.families import FAMILIES, family_pose
+
+    if family not in FAMILIES:
+        raise ConfigError(f"family={family!r}; choose one of {sorted(FAMILIES)}")
+    if camera not in TRAINING_CAMERAS:
+        raise ConfigError(f"camera={camera!r}; choose one of {list(TRAINING_CAMERAS)}")
+    key = f"{family}-{split}-{seed}-{n}x{views}-{size[0]}x{size[1]}-{camera}-v1"
+    path = None
+    if cache_dir is not None:
+        path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
+        if path.is_file():
+            with np.load(path) as z:
+                return {k: z[k] for k in z.files}
+    intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
+    cfg = DepthSensorConfig(intrinsics=intr)
+    out: dict[str, list] = {"rgb": [], "depth": [], "region": [], "room": []}
+    for i in progress(range(n), desc=family, unit="scene"):
+        scene = FAMILIES[family](seed + i, split=split)
+        rng = np.random.default_rng([seed + i, 79, FAMILY_ROOM_CODES[family]])
+        for v in range(views):
+            T = scene.meta["T_world_cam_start"] if v == 0 else family_pose(scene, rng)
+            ccfg = d435_rgb(exposure=float(rng.uniform(0.6, 1.5)),
+                            white_balance=tuple(rng.uniform(0.85, 1.15, 3)))
+            r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
+            out["rgb"].append(r.rgb)
+            out["depth"].append(r.gt_depth)
+            out["region"].append(scene.region_map(r.object_id).astype(np.int8))
+            out["room"].append(-FAMILY_ROOM_CODES[family] - (seed + i))
+    data = {k: np.stack(v) if k != "room" else np.asarray(v) for k, v in out.items()}
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **data)
+    return data
+
+
+def degrade(rgb: np.ndarray, config: dict[str, Any], seed: int) -> np.ndarray:
+    """Real-camera degradations of training images ``(N, H, W, 3) uint8``, each image with
+    probability ``degrade_p``: Gaussian blur (sigma up to ``degrade_blur_sigma_px``), a gamma
+    drawn from ``degrade_gamma``, white-balance gains within ``1 +- degrade_white_balance``,
+    Gaussian noise (std up to ``degrade_noise_std`` grey levels) and JPEG compression (quality
+    drawn from ``degrade_jpeg_quality``), in that order. Seeded; the depth stays as it is."""
+    import cv2
+
+    p = float(config["degrade_p"])
+    if p <= 0:
+        return rgb
+    rng = np.random.default_rng([int(seed), 0xDE6])
+    g_lo, g_hi = (float(x) for x in config["degrade_gamma"])
+    q_lo, q_hi = (int(x) for x in config["degrade_jpeg_quality"])
+    out = rgb.copy()
+    for i in range(len(out)):
+        if rng.uniform() >= p:
+            continue
+        x = out[i].astype(np.float32) / 255.0
+        sigma = float(rng.uniform(0.0, float(config["degrade_blur_sigma_px"])))
+        if sigma > 0.3:
+            x = cv2.GaussianBlur(x, (0, 0), sigma)
+        x = np.clip(x, 0.0, 1.0) ** float(rng.uniform(g_lo, g_hi))
+        wb = float(config["degrade_white_balance"])
+        x = x * rng.uniform(1.0 - wb, 1.0 + wb, 3).astype(np.float32)
+        x = x + rng.normal(0.0, rng.uniform(0.0, float(config["degrade_noise_std"])) / 255.0,
+                           x.shape).astype(np.float32)
+        img = np.clip(x * 255.0 + 0.5, 0, 255).astype(np.uint8)
+        ok, buf = cv2.imencode(".jpg", img[..., ::-1],
+                               [cv2.IMWRITE_JPEG_QUALITY, int(rng.integers(q_lo, q_hi + 1))])
+        out[i] = cv2.imdecode(buf, cv2.IMREAD_COLOR)[..., ::-1] if ok else img
+    return out
+
+
 def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, np.ndarray]:
     """The training (``split="train"``) or held-out (``"test"``) frames of a train-depth
     config: its random rooms, then its vignettes, each set cached on its own. Keys the
@@ -242,9 +329,17 @@ def training_frames(config: dict[str, Any], split: str = "train") -> dict[str, n
                                     n_vignettes=min(chunk, level - start),
                                     vignette_views=vviews, vignette_pose_kind="level",
                                     camera=camera))
+    for family in ("clutter", "corridor"):  # the scene families (labkit.sim.scenes.families)
+        n = int(config[f"n_{family}"] if split == "train" else config[f"heldout_{family}"])
+        if n:
+            parts.append(render_family(family, n, int(config[f"{family}_views"]),
+                                       seed, split, size, camera=camera))
     if not parts:
         raise ConfigError(f"train-depth: no {split} frames; set n_rooms or n_vignettes above 0")
-    return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    data = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+    if split == "train":
+        data["rgb"] = degrade(data["rgb"], config, seed)
+    return data
 
 
 def _object_mask(region: np.ndarray) -> np.ndarray:

@@ -50,7 +50,8 @@ SURFACE_CLASSES = ("matte", "dark", "shiny", "textureless")
 """Surface classes; they decide how the D4xx model drops depth (see labkit.sim.sensor)."""
 
 TEXTURES = (None, "checker", "tiles", "wood", "noise", "stripes")
-"""Built-in procedural textures (a callable is also accepted)."""
+"""Built-in procedural textures (a callable, or ``"photo:NAME"`` for a photograph of
+:data:`labkit.sim.photos.PHOTOS`, is also accepted)."""
 
 REGIONS = ("wall", "floor", "ceiling", "foreground", "support", "other")
 """Region labels of scene objects (used by the monocular-depth study)."""
@@ -194,10 +195,11 @@ class Material:
             raise ConfigError(
                 f"Material {self.name!r}: surface={self.surface!r}; choose one of {SURFACE_CLASSES}"
             )
-        if not (callable(self.texture) or self.texture in TEXTURES):
+        if not (callable(self.texture) or self.texture in TEXTURES or self._photo()):
             raise ConfigError(
-                f"Material {self.name!r}: texture={self.texture!r}; choose one of {TEXTURES} "
-                "or pass a callable f(points, normals) -> (N, 3) albedo"
+                f"Material {self.name!r}: texture={self.texture!r}; choose one of {TEXTURES}, "
+                "'photo:NAME' (labkit.sim.photos.PHOTOS) or pass a callable "
+                "f(points, normals) -> (N, 3) albedo"
             )
         for field in ("albedo", "albedo2"):
             v = np.asarray(getattr(self, field), dtype=float).ravel()
@@ -213,6 +215,18 @@ class Material:
             )
         if self.specular == 0.0 and self.surface == "shiny":
             self.specular = 0.5
+
+    def _photo(self) -> str | None:
+        """The photograph's name of a ``"photo:NAME"`` texture (checked), else None."""
+        if not (isinstance(self.texture, str) and self.texture.startswith("photo:")):
+            return None
+        from labkit.sim.photos import PHOTOS
+
+        name = self.texture.split(":", 1)[1]
+        if name not in PHOTOS:
+            raise ConfigError(f"Material {self.name!r}: texture={self.texture!r}; photos: "
+                              f"{sorted(PHOTOS)}")
+        return name
 
     def albedo_at(self, points: np.ndarray, normals: np.ndarray) -> np.ndarray:
         """Linear RGB albedo at surface points.
@@ -236,6 +250,11 @@ class Material:
             return np.clip(out, 0.0, 1.0)
         s = float(self.texture_scale_m)
         a, b = _in_plane_coords(points, normals)
+        name = self._photo()
+        if name is not None:
+            from labkit.sim.photos import photo_albedo
+
+            return photo_albedo(name, a, b, s, c1, c2)
         if self.texture == "checker":
             w = ((np.floor(a / s) + np.floor(b / s)) % 2).astype(np.float32)
         elif self.texture == "tiles":

@@ -321,3 +321,19 @@ def test_the_toml_is_the_one_source_of_defaults(tmp_path):
     assert card["threads"] == defaults["threads"]
     assert card["training_data"]["vignette_views"] == defaults["vignette_views"]
     assert card["heldout"]["vignette_views"] == defaults["heldout_vignette_views"]
+
+
+def test_degradations_change_the_images_seeded_and_only_where_drawn():
+    from labkit.depth.train_data import default_config, degrade
+
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (6, 24, 32, 3), dtype=np.uint8)
+    off = default_config()
+    assert degrade(rgb, off, 0) is rgb  # degrade_p = 0: the shipped training
+    on = {**off, "degrade_p": 1.0}
+    a, b = degrade(rgb, on, 0), degrade(rgb, on, 0)
+    np.testing.assert_array_equal(a, b)
+    assert all(np.abs(a[i].astype(int) - rgb[i]).mean() > 2 for i in range(6))
+    half = degrade(rgb, {**off, "degrade_p": 0.5}, 1)
+    same = [np.array_equal(half[i], rgb[i]) for i in range(6)]
+    assert any(same) and not all(same)
