@@ -59,15 +59,17 @@ def photo(name: str) -> np.ndarray:
     """The photograph ``name`` as linear float32 ``(H, W)`` (grey) or ``(H, W, 3)`` (colour),
     at most :data:`MAX_SIDE` pixels on its longer side."""
     import cv2
+    from PIL import Image, UnidentifiedImageError
 
     if name not in PHOTOS:
         raise ConfigError(f"photo {name!r}: choose one of {sorted(PHOTOS)}")
     path = photo_dir() / PHOTOS[name]
-    img = cv2.imread(str(path), cv2.IMREAD_GRAYSCALE if name in GREY_PHOTOS else cv2.IMREAD_COLOR)
-    if img is None:
-        raise ConfigError(f"{path}: photo {name!r} could not be read. Fix: reinstall scikit-image")
-    if img.ndim == 3:
-        img = img[..., ::-1]  # BGR -> RGB
+    try:  # Pillow, not OpenCV: libpng warns on the colour profile of some of these files
+        with Image.open(path) as im:
+            img = np.asarray(im.convert("L" if name in GREY_PHOTOS else "RGB"))
+    except (OSError, UnidentifiedImageError) as exc:
+        raise ConfigError(f"{path}: photo {name!r} could not be read ({exc}). Fix: reinstall "
+                          "scikit-image") from exc
     scale = MAX_SIDE / max(img.shape[:2])
     if scale < 1:
         img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
