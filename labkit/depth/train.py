@@ -576,6 +576,11 @@ def train_member(
     run = {"n_frames": len(train_data["rgb"]), "curve": curve, "heldout": heldout,
            "by_kind": by_kind, "train_time": train_time, "render_time": t_render}
     card = _model_card(opts, config, model, wpath, run)
+    if not config.get("quick"):  # the scenes it learnt from, beside the card
+        from labkit.depth.train_data import scene_thumbnails
+
+        grid = scene_thumbnails(config, model_dir / f"{name}_training_scenes.png")
+        card["training_data"]["thumbnails"] = grid.name
     atomic_write_text(model_dir / f"{name}.json", json.dumps(card, indent=1) + "\n")
     if verbose:
         print(

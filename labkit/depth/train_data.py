@@ -263,6 +263,45 @@ def render_family(
     return data
 
 
+def scene_thumbnails(config: dict[str, Any], path: Path | str, per_family: int = 4) -> Path:
+    """A grid of the training scenes a config draws from: ``per_family`` colour frames of each
+    family it uses (random rooms, vignettes, clutter, corridors; the first scenes of each,
+    from their first training pose), degraded as training sees them; written to ``path``."""
+    import matplotlib.pyplot as plt
+
+    from labkit import plots
+
+    config = with_defaults(config)
+    size = (128, 96)
+    seed = int(config["data_seed"])
+    rows: dict[str, np.ndarray] = {}
+    if int(config["n_rooms"]):
+        rows["random rooms"] = render_dataset(per_family, 1, seed, size=size, cache_dir=None,
+                                              camera=str(config["camera"]))["rgb"]
+    if int(config["n_vignettes"]) or int(config["n_level_vignettes"]):
+        rows["vignettes"] = render_dataset(0, 0, seed, size=size, cache_dir=None,
+                                           n_vignettes=per_family, vignette_views=1,
+                                           camera=str(config["camera"]))["rgb"]
+    for family in ("clutter", "corridor"):
+        if int(config[f"n_{family}"]):
+            rows[family] = render_family(family, per_family, 1, seed, size=size, cache_dir=None,
+                                         camera=str(config["camera"]))["rgb"]
+    fig, axes = plt.subplots(len(rows), per_family, figsize=(2.2 * per_family, 1.8 * len(rows)),
+                             squeeze=False)
+    for r, (label, imgs) in enumerate(rows.items()):
+        imgs = degrade(imgs, config, seed + r)
+        for c in range(per_family):
+            axes[r, c].imshow(imgs[c])
+            axes[r, c].set_xticks([])
+            axes[r, c].set_yticks([])
+        axes[r, 0].set_ylabel(label)
+    fig.suptitle("training scenes (first scenes of each family, as training sees them)")
+    fig.tight_layout()
+    plots.save(fig, path)
+    plt.close(fig)
+    return Path(path)
+
+
 def degrade(rgb: np.ndarray, config: dict[str, Any], seed: int) -> np.ndarray:
     """Real-camera degradations of training images ``(N, H, W, 3) uint8``, each image with
     probability ``degrade_p``: Gaussian blur (sigma up to ``degrade_blur_sigma_px``), a gamma
