@@ -123,6 +123,20 @@ def _clear_pose(scene, rng: np.random.Generator, sample, min_median_m: float | N
     return T
 
 
+def _cache_path(cache_dir: Path | None, key: str) -> Path | None:
+    """Where frames of cache ``key`` are kept (None: no cache)."""
+    if cache_dir is None:
+        return None
+    return Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
+
+
+def _store(path: Path | None, data: dict[str, np.ndarray]) -> None:
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(path) as tmp:
+            np.savez(tmp, **data)
+
+
 def render_dataset(
     n_rooms: int,
     views_per_room: int,
@@ -165,12 +179,10 @@ def render_dataset(
         key += f"-vig{n_vignettes}x{vignette_views}p2"
         if vignette_pose_kind != "approach":
             key += f"-{vignette_pose_kind}"
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
-        if path.is_file():
-            with np.load(path) as z:
-                return {k: z[k] for k in z.files}
+    path = _cache_path(cache_dir, key)
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
     intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
     cfg = DepthSensorConfig(intrinsics=intr)
     rgbs, depths, regions, rooms = [], [], [], []
@@ -203,10 +215,7 @@ def render_dataset(
         "region": np.stack(regions),
         "room": np.asarray(rooms),
     }
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as tmp:
-            np.savez(tmp, **data)
+    _store(path, data)
     return data
 
 
@@ -234,12 +243,10 @@ def render_family(
     if camera not in TRAINING_CAMERAS:
         raise ConfigError(f"camera={camera!r}; choose one of {list(TRAINING_CAMERAS)}")
     key = f"{family}-{split}-{seed}-{n}x{views}-{size[0]}x{size[1]}-{camera}-v1"
-    path = None
-    if cache_dir is not None:
-        path = Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
-        if path.is_file():
-            with np.load(path) as z:
-                return {k: z[k] for k in z.files}
+    path = _cache_path(cache_dir, key)
+    if path is not None and path.is_file():
+        with np.load(path) as z:
+            return {k: z[k] for k in z.files}
     intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
     cfg = DepthSensorConfig(intrinsics=intr)
     out: dict[str, list] = {"rgb": [], "depth": [], "region": [], "room": []}
@@ -256,10 +263,7 @@ def render_family(
             out["region"].append(scene.region_map(r.object_id).astype(np.int8))
             out["room"].append(-FAMILY_ROOM_CODES[family] - (seed + i))
     data = {k: np.stack(v) if k != "room" else np.asarray(v) for k, v in out.items()}
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_path(path) as tmp:
-            np.savez(tmp, **data)
+    _store(path, data)
     return data
 
 
