@@ -489,7 +489,7 @@ def _model_card(opts: _Options, config: dict[str, Any], model, wpath: Path, run:
                 {k.removeprefix("degrade_"): config[k] for k in sorted(config)
                  if k.startswith("degrade_")} if float(config["degrade_p"]) > 0 else None
             ),
-            "init_from": str(config.get("init_from") or "") or None,
+            "init_from": str(config["init_from"]) or None,
             "n_frames": int(run["n_frames"]),
             "render_size": [int(config["render_width"]), int(config["render_height"])],
             "camera": str(config["camera"]),
@@ -559,7 +559,7 @@ def train_member(
         heldout_data = training_frames(config, "test")
     t_render = time.perf_counter() - t_render
     model = model_from_config(opts.spec)
-    init = str(config.get("init_from") or "")
+    init = str(config["init_from"])
     if init:  # start from trained weights: the shipped member's ("builtin") or a folder's
         from labkit.depth.models import load_builtin
 
@@ -576,7 +576,7 @@ def train_member(
     run = {"n_frames": len(train_data["rgb"]), "curve": curve, "heldout": heldout,
            "by_kind": by_kind, "train_time": train_time, "render_time": t_render}
     card = _model_card(opts, config, model, wpath, run)
-    if not config.get("quick"):  # the scenes it learnt from, beside the card
+    if not config["quick"]:  # the scenes it learnt from, beside the card
         from labkit.depth.train_data import scene_thumbnails
 
         grid = scene_thumbnails(config, model_dir / f"{name}_training_scenes.png")
