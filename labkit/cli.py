@@ -24,7 +24,7 @@ datasets                                where each named dataset was found
 devices                                 list RealSense cameras and serial ports
 train-depth [--member NAME] [--quick] [--model-dir DIR] [--set key=value ...]
                                         train the built-in monocular depth members
-train-depth --from SOURCE [--format F] [--member NAME] [--steps N] [--model-dir DIR]
+train-depth --from SOURCE [--format F] [--member NAME] [--steps N] [--stride N] [--model-dir DIR]
                                         fine-tune a member on your own RGB-D recording (its
                                         depth as supervision, the last frames held out)
 reconstruct SOURCE [--format F] [--depth-scale S] [--intrinsics FILE] [--out DIR]
@@ -180,11 +180,11 @@ def _cmd_train_depth(args: argparse.Namespace) -> int:
         name = args.member or "unet_s_256x192"
         out = Path(args.model_dir or f"reports/finetune/{Path(args.source).resolve().name}")
         finetune(args.source, out, member=name, steps=args.steps, format=args.format,
-                 overrides=_overrides(args.set))
+                 stride=args.stride or 1, overrides=_overrides(args.set))
         return 0
-    if args.steps is not None or args.format is not None:
-        raise ConfigError("train-depth: --steps and --format go with --from SOURCE (a "
-                          "fine-tune); a full training takes steps from --set steps=N")
+    if args.steps is not None or args.format is not None or args.stride is not None:
+        raise ConfigError("train-depth: --steps, --format and --stride go with --from SOURCE "
+                          "(a fine-tune); a full training takes steps from --set steps=N")
     from labkit.depth.train import main as train_main  # lazy: pulls numpy (CLI start-up)
 
     return train_main(
@@ -365,6 +365,8 @@ def _add_tool_parsers(sub) -> None:
                    help="fine-tune on this RGB-D recording (any layout open_sequence reads)")
     t.add_argument("--format", help="with --from: the recording's layout (default: detected)")
     t.add_argument("--steps", type=int, help="with --from: fine-tuning steps (default 1000)")
+    t.add_argument("--stride", type=int,
+                   help="with --from: every N-th frame of the recording (default 1)")
     t.add_argument(
         "--set",
         action="append",

@@ -640,12 +640,12 @@ def run(
     """Evaluate every model and prior on every source (see the module docstring); write the
     tables and figures into ``out_dir``."""
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     srcs, skipped = resolve_sources(config)
     _check_alignments(config)
     ens, models = _model_set(config, _ensemble(config))
-    leaked = _check_leaks(config, ens, models, srcs)
+    leaked = _check_leaks(config, ens, models, srcs)  # refused before anything is written
+    out_dir.mkdir(parents=True, exist_ok=True)
     rows, panels, notes = [], [], [f"{s}: in no data root, skipped" for s in skipped]
     notes += [f"{pair}: scored on a recording it was trained on (allow_training_sources)"
               for pair in leaked]

@@ -122,13 +122,15 @@ def finetune(
     steps: int | None = None,
     lr: float = 5e-4,
     format: str | None = None,
+    stride: int = 1,
     heldout_fraction: float = 0.125,
     gap_fraction: float = 0.125,
     overrides: dict[str, Any] | None = None,
     verbose: bool = True,
 ) -> dict[str, Any]:
-    """Fine-tune built-in ``member`` on the recording ``source`` (module docstring); returns
-    the model card written to ``out_dir``."""
+    """Fine-tune built-in ``member`` on the recording ``source`` (module docstring), every
+    ``stride``-th frame of it (the frames are held in memory: a long recording wants a stride);
+    returns the model card written to ``out_dir``."""
     import torch
 
     from labkit import datasets
@@ -148,7 +150,9 @@ def finetune(
     )
     if str(source) in datasets.DATASETS:  # a named dataset of a data root
         source = datasets.require(str(source))
-    seq = open_sequence(source, format=format or "auto")
+    if int(stride) < 1:
+        raise ConfigError(f"stride={stride}: give 1 (every frame) or more")
+    seq = open_sequence(source, format=format or "auto", stride=int(stride))
     frames = list(seq)
     train_idx, held_idx = time_split(len(frames), heldout_fraction, gap_fraction)
     train = _frames_data([frames[i] for i in train_idx], str(source))
@@ -171,6 +175,7 @@ def finetune(
         "fine_tuned_from": f"builtin:{member}",
         "training_sources": [str(Path(source).resolve())],
         "format": format,
+        "stride": int(stride),
         "color_registered": bool(seq.color_registered),
         "split": {"frames": len(frames), "train": [int(train_idx[0]), int(train_idx[-1])],
                   "heldout": [int(held_idx[0]), int(held_idx[-1])],
@@ -266,7 +271,8 @@ def heldout_figure(card: dict[str, Any], model_dir: str | Path, path: str | Path
 
     first, last = card["split"]["heldout"]
     index = list(range(first, last + 1))[which]
-    seq = open_sequence(card["training_sources"][0], format=card.get("format") or "auto")
+    seq = open_sequence(card["training_sources"][0], format=card.get("format") or "auto",
+                        stride=int(card.get("stride", 1)))
     data = _frames_data([seq[index]], card["training_sources"][0])
     rgb, gt = data["rgb"][0], data["depth"][0]
 

@@ -343,6 +343,7 @@ def test_a_fine_tuned_model_is_refused_on_its_own_recording_and_scored_elsewhere
     with pytest.raises(ConfigError, match=r"dilated_cnn_128x96@ft was trained on .*kitchen.*"
                                           r"source 'kitchen'.*allow_training_sources=true"):
         ev.run(ev.load_config(quick=True, sources=[str(trained_on)], **base), tmp_path / "o1")
+    assert not (tmp_path / "o1").exists()  # refused before anything was written
     # a folder inside the training recording is the same recording
     with pytest.raises(ConfigError, match="was trained on"):
         ev.run(ev.load_config(quick=True, sources=[str(trained_on / ".")], **base),

@@ -56,3 +56,9 @@ def test_a_fine_tune_writes_weights_that_load_back_with_its_card(tmp_path):
                                               "finetune_abs_rel_gain_vs_ramp > 0"}
     png = heldout_figure(saved, tmp_path / "model", tmp_path / "heldout.png")
     assert png.stat().st_size > 10_000
+    # every other frame: the split is of the frames kept, and the figure opens them alike
+    strided = finetune(src, tmp_path / "half", member=member, steps=1, stride=2, verbose=False)
+    assert strided["stride"] == 2 and strided["split"]["frames"] == 25
+    assert heldout_figure(strided, tmp_path / "half", tmp_path / "half.png").is_file()
+    with pytest.raises(ConfigError, match="stride=0"):
+        finetune(src, tmp_path / "none", member=member, steps=1, stride=0, verbose=False)
