@@ -196,9 +196,20 @@ def test_headline_cli_writes_the_table_between_the_readme_markers(tmp_path, caps
 
 
 def test_a_failed_cell_stops_the_notebook_with_its_name_after_the_others_ran(tmp_path,
-                                                                             monkeypatch):
+                                                                             monkeypatch,
+                                                                             room_step):
+    import shutil
+
     from labkit.errors import LabkitError
     from labkit.runner import sweep
+
+    # the notebook's default cells, run once by the fixture: three are read back, and the
+    # fourth (60 deg, seed 1) is taken away so that it runs again, and fails
+    _, default_out, _ = room_step
+    shutil.copytree(default_out, tmp_path, dirs_exist_ok=True)
+    again = [p for p in tmp_path.rglob("seed-1") if "60" in str(p.relative_to(tmp_path))]
+    assert len(again) == 1
+    shutil.rmtree(again[0])
 
     real = sweep.run_cell
 
