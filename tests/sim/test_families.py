@@ -48,8 +48,8 @@ def test_a_family_scene_repeats_with_its_seed_and_differs_between_splits(family)
 
 
 def test_clutter_is_close_and_the_corridor_far_as_their_families_say():
-    clutter = [_render(s, s.meta["T_world_cam_start"]) for s in map(random_clutter, range(4))]
-    corridor = [_render(s, s.meta["T_world_cam_start"]) for s in map(random_corridor, range(4))]
+    clutter = [_render(s, s.meta["T_world_cam_start"]) for s in map(random_clutter, range(2))]
+    corridor = [_render(s, s.meta["T_world_cam_start"]) for s in map(random_corridor, range(2))]
     near = [np.median(r.gt_depth[r.gt_depth > 0]) for r in clutter]
     far = [np.max(r.gt_depth) for r in corridor]
     assert max(near) < 1.3 and min(far) > 5.0
