@@ -45,7 +45,7 @@ coverage: setup
 
 ## rewrite tests/golden/*.json from this checkout's QUICK runs: a change of numbers on purpose
 golden: setup
-	$(PY) -m pytest -q tests/test_golden.py tests/depth/test_study.py tests/test_calibration.py \
+	$(PY) -m pytest -q tests/test_scans.py tests/depth/test_study.py tests/test_calibration.py \
 	    -k "golden or quick_calibration" --refresh-golden
 
 lint: setup

@@ -1,5 +1,5 @@
 """Same seed, same numbers: two runs of a QUICK scan in separate processes give bit-identical
-metrics (``time_*`` keys aside). ``tests/test_golden.py`` checks every QUICK metric against
+metrics (``time_*`` keys aside). ``tests/test_scans.py`` checks every QUICK metric against
 its committed value; this file checks the stronger property, bit for bit, on one machine.
 
 Before the fix these settings gave, on two runs: room-scan ``mesh_triangles`` 78366 / 78367

@@ -1,16 +1,12 @@
-"""Every metric of each QUICK scan (seed 0) against its committed golden value
-(``tests/golden/<experiment>.json``, tolerances stated per key: :mod:`tests.golden_values`)."""
+"""The golden-value check itself: a moved, a new and a lost metric each fail. The QUICK scans
+are checked against ``tests/golden/<experiment>.json`` in ``tests/test_scans.py``, beside the
+other tests of the shared QUICK runs (one worker computes them)."""
 
 from __future__ import annotations
 
 import pytest
 
 from tests import golden_values
-
-
-@pytest.mark.parametrize("name", ["figure-scan", "room-scan", "mobile-scan"])
-def test_quick_scan_metrics_match_their_golden_values(name, quick_scans):
-    golden_values.check(name, quick_scans(name).metrics)
 
 
 def test_a_moved_metric_a_new_one_and_a_lost_one_each_fail(tmp_path, monkeypatch):

@@ -324,3 +324,12 @@ def test_a_grey_tsdf_has_the_same_surface_without_colour(quick_scans):
     np.testing.assert_array_equal(
         np.asarray(grey.mesh.triangles), np.asarray(run.result.mesh.triangles)
     )
+
+
+@pytest.mark.parametrize("name", ["figure-scan", "room-scan", "mobile-scan"])
+def test_quick_scan_metrics_match_their_golden_values(name, quick_scans):
+    """Every metric of each QUICK scan (seed 0) against its committed golden value
+    (``tests/golden/<experiment>.json``, tolerances per key: :mod:`tests.golden_values`)."""
+    from tests import golden_values
+
+    golden_values.check(name, quick_scans(name).metrics)
