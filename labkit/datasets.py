@@ -4,7 +4,8 @@ A *data root* is a folder laid out like ``../shared/data``: one sub-folder per d
 (``tum_rgbd/``, ``redwood_synthetic/`` ...). The roots are taken from the environment variable
 ``LABKIT_DATA`` (an ``os.pathsep``-separated list), then ``./data/datasets`` of the checkout.
 Where a dataset is in no root, Open3D's own downloader is used for the data Open3D knows (the
-bunny mesh, the sample Redwood and TUM RGB-D images) unless ``LABKIT_OFFLINE=1``; otherwise a
+bunny mesh, the sample Redwood and TUM RGB-D images) when ``LABKIT_ALLOW_DOWNLOAD=1`` asks for it
+(and ``LABKIT_OFFLINE=1`` does not forbid it); otherwise a
 :class:`~labkit.errors.DatasetNotFoundError` says where to put the files and where to get them.
 """
 
@@ -128,6 +129,13 @@ def _offline() -> bool:
     return os.environ.get("LABKIT_OFFLINE", "") not in ("", "0", "false")
 
 
+def _downloads_allowed() -> bool:
+    """Open3D's downloader runs only when asked for (``LABKIT_ALLOW_DOWNLOAD=1``) and not
+    switched off (``LABKIT_OFFLINE=1``): nothing is fetched at run time by default."""
+    allowed = os.environ.get("LABKIT_ALLOW_DOWNLOAD", "") not in ("", "0", "false")
+    return allowed and not _offline()
+
+
 def find(name: str) -> Path | None:
     """Folder of dataset ``name`` in the data roots, or None."""
     spec = _spec(name)
@@ -161,12 +169,25 @@ def _open3d_dataset(name: str):
         raise _not_found(name)
     if _offline():
         raise _not_found(name, "(LABKIT_OFFLINE is set, so Open3D's downloader was not tried)")
+    if not _downloads_allowed():
+        raise _not_found(name, "(or set LABKIT_ALLOW_DOWNLOAD=1 to let Open3D's downloader "
+                               "fetch it)")
     import open3d as o3d
 
     try:
         return getattr(o3d.data, spec.open3d)()
     except Exception as exc:  # noqa: BLE001 - network errors of any kind
-        raise _not_found(name, f"(Open3D's downloader failed too: {exc})") from exc
+        raise _not_found(name, f"(Open3D's downloader failed too: {_library_message(exc)})") \
+            from exc
+
+
+def _library_message(exc: Exception) -> str:
+    """The last sentence of a library's error, without terminal colours or the C++ signature
+    Open3D puts before it (``[Open3D Error] (std::string ...) file.cpp:182: Downloading ...``)."""
+    import re
+
+    text = re.sub(r"\x1b\[[0-9;]*m", "", str(exc)).strip()
+    return text.rsplit(": ", 1)[-1].strip() if "[Open3D" in text else text
 
 
 def _need(path: Path, name: str) -> Path:

@@ -105,6 +105,35 @@ def test_missing_dataset_error_says_where_to_put_it(monkeypatch, tmp_path):
         sequences.icl_nuim_frames()
 
 
+def test_nothing_is_downloaded_unless_asked_and_a_failed_download_reads_cleanly(
+    monkeypatch, tmp_path
+):
+    import open3d as o3d
+
+    monkeypatch.setenv("LABKIT_DATA", str(tmp_path))
+    monkeypatch.delenv("LABKIT_OFFLINE", raising=False)
+    monkeypatch.delenv("LABKIT_ALLOW_DOWNLOAD", raising=False)
+    tried = []
+
+    def failing_download(*a, **k):
+        tried.append(1)
+        raise RuntimeError("\x1b[1;31m[Open3D Error] (std::string open3d::utility::Download("
+                           "const string&)) Download.cpp:182: Downloading failed from "
+                           "available mirrors.\n\x1b[0;m")
+
+    monkeypatch.setattr(o3d.data, "SampleTUMRGBDImage", failing_download)
+    with pytest.raises(DatasetNotFoundError, match="LABKIT_ALLOW_DOWNLOAD=1"):
+        sequences.tum_frame("fr3_long_office")
+    assert tried == []  # the default fetches nothing
+    monkeypatch.setenv("LABKIT_ALLOW_DOWNLOAD", "1")
+    with pytest.raises(DatasetNotFoundError) as info:
+        sequences.tum_frame("fr3_long_office")
+    msg = str(info.value)
+    assert tried == [1] and msg.endswith(
+        "(Open3D's downloader failed too: Downloading failed from available mirrors.)")
+    assert "\x1b" not in msg and "std::string" not in msg
+
+
 def _copy_dataset(name, tmp_path, monkeypatch):
     import shutil
 
