@@ -130,6 +130,42 @@ def _cache_path(cache_dir: Path | None, key: str) -> Path | None:
     return Path(cache_dir) / f"{hashlib.sha1(key.encode()).hexdigest()[:12]}_{key}.npz"
 
 
+def _cached(path: Path | None) -> dict[str, np.ndarray] | None:
+    """The frame set kept at ``path``, or None (no cache, or not rendered yet)."""
+    if path is None or not path.is_file():
+        return None
+    with np.load(path) as z:
+        return {k: z[k] for k in z.files}
+
+
+class _Shots:
+    """Frames rendered one at a time with a camera preset's depth intrinsics (scaled to
+    ``size``) into the arrays of a frame set (:func:`render_dataset`'s ``Returns``)."""
+
+    def __init__(self, camera: str, size: tuple[int, int]):
+        if camera not in TRAINING_CAMERAS:
+            raise ConfigError(f"camera={camera!r}; choose one of {list(TRAINING_CAMERAS)}")
+        intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
+        self.depth_config = DepthSensorConfig(intrinsics=intr)
+        self.arrays: dict[str, list] = {"rgb": [], "depth": [], "region": [], "room": []}
+
+    def shoot(self, scene, T, rng, room_id: int, exposure=(0.7, 1.4), white_balance=(0.9, 1.1)):
+        """Render ``scene`` from ``T``: the colour camera's exposure and white balance drawn
+        from ``rng`` in these ranges first, then the frame with the same ``rng``."""
+        ccfg = d435_rgb(
+            exposure=float(rng.uniform(*exposure)),
+            white_balance=tuple(rng.uniform(*white_balance, 3)),
+        )
+        r = render_frame(scene, T, rng, depth_config=self.depth_config, color_config=ccfg)
+        self.arrays["rgb"].append(r.rgb)
+        self.arrays["depth"].append(r.gt_depth)
+        self.arrays["region"].append(scene.region_map(r.object_id).astype(np.int8))
+        self.arrays["room"].append(room_id)
+
+    def data(self) -> dict[str, np.ndarray]:
+        return {k: np.asarray(v) if k == "room" else np.stack(v) for k, v in self.arrays.items()}
+
+
 def _store(path: Path | None, data: dict[str, np.ndarray]) -> None:
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -170,8 +206,7 @@ def render_dataset(
         raise ConfigError(
             f"vignette_pose_kind={vignette_pose_kind!r}; choose one of {sorted(VIGNETTE_POSES)}"
         )
-    if camera not in TRAINING_CAMERAS:
-        raise ConfigError(f"camera={camera!r}; choose one of {list(TRAINING_CAMERAS)}")
+    shots = _Shots(camera, size)  # the camera checked before the cache is looked at
     key = f"{split}-{seed}-{n_rooms}-{views_per_room}-{size[0]}x{size[1]}-v3"
     if camera != "D435i":  # the frames cached before the option keep their names
         key += f"-{camera}"
@@ -180,41 +215,20 @@ def render_dataset(
         if vignette_pose_kind != "approach":
             key += f"-{vignette_pose_kind}"
     path = _cache_path(cache_dir, key)
-    if path is not None and path.is_file():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
-    cfg = DepthSensorConfig(intrinsics=intr)
-    rgbs, depths, regions, rooms = [], [], [], []
-
-    def shoot(scene, T, rng, room_id):
-        ccfg = d435_rgb(
-            exposure=float(rng.uniform(0.7, 1.4)),
-            white_balance=tuple(rng.uniform(0.9, 1.1, 3)),
-        )
-        r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
-        rgbs.append(r.rgb)
-        depths.append(r.gt_depth)
-        regions.append(scene.region_map(r.object_id).astype(np.int8))
-        rooms.append(room_id)
-
+    if (data := _cached(path)) is not None:
+        return data
     for i in progress(range(n_rooms), desc="rooms", unit="room"):
         scene = random_room(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 77])
         for _ in range(views_per_room):
-            shoot(scene, _clear_pose(scene, rng, sample_pose, 0.6), rng, seed + i)
+            shots.shoot(scene, _clear_pose(scene, rng, sample_pose, 0.6), rng, seed + i)
     for i in progress(range(n_vignettes), desc="vignettes", unit="scene"):
         scene = random_vignette(seed + i, split=split)
         rng = np.random.default_rng([seed + i, 78])
         for _ in range(vignette_views):
             T = _clear_pose(scene, rng, VIGNETTE_POSES[vignette_pose_kind], None)
-            shoot(scene, T, rng, -1 - (seed + i))
-    data = {
-        "rgb": np.stack(rgbs),
-        "depth": np.stack(depths),
-        "region": np.stack(regions),
-        "room": np.asarray(rooms),
-    }
+            shots.shoot(scene, T, rng, -1 - (seed + i))
+    data = shots.data()
     _store(path, data)
     return data
 
@@ -240,29 +254,19 @@ def render_family(
 
     if family not in FAMILIES:
         raise ConfigError(f"family={family!r}; choose one of {sorted(FAMILIES)}")
-    if camera not in TRAINING_CAMERAS:
-        raise ConfigError(f"camera={camera!r}; choose one of {list(TRAINING_CAMERAS)}")
+    shots = _Shots(camera, size)
     key = f"{family}-{split}-{seed}-{n}x{views}-{size[0]}x{size[1]}-{camera}-v1"
     path = _cache_path(cache_dir, key)
-    if path is not None and path.is_file():
-        with np.load(path) as z:
-            return {k: z[k] for k in z.files}
-    intr = realsense_preset(camera, "depth", 640, 480).scaled(*size)
-    cfg = DepthSensorConfig(intrinsics=intr)
-    out: dict[str, list] = {"rgb": [], "depth": [], "region": [], "room": []}
+    if (data := _cached(path)) is not None:
+        return data
     for i in progress(range(n), desc=family, unit="scene"):
         scene = FAMILIES[family](seed + i, split=split)
         rng = np.random.default_rng([seed + i, 79, FAMILY_ROOM_CODES[family]])
         for v in range(views):
             T = scene.meta["T_world_cam_start"] if v == 0 else family_pose(scene, rng)
-            ccfg = d435_rgb(exposure=float(rng.uniform(0.6, 1.5)),
-                            white_balance=tuple(rng.uniform(0.85, 1.15, 3)))
-            r = render_frame(scene, T, rng, depth_config=cfg, color_config=ccfg)
-            out["rgb"].append(r.rgb)
-            out["depth"].append(r.gt_depth)
-            out["region"].append(scene.region_map(r.object_id).astype(np.int8))
-            out["room"].append(-FAMILY_ROOM_CODES[family] - (seed + i))
-    data = {k: np.stack(v) if k != "room" else np.asarray(v) for k, v in out.items()}
+            shots.shoot(scene, T, rng, -FAMILY_ROOM_CODES[family] - (seed + i),
+                        exposure=(0.6, 1.5), white_balance=(0.85, 1.15))
+    data = shots.data()
     _store(path, data)
     return data
 
