@@ -39,7 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--full", action="store_true", help="the full-resolution config")
     args = p.parse_args(argv)
-    config = {**load_config("figure-scan", quick=not args.full, seed=0), "mesh": False}
+    figure = scan_experiments.FIGURE_SCAN.experiment
+    config = {**load_config(figure, quick=not args.full, seed=0), "mesh": False}
     t0 = time.perf_counter()
     parallel.map_jobs(_noop, [(k,) for k in range(args.workers)], workers=args.workers)
     overhead = time.perf_counter() - t0

@@ -81,12 +81,13 @@ STUDY_ICP = (0.1, 50, 0.05)
 def mission_config(args: argparse.Namespace) -> dict[str, Any]:
     """The mobile scan's config with the command line's overrides."""
     from labkit.config import load_config
+    from labkit.scans.params import MobileScanParams
 
     over: dict[str, Any] = {}
     if args.stops is not None:
         over["stops"] = args.stops
         if args.stops > 2:  # a longer traverse, centred in the room (4 m along x)
-            hop = load_config("mobile-scan", quick=args.quick)["hop_m"]
+            hop = load_config(MobileScanParams.EXPERIMENT, quick=args.quick)["hop_m"]
             over["start"] = [-0.5 * hop * (args.stops - 1), 0.0, 0.0]
     if args.width is not None:
         over["width"] = args.width
@@ -97,7 +98,7 @@ def mission_config(args: argparse.Namespace) -> dict[str, Any]:
         over["pan_step_deg"] = 360.0 / args.pan_stops
     if args.gt_samples is not None:
         over["gt_samples"] = args.gt_samples
-    return load_config("mobile-scan", over, quick=args.quick)
+    return load_config(MobileScanParams.EXPERIMENT, over, quick=args.quick)
 
 
 def render_mission(config: dict[str, Any], folder: Path):

@@ -33,12 +33,12 @@ import tempfile
 import time
 from pathlib import Path
 
-from labkit import parallel
+from labkit import calibration, parallel
 from labkit.runner import benchlog, sweep
 
 NAME, TITLE = "bench_sweep", "labkit sweep on 1 and 2 Dask workers"
 
-EXPERIMENT = "calibration"
+EXPERIMENT = calibration.EXPERIMENT
 
 
 def _noop(k: int) -> int:

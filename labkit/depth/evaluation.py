@@ -365,13 +365,13 @@ class ModelSet:
         self.kinds = {m.name: m.output_kind for m in ens.members}
         self.kinds.update({k: t.model.output_kind for k, t in self.folders.items()})
 
-    def predict(self, rgb: np.ndarray, models: list[str]) -> tuple[list, dict[str, np.ndarray]]:
-        """The ensemble members' raw outputs and every model's, by name."""
+    def predict(self, rgb: np.ndarray) -> tuple[list, dict[str, np.ndarray]]:
+        """The ensemble members' raw outputs and every model's (members and folders), by
+        name."""
         member_preds = self.ens.predict_members(rgb)
         by_name = dict(zip(self.ens.names, member_preds, strict=True))
         for label, trained in self.folders.items():
-            if label in models:
-                by_name[label] = trained.model.predict(rgb)
+            by_name[label] = trained.model.predict(rgb)
         return member_preds, by_name
 
 
@@ -381,7 +381,7 @@ def _outputs(mset: ModelSet, models: list[str], rgb: np.ndarray, top_over_bottom
     out: dict[str, tuple[str, np.ndarray, np.ndarray]] = {}
     ens = mset.ens
     if any(m not in PRIORS for m in models):
-        member_preds, by_name = mset.predict(rgb, models)
+        member_preds, by_name = mset.predict(rgb)
         kinds = mset.kinds
         for m in models:
             if m == "ensemble":

@@ -350,7 +350,7 @@ class RunFolder:
     out_dir
         The folder.
     experiment
-        The experiment's name (``"reconstruct"`` for the reconstruct command).
+        The experiment's name (the reconstruct command's: ``labkit.recon.params.COMMAND``).
     config, overrides, seed
         The effective config, the ``--set`` overrides and the seed, recorded as given.
     overwrite

@@ -140,8 +140,8 @@ SCAN_PARAMS = {key: kind.params for key, kind in SCANS.items()}
 
 
 def scan_kind(name: str | ScanKind) -> ScanKind:
-    """The :class:`ScanKind` of ``name``: its key ("room"), its experiment's name
-    ("room-scan") or the record itself."""
+    """The :class:`ScanKind` of ``name``: its key ("room"), its experiment's name (its
+    parameters class's ``EXPERIMENT``) or the record itself."""
     if isinstance(name, ScanKind):
         return name
     for kind in SCANS.values():

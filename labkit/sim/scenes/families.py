@@ -202,12 +202,13 @@ FAMILIES = {"clutter": random_clutter, "corridor": random_corridor}
 
 
 def family_pose(scene: Scene, rng: np.random.Generator) -> np.ndarray:
-    """A training pose near a family scene's start camera: moved up to 15 % of its distance
-    to the scene, turned by up to 0.15 rad of yaw and pitch."""
+    """A training pose near a family scene's start camera: moved by up to ``0.3 step`` along
+    each axis and up to ``step`` forward (``step`` 0.15 m at a desk, 1 m in a corridor), kept
+    0.15 m above the floor, turned by up to 0.15 rad of yaw and of pitch."""
     T0 = np.asarray(scene.meta["T_world_cam_start"], dtype=np.float64)
     c, fwd = T0[:3, 3], T0[:3, 2]
     step = 0.15 if scene.meta.get("family") == "clutter" else 1.0
-    c = c + rng.uniform(-step, step, 3) * np.array([0.3, 0.3, 0.3]) + fwd * rng.uniform(0, step)
+    c = c + 0.3 * rng.uniform(-step, step, 3) + fwd * rng.uniform(0, step)
     c[2] = max(c[2], 0.15)
     yaw, pitch = rng.uniform(-0.15, 0.15, 2)
     cy, sy = math.cos(yaw), math.sin(yaw)
