@@ -137,6 +137,18 @@ def save(fig, path: str | Path | None, dpi: int = 120):
     return fig
 
 
+def finish(fig, path: str | Path | None, dpi: int = 120):
+    """The end of a figure function: without ``path`` the figure itself (a notebook shows it);
+    with one, the figure written there (:func:`save`), closed, and its path."""
+    save(fig, path, dpi)
+    if path is None:
+        return fig
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return Path(path)
+
+
 def depth_colormap(depth: np.ndarray, vmax: float | None = None, cmap: str = "turbo") -> np.ndarray:
     """Colourise a depth map ``(H, W)`` metres to ``(H, W, 3) uint8``; invalid (0) is black."""
     import matplotlib

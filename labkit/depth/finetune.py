@@ -297,8 +297,4 @@ def heldout_figure(card: dict[str, Any], model_dir: str | Path, path: str | Path
     for ax in axes:
         ax.axis("off")
     fig.tight_layout()
-    plots.save(fig, path)
-    if path is None:
-        return fig
-    plt.close(fig)
-    return Path(path)
+    return plots.finish(fig, path)

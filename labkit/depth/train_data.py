@@ -305,9 +305,7 @@ def scene_thumbnails(config: dict[str, Any], path: Path | str, per_family: int =
         axes[r, 0].set_ylabel(label)
     fig.suptitle("training scenes (first scenes of each family, as training sees them)")
     fig.tight_layout()
-    plots.save(fig, path)
-    plt.close(fig)
-    return Path(path)
+    return plots.finish(fig, path)
 
 
 def degrade(rgb: np.ndarray, config: dict[str, Any], seed: int) -> np.ndarray:

@@ -219,8 +219,4 @@ def plot_missing(
             ax.set_xlabel(f"{'xy'[other]} (m)")
             ax.set_ylabel("z (m)")
     fig.tight_layout()
-    plots.save(fig, path)
-    if path is None:
-        return fig
-    plt.close(fig)
-    return Path(path)
+    return plots.finish(fig, path)

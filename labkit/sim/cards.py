@@ -6,7 +6,6 @@ stands (the figures of ``docs/scenes.md``, written by
 from __future__ import annotations
 
 from collections.abc import Sequence
-from pathlib import Path
 
 import numpy as np
 
@@ -56,11 +55,7 @@ def plot_top_view(scene, path=None, *, stops_xy: Sequence[Sequence[float]] = (),
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
     ax.set_title(title or f"{scene.name}, from above (labels: object, height)")
-    plots.save(fig, path)
-    if path is None:
-        return fig
-    plt.close(fig)
-    return Path(path)
+    return plots.finish(fig, path)
 
 
 _PARTS = {"seat", "back", "post", "base", "top", "foot", "stand", "leg"}
