@@ -641,9 +641,9 @@ def run(
     tables and figures into ``out_dir``."""
     out_dir = Path(out_dir)
     t0 = time.perf_counter()
-    srcs, skipped = resolve_sources(config)
-    _check_alignments(config)
+    _check_alignments(config)  # the settings first: a wrong one needs no data to be named
     ens, models = _model_set(config, _ensemble(config))
+    srcs, skipped = resolve_sources(config)
     leaked = _check_leaks(config, ens, models, srcs)  # refused before anything is written
     out_dir.mkdir(parents=True, exist_ok=True)
     rows, panels, notes = [], [], [f"{s}: in no data root, skipped" for s in skipped]
