@@ -68,6 +68,25 @@ def test_half_missing_surface_gives_half_completeness(rng):
     assert M.voxel_gap_pct(np.zeros((0, 3)), gt) == 100.0
 
 
+def test_voxel_gap_counts_the_voxels_row_sets_would(rng):
+    """The packed 1-D voxel keys give the share that sets of (i, j, k) rows give, on a cloud
+    across the origin, on one that is too wide to pack (rows then) and on equal keys."""
+
+    def by_rows(recon, gt, voxel_m):
+        rows = {tuple(r) for r in np.floor(recon / voxel_m).astype(np.int64)}
+        keys = {tuple(r) for r in np.floor(gt / voxel_m).astype(np.int64)}
+        return 100.0 * (1 - len(keys & rows) / len(keys))
+
+    gt = rng.uniform(-2.0, 2.0, (20_000, 3))
+    recon = gt[:9_000] + rng.normal(0, 0.04, (9_000, 3))
+    assert M.voxel_gap_pct(recon, gt, 0.05) == pytest.approx(by_rows(recon, gt, 0.05), abs=1e-12)
+    wide = np.array([[0.0, 0.0, 0.0], [1e17, 1e17, 1e17], [3.0, 0.0, 0.0]])
+    assert M.voxel_gap_pct(wide[:2], wide, 1.0) == pytest.approx(100 / 3)
+    keys = rng.integers(-3, 3, 1000)
+    assert np.array_equal(M.distinct(keys), np.unique(keys))
+    assert len(M.distinct(np.zeros(0, np.int64))) == 0
+
+
 def test_wall_rms_true_and_fitted_plane(rng):
     # a wall x = 2 with 5 mm noise, tilted by 1 deg: the true-plane RMS sees the tilt
     pts = np.c_[np.full(40_000, 2.0), rng.uniform(-1, 1, 40_000), rng.uniform(0, 2.5, 40_000)]
