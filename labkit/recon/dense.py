@@ -186,7 +186,8 @@ class DenseTracker:
 
     def raycast(self, T_world_cam: np.ndarray, *, downsample: int | None = None):
         """The model seen from ``T_world_cam``: rendered depth (h, w) float32 metres (0 where
-        no surface) and colour (h, w, 3) float32 in [0, 1] (None without colour), at the
+        no surface) and colour (h, w, 3) float32 in [0, 1] (None unless the photometric term
+        is on), at the
         tracking resolution (or at pixel stride ``downsample``)."""
         import open3d as o3d
 
@@ -200,7 +201,9 @@ class DenseTracker:
             return np.zeros((h, w), np.float32), None
         T = np.array(T_world_cam, dtype=np.float64)
         T[:3, 3] += self.offset_m
-        attrs = ["depth", "color"] if self.volume.color else ["depth"]
+        # colour only for the photometric term: rendering it costs a third more (42 against
+        # 33 ms at 320x240, 8 mm voxels, 2 cores)
+        attrs = ["depth", "color"] if self.use_color else ["depth"]
         weight = min(3.0, float(self.volume.frames_integrated)) - 0.5
         r = self.volume.grid.ray_cast(
             blocks, o3c.Tensor(K, o3c.float64), o3c.Tensor(invert(T), o3c.float64), w, h,
@@ -210,7 +213,7 @@ class DenseTracker:
         # copies: the arrays must not outlive the tensors' memory
         depth = np.array(r["depth"].cpu().numpy()[..., 0], dtype=np.float32, copy=True)
         color = None
-        if self.volume.color:
+        if self.use_color:
             color = np.array(r["color"].cpu().numpy(), dtype=np.float32, copy=True)
         return depth, color
 

@@ -34,12 +34,14 @@ def integrate(
     use: np.ndarray | None = None,
     progress: bool | None = None,
     tsdf_voxel_m: float | None = None,
+    color: bool = True,
 ):
     """A :class:`labkit.recon.fusion.TsdfVolume` of ``frames`` at ``poses`` (frame for frame);
     ``voxel_m`` is the ICP voxel (the TSDF voxel, unless ``tsdf_voxel_m`` or the params
-    give it, is half of it); ``use`` (N,) bool leaves frames out (the lost ones)."""
+    give it, is half of it); ``use`` (N,) bool leaves frames out (the lost ones); ``color``
+    False fuses depth alone (frames without colour registered to depth)."""
     p = params or ReconstructionParams()
-    vol = _volume(p, tsdf_voxel_m or p.tsdf_voxel_m or 0.5 * voxel_m)
+    vol = _volume(p, tsdf_voxel_m or p.tsdf_voxel_m or 0.5 * voxel_m, color)
     keep = None if use is None else np.asarray(use, bool)
     integrate_frames(vol, frames, np.asarray(poses), use=keep,
                      wrap=lambda it: _progress(it, len(poses), "TSDF", progress))
@@ -168,8 +170,8 @@ def reconstruct(
     live_t0 = 0.0 if live is None else live.time_s
     t_tsdf = [0.0]
 
-    def on_scale(voxel_m: float, depth_m: float) -> None:
-        state["volume"] = _volume(p, p.tsdf_voxel_m or 0.5 * voxel_m)
+    def on_scale(voxel_m: float, depth_m: float, color: bool) -> None:
+        state["volume"] = _volume(p, p.tsdf_voxel_m or 0.5 * voxel_m, color)
 
     def on_frame(frame: Frame, T: np.ndarray) -> None:
         tc = time.perf_counter()
@@ -213,7 +215,7 @@ def reconstruct(
     if reintegrated:
         volume = integrate(
             sequence, poses, p, voxel_m=odo.voxel_m, use=odo.tracked, progress=progress,
-            tsdf_voxel_m=volume.voxel_m,
+            tsdf_voxel_m=volume.voxel_m, color=volume.color,
         )
         t_tsdf[0] += time.perf_counter() - t2
     t3 = time.perf_counter()

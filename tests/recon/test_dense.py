@@ -150,3 +150,27 @@ def test_dense_tracking_follows_real_kinect_frames_and_its_poses_stay_rigid():
     assert odo.count("ok") == len(frames)
     e = trajectory_errors(odo.poses, gt)
     assert e["ate_rmse_m"] < 0.006, e  # 4.0 mm measured; sparse ICP 4.6 mm
+
+
+def test_the_model_carries_colour_only_where_the_frames_do(arc_frames):
+    """Frames without colour registered to depth (7-Scenes: ``rgb`` None) fuse depth alone,
+    in the tracker's model and in the rebuilt volume (grey colours cost 40 % more to
+    integrate); the twin's registered colour is fused and meshed, and the dense tracker
+    renders colour only for its photometric term."""
+    grey = [_no_rgb(f) for f in arc_frames[:4]]
+    p = R.ReconstructionParams(odometry="dense", loop_closure=False, dense_photometric=False)
+    bare = R.reconstruct(grey, p, progress=False)
+    assert not bare.volume.color and not bare.mesh().has_vertex_colors()
+    coloured = R.reconstruct(arc_frames[:4], p, progress=False)
+    assert coloured.volume.color and coloured.mesh().has_vertex_colors()
+    assert coloured.odometry.volume is coloured.volume
+    vol, tracker = _tracker(arc_frames[0])
+    vol.integrate(arc_frames[0], arc_frames[0].T_world_cam)
+    depth, colour = tracker.raycast(arc_frames[0].T_world_cam)
+    assert colour is None and np.count_nonzero(depth) > 0.5 * depth.size
+
+
+def _no_rgb(frame):
+    import dataclasses
+
+    return dataclasses.replace(frame, rgb=None)
