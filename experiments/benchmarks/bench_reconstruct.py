@@ -216,8 +216,9 @@ def main() -> None:
     ref = best["o3d slam"][1]
     for name in ("labkit icp", "labkit dense"):
         print(f"frames/s {name} over Open3D dense SLAM: {ref / best[name][1]:.2f}")
-    fps = n / best["labkit icp"][1]
-    print(f"labkit icp target 10 frames/s: {'met' if fps >= 10 else 'missed'} ({fps:.1f})")
+    for name in ("labkit icp", "labkit dense"):
+        fps = n / best[name][1]
+        print(f"{name} target 10 frames/s: {'met' if fps >= 10 else 'missed'} ({fps:.1f})")
 
 
 if __name__ == "__main__":
