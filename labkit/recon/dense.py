@@ -34,7 +34,8 @@ from labkit.poses import invert, nearest_rigid
 from labkit.recon.registration import correction_size
 
 __all__ = [
-    "DenseResult", "DenseTracker", "prime_raycast", "raycast_offset_voxels", "tracking_downsample"
+    "DenseResult", "DenseTracker", "normal_share", "prime_raycast", "raycast_offset_voxels",
+    "tracking_downsample",
 ]
 
 log = logging.getLogger(__name__)
@@ -118,6 +119,21 @@ def prime_raycast(grid, blocks: int = 200_000) -> None:
     eye = o3c.Tensor(np.eye(4), o3c.float64)
     for _ in range(2):
         grid.ray_cast(keys, K, eye, 64, 48, ["depth"], 1.0, 0.01, 1e4, 0.5, 4.0, 1)
+
+
+def normal_share(depth: np.ndarray) -> float:
+    """The share of an image's pixels that have a vertex-map normal: valid depth at the
+    pixel and at its right and lower neighbours (what projective point-to-plane needs of the
+    model it registers against, and what a model fused from such depth holds).
+
+    Depth reprojected into a larger colour grid (the shared shelf bin, RealSense depth
+    aligned to colour) is a sieve of one-pixel holes: 34 % valid and 12 % with a normal at
+    the tracking resolution, where dense tracking's fitness then stayed at 0.01-0.16; a Kinect
+    or Redwood frame has 87-100 %."""
+    v = np.asarray(depth) > 0
+    if v.shape[0] < 2 or v.shape[1] < 2:
+        return 0.0
+    return float(np.count_nonzero(v[:-1, :-1] & v[1:, :-1] & v[:-1, 1:])) / v.size
 
 
 def tracking_downsample(width: int) -> int:
@@ -236,11 +252,18 @@ class DenseTracker:
         starting from the prediction ``T_pred``."""
         import open3d as o3d
 
+        ds = self.ds
+        depth = frame.depth[::ds, ::ds]
+        share = normal_share(depth)
+        if share < self.min_fitness:  # the fitness gate cannot be passed: spare the raycast
+            return DenseResult(
+                T_pred, 0.0, math.inf, False,
+                f"depth too sparse for dense tracking: {share:.0%} of the pixels have a normal "
+                f"(min_fitness {self.min_fitness:.2f})",
+            )
         model_depth, model_color = self.raycast(T_ref)
         if np.count_nonzero(model_depth) < 100:
             return DenseResult(T_pred, 0.0, math.inf, False, "the model raycast is empty")
-        ds = self.ds
-        depth = frame.depth[::ds, ::ds]
         color = None
         if self.use_color and frame.rgb is not None and model_color is not None:
             color = frame.rgb[::ds, ::ds].astype(np.float32) * np.float32(1 / 255.0)

@@ -174,3 +174,35 @@ def _no_rgb(frame):
     import dataclasses
 
     return dataclasses.replace(frame, rgb=None)
+
+
+def test_a_sieve_of_depth_goes_to_the_sparse_path_before_any_raycast(monkeypatch):
+    """Depth reprojected into a larger colour grid (a lattice of one-pixel holes, as in the
+    shared shelf bin) leaves too few pixels with a normal to pass the fitness gate: such a
+    frame goes to sparse ICP without the raycast, and the sequence is still followed."""
+    from labkit.recon.dense import normal_share
+
+    def sieve(frame):
+        import dataclasses
+
+        d = frame.depth.copy()
+        a, b = np.meshgrid(np.arange(0, d.shape[0], 2), np.arange(0, d.shape[1], 2),
+                           indexing="ij")
+        hole = (a // 2 + b // 2) % 2 == 1  # a checkerboard on the tracker's stride-2 grid
+        d[a[hole], b[hole]] = 0
+        return dataclasses.replace(frame, depth=d)
+
+    arc = _frames(_arc(6, 1.0), 640, 480)  # tracked at a stride of 2
+    frames = [arc[0]] + [sieve(f) for f in arc[1:]]
+    assert normal_share(frames[0].depth[::2, ::2]) > 0.8
+    assert normal_share(frames[1].depth[::2, ::2]) < 0.3
+    assert normal_share(np.zeros((1, 5))) == 0.0
+    raycasts = []
+    real = DenseTracker.raycast
+    monkeypatch.setattr(DenseTracker, "raycast",
+                        lambda self, *a, **k: raycasts.append(1) or real(self, *a, **k))
+    p = R.ReconstructionParams(odometry="dense", loop_closure=False)
+    odo = R.run_odometry(frames, p, T0=frames[0].T_world_cam, progress=False)
+    assert odo.states[1:] == ["recovered"] * 5 and raycasts == []
+    e = trajectory_errors(odo.poses, np.array([f.T_world_cam for f in frames]))
+    assert e["ate_rmse_m"] < 0.02, e
