@@ -6,11 +6,12 @@ reproduce [--quick] [--only NAME] [--jobs N] [--seeds N]
                                         execute every notebook into reports/ (--seeds: the
                                         studies over N seeds, with 95 % intervals)
 run EXPERIMENT [--quick] [--out DIR] [--overwrite | --resume] [--seed N]
-    [--save-frames | --no-save-frames] [--set key=value ...]
+    [--save-frames | --no-save-frames] [--no-figures] [--set key=value ...]
                                         run one experiment into a run folder (metrics.json,
                                         run.json); --set values in TOML syntax, type-checked;
                                         scans keep their frames in DIR/frames, and --resume
-                                        continues a killed scan from its last frame
+                                        continues a killed scan from its last frame;
+                                        --no-figures: a scan's numbers only
 sweep EXPERIMENT --grid KEY=V1,V2 [--grid ...] --seeds 0-9 [--quick] [--out DIR]
       [--workers N | --scheduler tcp://HOST:8786] [--set key=value ...]
                                         every (grid point, seed) cell as one run on Dask
@@ -120,6 +121,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         resume=args.resume,
         save_frames=args.save_frames,
+        figures=args.figures,
     )
     width = max(len(k) for k in metrics)
     for key in sorted(metrics):
@@ -339,6 +341,13 @@ def _add_run_parser(sub) -> None:
         default=None,
         help="keep a scan's raw frames in DIR/frames, one durable frame at a time (default: on "
         "for the scans, which is what --resume reads back)",
+    )
+    e.add_argument(
+        "--no-figures",
+        dest="figures",
+        action="store_false",
+        help="a scan writes its metrics and tables but no figures, clouds or meshes (what a "
+        "sweep's cell keeps; the numbers are the same)",
     )
     e.add_argument(
         "--set",

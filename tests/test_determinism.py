@@ -26,7 +26,9 @@ EXPERIMENTS = ["mobile-scan", "figure-scan"]
 
 
 def _start(experiment: str, out: Path) -> subprocess.Popen:
-    cmd = [sys.executable, "-m", "labkit", "run", experiment, "--quick", "--out", str(out)]
+    # the numbers only: figures, clouds and meshes play no part in them
+    cmd = [sys.executable, "-m", "labkit", "run", experiment, "--quick", "--no-figures",
+           "--no-save-frames", "--out", str(out)]
     for setting in SMALL:
         cmd += ["--set", setting]
     return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
@@ -46,6 +48,10 @@ def test_two_runs_with_one_seed_give_identical_metrics(tmp_path, experiment):
     for proc in procs:
         log, _ = proc.communicate(timeout=300)  # a slow machine waits longer, never fails
         assert proc.returncode == 0, log[-3000:]
+    for out in outs:  # --no-figures and --no-save-frames did what they say
+        assert not list(out.rglob("*.png")) and not list(out.rglob("*.ply")), out
+        assert not (out / "frames").exists()
+        assert json.loads((out / "run.json").read_text())["figures"] is False
     first, second = (_metrics(out) for out in outs)
     assert first.keys() == second.keys()
     differ = {k: (first[k], second[k]) for k in first if first[k] != second[k]}

@@ -223,4 +223,6 @@ def test_cli_resume_flags(tmp_path, capsys):
     assert "--no-save-frames" in capsys.readouterr().err
     assert cli.main(["run", "calibration", "--out", str(out), "--save-frames"]) == 2
     assert "captures no frames" in capsys.readouterr().err
+    assert cli.main(["run", "calibration", "--out", str(out), "--no-figures"]) == 2
+    assert "Drop --no-figures" in capsys.readouterr().err
     assert not (out / "run.json").exists()

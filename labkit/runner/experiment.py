@@ -620,8 +620,9 @@ def run_experiment(
         resumed), which is the only place it means anything. Recorded in ``run.json``.
     figures
         False: a scan writes its metrics and tables but no figures, clouds or meshes (a
-        sweep's cells, where only the numbers are kept). The other experiments' figures are
-        part of what they compute and are always written. Recorded in ``run.json``.
+        sweep's cells, where only the numbers are kept; ``labkit run --no-figures``). The
+        other experiments' figures are part of what they compute and are always written
+        (False is refused for them). Recorded in ``run.json``.
     """
     out_dir = Path(out_dir)
     record = registry.get(name)
@@ -664,8 +665,8 @@ def _run_options(
     record: registry.Experiment, resume: bool, save_frames: bool | None, figures: bool = True
 ) -> dict[str, Any]:
     """The ``save_frames`` / ``resume`` / ``figures`` keywords of experiment ``record``'s
-    function (scans only; another experiment given ``save_frames`` or ``resume`` is refused,
-    naming it, and always writes its figures)."""
+    function (scans only; another experiment given ``save_frames``, ``resume`` or
+    ``figures=False`` is refused, naming it: it always writes its figures)."""
     name = record.name
     if not record.keeps_frames:
         if resume:
@@ -677,6 +678,12 @@ def _run_options(
             raise ConfigError(
                 f"--save-frames: experiment {name!r} captures no frames; only the scans "
                 f"({', '.join(SCAN_EXPERIMENTS)}) keep them. Drop --save-frames"
+            )
+        if not figures:
+            raise ConfigError(
+                f"--no-figures: experiment {name!r} writes its figures as part of what it "
+                f"computes; only the scans ({', '.join(SCAN_EXPERIMENTS)}) leave theirs out. "
+                "Drop --no-figures"
             )
         return {}
     if resume and save_frames is False:
