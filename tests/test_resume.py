@@ -86,7 +86,8 @@ def test_a_killed_room_scan_resumes_to_the_metrics_of_an_uninterrupted_run(
     assert [f.meta["servo_angle_deg"] for f in saved] == [0.0, 60.0]
     first = {p: (cut / "frames" / p).read_bytes() for p in ("depth/000000.png", "manifest.jsonl")}
 
-    resumed = _labkit_run("room-scan", "--quick", "--out", str(cut), "--resume")
+    # the numbers only: the figures play no part in what a resume must reproduce
+    resumed = _labkit_run("room-scan", "--quick", "--out", str(cut), "--resume", "--no-figures")
     assert resumed.returncode == 0, resumed.stderr
     a = json.loads((whole / "metrics.json").read_text())
     b = json.loads((cut / "metrics.json").read_text())
