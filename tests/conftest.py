@@ -11,9 +11,22 @@ from pathlib import Path
 
 import pytest
 
-# the render cache (labkit.sim.render_cache) is for reproduce runs: a test renders afresh, so
-# that no entry left by an earlier version can stand in for the renderer under test
-os.environ.pop("LABKIT_RENDER_CACHE", None)
+# The render cache (labkit.sim.render_cache): one per test session, shared by the xdist
+# workers and the notebooks' kernels, so that a frame the suite renders again (the QUICK scans
+# of the shared fixture, the notebooks, the seed studies and the resume test take the same
+# views) is rendered once. The controlling process makes it empty at the start, so no entry of
+# an earlier version can stand in for the renderer under test, and removes it at the end; a
+# user's own LABKIT_RENDER_CACHE is never used. Tests of what the renderer itself does call
+# it directly, or turn the cache off (test_determinism).
+if not os.environ.get("PYTEST_XDIST_WORKER") and not os.environ.get("LABKIT_TEST_RENDERS"):
+    import atexit
+    import shutil
+    import tempfile
+
+    _renders = tempfile.mkdtemp(prefix="labkit-test-renders-")
+    os.environ["LABKIT_TEST_RENDERS"] = _renders
+    atexit.register(shutil.rmtree, _renders, ignore_errors=True)
+os.environ["LABKIT_RENDER_CACHE"] = os.environ.get("LABKIT_TEST_RENDERS") or "off"
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 os.environ.setdefault("PYVISTA_OFF_SCREEN", "true")

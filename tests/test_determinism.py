@@ -12,6 +12,7 @@ under load.
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -31,7 +32,10 @@ def _start(experiment: str, out: Path) -> subprocess.Popen:
            "--no-save-frames", "--out", str(out)]
     for setting in SMALL:
         cmd += ["--set", setting]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # both runs render their own frames: the renderer's determinism is part of what is checked
+    env = {**os.environ, "LABKIT_RENDER_CACHE": "off"}
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)
 
 
 def _metrics(out: Path) -> dict:
