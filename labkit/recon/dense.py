@@ -203,8 +203,7 @@ class DenseTracker:
     def raycast(self, T_world_cam: np.ndarray, *, downsample: int | None = None):
         """The model seen from ``T_world_cam``: rendered depth (h, w) float32 metres (0 where
         no surface) and colour (h, w, 3) float32 in [0, 1] (None unless the photometric term
-        is on), at the
-        tracking resolution (or at pixel stride ``downsample``)."""
+        is on), at the tracking resolution (or at pixel stride ``downsample``)."""
         import open3d as o3d
 
         o3c = o3d.core

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -157,7 +159,7 @@ def test_the_model_carries_colour_only_where_the_frames_do(arc_frames):
     in the tracker's model and in the rebuilt volume (grey colours cost 40 % more to
     integrate); the twin's registered colour is fused and meshed, and the dense tracker
     renders colour only for its photometric term."""
-    grey = [_no_rgb(f) for f in arc_frames[:4]]
+    grey = [dataclasses.replace(f, rgb=None) for f in arc_frames[:4]]
     p = R.ReconstructionParams(odometry="dense", loop_closure=False, dense_photometric=False)
     bare = R.reconstruct(grey, p, progress=False)
     assert not bare.volume.color and not bare.mesh().has_vertex_colors()
@@ -170,12 +172,6 @@ def test_the_model_carries_colour_only_where_the_frames_do(arc_frames):
     assert colour is None and np.count_nonzero(depth) > 0.5 * depth.size
 
 
-def _no_rgb(frame):
-    import dataclasses
-
-    return dataclasses.replace(frame, rgb=None)
-
-
 def test_a_sieve_of_depth_goes_to_the_sparse_path_before_any_raycast(monkeypatch):
     """Depth reprojected into a larger colour grid (a lattice of one-pixel holes, as in the
     shared shelf bin) leaves too few pixels with a normal to pass the fitness gate: such a
@@ -183,8 +179,6 @@ def test_a_sieve_of_depth_goes_to_the_sparse_path_before_any_raycast(monkeypatch
     from labkit.recon.dense import normal_share
 
     def sieve(frame):
-        import dataclasses
-
         d = frame.depth.copy()
         a, b = np.meshgrid(np.arange(0, d.shape[0], 2), np.arange(0, d.shape[1], 2),
                            indexing="ij")
